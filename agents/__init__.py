@@ -1,0 +1,1 @@
+"""One module per process of the distributed runtime (issue 3)."""

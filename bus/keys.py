@@ -1,0 +1,84 @@
+"""Key expressions: the one place topic names are built and parsed.
+
+Layout (``run`` is ``[run].name`` of the config)::
+
+    fleet/{run}/{vehicle}/pose          the vehicle's broadcast state
+    fleet/{run}/{vehicle}/refvel        its reference-velocity estimate
+    fleet/{run}/{vehicle}/cmd           its command to the world
+    fleet/{run}/{vehicle}/heartbeat     1 Hz liveness
+    fleet/{run}/world/{vehicle}/pose    the world's measurement of it
+    fleet/{run}/world/clock             simulated time
+
+The reference vehicle publishes ``pose`` and ``refvel`` under its own name.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+WORLD = "world"
+VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat")
+NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
+_NAME = re.compile(NAME_PATTERN)
+
+
+def check_name(name: str) -> str:
+    """Return `name` if it can be one chunk of a key expression, else raise."""
+    if not _NAME.match(name):
+        raise ValueError(f"'{name}' cannot be used in a key: use letters, digits, '_', '.', '-' (no '/', '*', '$', '?', '#')")
+    return name
+
+
+def _vehicle_key(run: str, vehicle: str, kind: str) -> str:
+    return f"fleet/{run}/{vehicle}/{kind}"
+
+
+def pose(run: str, vehicle: str) -> str:
+    return _vehicle_key(run, vehicle, "pose")
+
+
+def refvel(run: str, vehicle: str) -> str:
+    return _vehicle_key(run, vehicle, "refvel")
+
+
+def cmd(run: str, vehicle: str) -> str:
+    return _vehicle_key(run, vehicle, "cmd")
+
+
+def heartbeat(run: str, vehicle: str) -> str:
+    return _vehicle_key(run, vehicle, "heartbeat")
+
+
+def world_pose(run: str, vehicle: str) -> str:
+    return f"fleet/{run}/{WORLD}/{vehicle}/pose"
+
+
+def world_clock(run: str) -> str:
+    return f"fleet/{run}/{WORLD}/clock"
+
+
+def everything(run: str) -> str:
+    """Wildcard over a whole run (the recorder's subscription)."""
+    return f"fleet/{run}/**"
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A parsed key: ``kind`` is one of :data:`VEHICLE_KINDS`, ``world_pose`` or ``clock``."""
+
+    run: str
+    kind: str
+    vehicle: str | None
+
+
+def parse(key: str) -> Topic:
+    """Parse a key built by this module; raise ValueError for anything else."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == "fleet" and parts[2] == WORLD and parts[3] == "clock":
+        return Topic(parts[1], "clock", None)
+    if len(parts) == 5 and parts[0] == "fleet" and parts[2] == WORLD and parts[4] == "pose":
+        return Topic(parts[1], "world_pose", parts[3])
+    if len(parts) == 4 and parts[0] == "fleet" and parts[3] in VEHICLE_KINDS and parts[2] != WORLD:
+        return Topic(parts[1], parts[3], parts[2])
+    raise ValueError(f"not a fleet key: {key!r}")

@@ -1,0 +1,136 @@
+"""Message schemas, shared by the bus and the MCAP log.
+
+Every message carries a MAVLink-style :class:`Header`. Messages travel and
+are logged as JSON; each kind's JSON Schema (from pydantic) is the MCAP
+channel schema, so Foxglove can open the logs.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+COMPID_CONTROLLER = 1  # a vehicle's formation controller, or the reference
+COMPID_WORLD = 2
+COMPID_RECORDER = 3
+
+
+class Header(BaseModel):
+    """MAVLink-style header.
+
+    Attributes
+    ----------
+    sysid : int
+        Sender system id (one per vehicle, unique in a run).
+    compid : int
+        Sender component (see the ``COMPID_*`` constants).
+    seq : int
+        Per publisher and topic, increasing by one per message.
+    stamp : int
+        Sender's wall clock at publication, ns since the epoch (the
+        in-process simulator, which has no wall clock, writes ``t`` in ns).
+    t : float
+        Simulated time, s.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sysid: int = Field(ge=0, le=65535)
+    compid: int = Field(ge=0, le=255)
+    seq: int = Field(ge=0)
+    stamp: int = Field(ge=0)
+    t: Finite
+
+
+class Message(BaseModel):
+    """Base of all fleet messages."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    kind: ClassVar[str]
+    header: Header
+
+
+class Pose(Message):
+    """A vehicle's broadcast state: posture and own errors (m, m, rad)."""
+
+    kind: ClassVar[str] = "pose"
+    x: Finite
+    y: Finite
+    theta: Finite
+    xe: Finite
+    ye: Finite
+    thetae: Finite
+
+
+class RefVel(Message):
+    """Reference-velocity estimate and its rate (m/s, rad/s, m/s^2, rad/s^2).
+
+    The reference vehicle publishes the true values and true derivatives.
+    """
+
+    kind: ClassVar[str] = "refvel"
+    v_hat: Finite
+    omega_hat: Finite
+    v_hat_rate: Finite
+    omega_hat_rate: Finite
+
+
+class Command(Message):
+    """Velocity command to the world (m/s, rad/s)."""
+
+    kind: ClassVar[str] = "cmd"
+    v: Finite
+    omega: Finite
+
+
+class Heartbeat(Message):
+    """1 Hz liveness of a process."""
+
+    kind: ClassVar[str] = "heartbeat"
+    role: str
+    status: str = "ok"
+
+
+class WorldPose(Message):
+    """The world's measurement of one vehicle (m, m, rad)."""
+
+    kind: ClassVar[str] = "world_pose"
+    x: Finite
+    y: Finite
+    theta: Finite
+
+
+class Clock(Message):
+    """Simulated time of the world (in the header) and its pace."""
+
+    kind: ClassVar[str] = "clock"
+    speed: Finite = 1.0
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock)
+}
+
+
+def schema_name(cls: type[Message]) -> str:
+    """MCAP schema name of a message class, e.g. ``fleet.Pose``."""
+    return f"fleet.{cls.__name__}"
+
+
+def json_schema(cls: type[Message]) -> bytes:
+    """JSON Schema of a message class, as MCAP schema data."""
+    return json.dumps(cls.model_json_schema(), separators=(",", ":")).encode()
+
+
+def encode(message: Message) -> bytes:
+    """JSON bytes of a message."""
+    return message.model_dump_json().encode()
+
+
+def decode(kind: str, payload: bytes) -> Message:
+    """Parse and validate a payload of `kind`; raises pydantic's ValidationError."""
+    return MESSAGE_TYPES[kind].model_validate_json(payload)

@@ -1,0 +1,266 @@
+"""Configuration: TOML -> validated pydantic objects, loaded once at the edge.
+
+:func:`load_config` is the only function that reads a file; everything below
+it receives a :class:`FleetConfig`. Errors are :class:`ConfigError`, whose
+message names the TOML field (``reference.radius``, ``edges[2].leader``).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from bus.keys import NAME_PATTERN
+from fleet.core.control import Coupling
+from fleet.core.estimators import Estimator
+from fleet.core.graph import Edge, FormationGraph, GraphError
+from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Name = Annotated[str, Field(pattern=NAME_PATTERN, max_length=64)]
+Vec2 = tuple[Finite, Finite]
+
+
+class ConfigError(ValueError):
+    """An unusable configuration; the message names the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RunConfig(_Strict):
+    name: Name = "fleet"
+    duration: Positive = 60.0
+    dt: Positive = 0.01
+    log_rate: Positive = 10.0
+
+    @model_validator(mode="after")
+    def _log_rate_fits(self) -> RunConfig:
+        if self.log_rate * self.dt > 1.0 + 1e-9:
+            raise ValueError(f"log_rate = {self.log_rate} Hz is faster than one sample per step (dt = {self.dt} s)")
+        if self.dt > self.duration:
+            raise ValueError(f"dt = {self.dt} s is longer than duration = {self.duration} s")
+        return self
+
+
+class _ReferenceBase(_Strict):
+    name: Name = "r"
+    sysid: int | None = Field(default=None, ge=1, le=65535)
+
+
+class CircleReference(_ReferenceBase):
+    kind: Literal["circle"]
+    center: Vec2 = (0.0, 0.0)
+    radius: Positive
+    rate: Finite
+    phase: Finite = 0.0
+
+    @field_validator("rate")
+    @classmethod
+    def _nonzero(cls, rate: float) -> float:
+        if rate == 0:
+            raise ValueError("must be non-zero: v_r = radius * |rate| would be 0")
+        return rate
+
+    def build(self) -> Reference:
+        return Circle(self.center, self.radius, self.rate, self.phase)
+
+
+class SineReference(_ReferenceBase):
+    kind: Literal["sine"]
+    origin: Vec2 = (0.0, 0.0)
+    speed: Finite = 1.0
+    amplitude: Finite = 1.0
+    frequency: Finite = 1.0
+
+    @field_validator("speed")
+    @classmethod
+    def _nonzero(cls, speed: float) -> float:
+        if speed == 0:
+            raise ValueError("must be non-zero: v_r would be 0 where the slope is 0")
+        return speed
+
+    def build(self) -> Reference:
+        return Sine(self.origin, self.speed, self.amplitude, self.frequency)
+
+
+class LineReference(_ReferenceBase):
+    kind: Literal["line"]
+    start: Vec2 = (0.0, 0.0)
+    heading: Finite = 0.0
+    speed: Positive
+
+    def build(self) -> Reference:
+        return Line(self.start, self.heading, self.speed)
+
+
+class WaypointsReference(_ReferenceBase):
+    kind: Literal["waypoints"]
+    points: list[Vec2] = Field(min_length=2)
+    speed: Positive
+    closed: bool = False
+
+    @field_validator("points")
+    @classmethod
+    def _distinct(cls, points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        for k in range(len(points) - 1):
+            if points[k] == points[k + 1]:
+                raise ValueError(f"points {k} and {k + 1} coincide")
+        return points
+
+    def build(self) -> Reference:
+        try:
+            return Waypoints(self.points, self.speed, self.closed)
+        except ValueError as error:  # e.g. a closed path of two points
+            raise ConfigError(f"reference.points: {error}") from None
+
+
+ReferenceConfig = Annotated[
+    Union[CircleReference, SineReference, LineReference, WaypointsReference], Field(discriminator="kind")
+]
+
+
+class ControllerConfig(_Strict):
+    law: Literal["basic", "consensus"] = "consensus"
+    c1: Positive = 1.0
+    c2: Positive = 1.0
+    coupling: Coupling = Coupling.DIFFUSIVE
+    estimator: Estimator = Estimator.FEEDFORWARD
+    gamma: Positive = 1.0
+    refvel0: Vec2 = (0.0, 0.0)
+
+
+class VehicleConfig(_Strict):
+    name: Name
+    pose: tuple[Finite, Finite, Finite]
+    sysid: int | None = Field(default=None, ge=1, le=65535)
+
+
+class ShareConfig(_Strict):
+    x: Annotated[float, Field(ge=0, le=1)] = 1.0
+    y: Annotated[float, Field(ge=0, le=1)] = 1.0
+    theta: Annotated[float, Field(ge=0, le=1)] = 1.0
+
+
+class EdgeConfig(_Strict):
+    leader: str
+    follower: str
+    d: Vec2 = (0.0, 0.0)
+    weight: Positive = 1.0
+    share: ShareConfig = ShareConfig()
+
+
+class CheckConfig(_Strict):
+    """Settings of the persistence-of-excitation check (8)."""
+
+    pe_window: Positive = 10.0
+    pe_threshold: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1e-3
+
+
+class FleetConfig(_Strict):
+    """A whole fleet: run settings, reference, controller, vehicles, graph."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, ignored_types=(cached_property,))
+
+    run: RunConfig = RunConfig()
+    reference: ReferenceConfig
+    controller: ControllerConfig = ControllerConfig()
+    vehicles: list[VehicleConfig] = Field(min_length=1)
+    edges: list[EdgeConfig] = Field(min_length=1)
+    check: CheckConfig = CheckConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> FleetConfig:
+        graph = self.graph  # raises GraphError naming the field
+        if self.controller.law == "basic":
+            missing = [name for name in graph.vehicles if self.reference.name not in graph.leaders(name)]
+            if missing:
+                raise GraphError(
+                    "controller.law",
+                    f"basic FTC (13) needs an edge from the reference '{self.reference.name}' to every vehicle; "
+                    f"missing for {', '.join(missing)} (use law = \"consensus\")",
+                )
+        sysids = self.sysids
+        if len(set(sysids.values())) != len(sysids):
+            raise GraphError("vehicles[].sysid", f"sysids must be unique, got {sysids}")
+        return self
+
+    @cached_property
+    def graph(self) -> FormationGraph:
+        edges = [
+            Edge(e.leader, e.follower, e.d, e.weight, (e.share.x, e.share.y, e.share.theta)) for e in self.edges
+        ]
+        return FormationGraph.build(self.reference.name, [v.name for v in self.vehicles], edges)
+
+    @cached_property
+    def reference_model(self) -> Reference:
+        return self.reference.build()
+
+    @cached_property
+    def sysids(self) -> dict[str, int]:
+        """Sysid of every vertex: given, or 1..N in vehicle order and N + 1 for the reference."""
+        ids = {v.name: v.sysid if v.sysid is not None else i + 1 for i, v in enumerate(self.vehicles)}
+        ids[self.reference.name] = self.reference.sysid if self.reference.sysid is not None else len(self.vehicles) + 1
+        return ids
+
+    def with_duration(self, duration: float | None) -> FleetConfig:
+        """A copy with another ``run.duration`` (validated)."""
+        if duration is None:
+            return self
+        data = self.model_dump(mode="json")
+        data["run"]["duration"] = duration
+        return parse_config(data)
+
+
+def _format_location(loc: tuple[Any, ...]) -> str:
+    text = ""
+    for part in loc:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        elif part in ("circle", "sine", "line", "waypoints") and text == "reference":
+            continue  # the discriminator's branch is not a TOML field
+        else:
+            text += f".{part}" if text else str(part)
+    return text
+
+
+def parse_config(data: dict[str, Any]) -> FleetConfig:
+    """Validate a TOML-shaped dict; raise :class:`ConfigError` naming the field."""
+    try:
+        return FleetConfig.model_validate(data)
+    except ValidationError as error:
+        problems = []
+        for item in error.errors():
+            where = _format_location(tuple(item["loc"]))
+            message = item["msg"]
+            context = item.get("ctx", {}).get("error")
+            if isinstance(context, GraphError):
+                where, message = context.where, context.message
+            elif message.startswith("Value error, "):
+                message = message[len("Value error, "):]
+            problems.append(f"{where}: {message}" if where else message)
+        raise ConfigError("; ".join(problems)) from None
+    except GraphError as error:
+        raise ConfigError(str(error)) from None
+
+
+def load_config(path: str | Path) -> FleetConfig:
+    """Read and validate a TOML config file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    try:
+        return parse_config(data)
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
+

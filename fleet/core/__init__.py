@@ -1,0 +1,20 @@
+"""Pure numeric core of fleet: no I/O, no clocks, no bus, no files.
+
+Everything that decides how a vehicle moves lives here and is shared by the
+in-process simulator, the distributed agents and the replay checker:
+
+- :mod:`fleet.core.kinematics` -- unicycle model (1) and its exact step.
+- :mod:`fleet.core.error_coordinates` -- tracking errors (3)/(14).
+- :mod:`fleet.core.formation` -- setpoints from several leaders (10).
+- :mod:`fleet.core.control` -- basic FTC (13) and consensus FTC (15).
+- :mod:`fleet.core.estimators` -- reference-velocity consensus estimators.
+- :mod:`fleet.core.graph` -- formation graph, validation, Laplacian.
+- :mod:`fleet.core.certificate` -- stability certificate (Theorem 4, corrected)
+  and the persistence-of-excitation check (8).
+- :mod:`fleet.core.reference` -- virtual reference vehicles.
+
+Edge-indexed arrays are the common currency: a quantity "per edge" has shape
+``(E, ...)`` and ``follower`` (shape ``(E,)``, int) says which of the ``n``
+followers each edge feeds. A single vehicle process calls the same functions
+with its own incoming edges and ``n = 1``.
+"""

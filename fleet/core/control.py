@@ -1,0 +1,114 @@
+"""Formation tracking control laws: basic FTC (13) and consensus FTC (15).
+
+The paper prints dots over ``v`` and ``omega`` in (13) and (15); that is a
+typo: the right-hand sides are the inputs themselves, as in (7).
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+class Coupling(str, Enum):
+    """Sign of the neighbour coupling term in (15).
+
+    ``PAPER`` is (15) as printed: ``+ sum a_ij (e_j - e_i)``. Around the
+    tracking solution it lowers vehicle i's effective gains to ``c - d_i``
+    (``d_i`` its weighted in-degree) and diverges when ``min(c1, c2) < d_i``.
+    ``DIFFUSIVE`` uses the opposite sign, raising the gains to ``c + d_i``:
+    stable for any positive gains on a DAG.
+    """
+
+    PAPER = "paper"
+    DIFFUSIVE = "diffusive"
+
+    @property
+    def sign(self) -> float:
+        """The factor ``s`` multiplying the coupling sum."""
+        return 1.0 if self is Coupling.PAPER else -1.0
+
+
+def basic_ftc(
+    error: ArrayLike, v_ref: ArrayLike, omega_ref: ArrayLike, c1: float, c2: float
+) -> NDArray[np.float64]:
+    """Basic FTC (13): ``v = v_r + c2 x_e``, ``omega = omega_r + c1 theta_e``.
+
+    Parameters
+    ----------
+    error : array_like, shape (n, 3)
+        Error coordinates ``(x_e, y_e, theta_e)`` of each vehicle, m, m, rad.
+    v_ref, omega_ref : array_like, shape () or (n,)
+        Reference speed (m/s) and turn rate (rad/s), heard from the
+        reference vehicle.
+    c1, c2 : float
+        Heading gain (1/s) and along-track gain (1/s), both > 0.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Commands ``(v, omega)``, m/s and rad/s.
+    """
+    error = np.asarray(error, dtype=float)
+    command = np.empty(error.shape[:-1] + (2,))
+    command[..., 0] = v_ref + c2 * error[..., 0]
+    command[..., 1] = omega_ref + c1 * error[..., 2]
+    return command
+
+
+def consensus_ftc(
+    error: ArrayLike,
+    refvel_hat: ArrayLike,
+    leader_error: ArrayLike,
+    weight: ArrayLike,
+    follower: ArrayLike,
+    c1: float,
+    c2: float,
+    coupling: Coupling,
+) -> NDArray[np.float64]:
+    """Consensus FTC (15) with a selectable coupling sign.
+
+    ``v_i = v_hat_i + c2 x_ei + s sum_j a_ij (x_ej - x_ei)`` and
+    ``omega_i = omega_hat_i + c1 theta_ei + s sum_j a_ij (theta_ej - theta_ei)``
+    with ``s = +1`` (printed) or ``-1`` (diffusive).
+
+    Parameters
+    ----------
+    error : array_like, shape (n, 3)
+        Own error coordinates of each follower, m, m, rad.
+    refvel_hat : array_like, shape (n, 2)
+        Each follower's own estimates ``(v_hat_r, omega_hat_r)``, m/s, rad/s.
+    leader_error : array_like, shape (E, 3)
+        The error its leader published, per edge (zeros for the reference
+        vehicle), m, m, rad.
+    weight : array_like, shape (E,)
+        Edge weights ``a_ij`` > 0.
+    follower : array_like of int, shape (E,)
+        Follower index of each edge, in ``[0, n)``.
+    c1, c2 : float
+        Heading and along-track gains, 1/s.
+    coupling : Coupling
+        Sign convention of the coupling term.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Commands ``(v, omega)``, m/s and rad/s.
+    """
+    error = np.asarray(error, dtype=float)
+    refvel_hat = np.asarray(refvel_hat, dtype=float)
+    leader_error = np.asarray(leader_error, dtype=float)
+    weight = np.asarray(weight, dtype=float)
+    follower = np.asarray(follower, dtype=np.intp)
+    n = error.shape[0]
+    own_x = error[:, 0].take(follower)
+    own_theta = error[:, 2].take(follower)
+    coupling_x = np.bincount(follower, weight * (leader_error[:, 0] - own_x), minlength=n)
+    coupling_theta = np.bincount(follower, weight * (leader_error[:, 2] - own_theta), minlength=n)
+    sign = coupling.sign
+    command = np.empty((n, 2))
+    command[:, 0] = refvel_hat[:, 0] + c2 * error[:, 0] + sign * coupling_x
+    command[:, 1] = refvel_hat[:, 1] + c1 * error[:, 2] + sign * coupling_theta
+    return command

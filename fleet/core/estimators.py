@@ -1,0 +1,106 @@
+"""Consensus estimators of the reference velocities ``(v_r, omega_r)``.
+
+Each follower keeps its own estimate ``(v_hat_r, omega_hat_r)`` and hears its
+leaders' estimates (the reference vehicle publishes the true values).
+
+- First order, as printed in (15): ``d/dt w_i = sum_j a_ij (w_j - w_i)``.
+  On a DAG it converges to a constant reference but lags a time-varying one.
+- Derivative feedforward: ``d/dt w_i = sum_j a_ij [d/dt w_j - gamma (w_i - w_j)]
+  / sum_j a_ij``. Every vehicle also publishes the rate of its estimate, and
+  the reference its true derivatives, so the error ``w_i - w_r`` obeys
+  ``d/dt e_i = -gamma e_i + (weighted mean of leaders' e_j rates)`` and the lag
+  vanishes.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+class Estimator(str, Enum):
+    """Which reference-velocity estimator a follower runs."""
+
+    FIRST_ORDER = "first-order"
+    FEEDFORWARD = "feedforward"
+
+
+def _weighted_sum(values: NDArray[np.float64], follower: NDArray[np.intp], n: int) -> NDArray[np.float64]:
+    """Sum edge rows ``values`` (shape (E, 2)) into their followers -> (n, 2)."""
+    out = np.empty((n, 2))
+    out[:, 0] = np.bincount(follower, values[:, 0], minlength=n)
+    out[:, 1] = np.bincount(follower, values[:, 1], minlength=n)
+    return out
+
+
+def first_order_rate(
+    own: ArrayLike, leader: ArrayLike, weight: ArrayLike, follower: ArrayLike
+) -> NDArray[np.float64]:
+    """Rate of the first-order consensus estimator, as printed in (15).
+
+    Parameters
+    ----------
+    own : array_like, shape (n, 2)
+        Followers' estimates ``(v_hat_r, omega_hat_r)``, m/s, rad/s.
+    leader : array_like, shape (E, 2)
+        The estimate (or, for the reference, the true value) of each edge's
+        leader, m/s, rad/s.
+    weight : array_like, shape (E,)
+        Edge weights ``a_ij`` > 0, 1/s.
+    follower : array_like of int, shape (E,)
+        Follower index of each edge.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        ``d/dt (v_hat_r, omega_hat_r)``, m/s^2, rad/s^2.
+    """
+    own = np.asarray(own, dtype=float)
+    leader = np.asarray(leader, dtype=float)
+    weight = np.asarray(weight, dtype=float)
+    follower = np.asarray(follower, dtype=np.intp)
+    return _weighted_sum(weight[:, None] * (leader - own.take(follower, axis=0)), follower, own.shape[0])
+
+
+def feedforward_rate(
+    own: ArrayLike,
+    leader: ArrayLike,
+    leader_rate: ArrayLike,
+    weight: ArrayLike,
+    follower: ArrayLike,
+    gamma: float,
+) -> NDArray[np.float64]:
+    """Rate of the derivative-feedforward consensus estimator.
+
+    Parameters
+    ----------
+    own : array_like, shape (n, 2)
+        Followers' estimates, m/s, rad/s.
+    leader : array_like, shape (E, 2)
+        Each edge's leader estimate (true value for the reference), m/s, rad/s.
+    leader_rate : array_like, shape (E, 2)
+        Time derivative the leader published with it, m/s^2, rad/s^2.
+    weight : array_like, shape (E,)
+        Edge weights ``a_ij`` > 0 (only their ratios matter here).
+    follower : array_like of int, shape (E,)
+        Follower index of each edge.
+    gamma : float
+        Correction gain, 1/s, > 0.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        ``d/dt (v_hat_r, omega_hat_r)``, m/s^2, rad/s^2.
+    """
+    own = np.asarray(own, dtype=float)
+    leader = np.asarray(leader, dtype=float)
+    leader_rate = np.asarray(leader_rate, dtype=float)
+    weight = np.asarray(weight, dtype=float)
+    follower = np.asarray(follower, dtype=np.intp)
+    n = own.shape[0]
+    # normalise per edge first: one pass of sums instead of a sum and a divide
+    in_degree = np.bincount(follower, weight, minlength=n)
+    fraction = (weight / in_degree.take(follower))[:, None]
+    return _weighted_sum(fraction * (leader_rate - gamma * (own.take(follower, axis=0) - leader)), follower, n)

@@ -1,0 +1,156 @@
+"""The fleet log format: MCAP with one JSON-schema'd channel per topic.
+
+- Topics are the bus key expressions (:mod:`bus.keys`); schemas are the
+  message classes of :mod:`bus.messages` (schema encoding ``jsonschema``,
+  message encoding ``json``), so Foxglove opens the files as they are.
+- ``log_time`` is when the message was received (the simulator: its ``t``),
+  ``publish_time`` the sender's header stamp.
+- The run's config is stored as metadata ``fleet.config`` (JSON), so a log
+  alone is enough for ``fleet report``, ``export`` and ``plot``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from bus import keys
+from bus.messages import MESSAGE_TYPES, Message, decode, json_schema, schema_name
+from fleet.config import FleetConfig, parse_config
+
+CONFIG_METADATA = "fleet.config"
+PROFILE = "fleet"
+
+
+class LogError(ValueError):
+    """A file that is not a readable fleet log."""
+
+
+class LogWriter:
+    """Writes fleet messages to an MCAP stream.
+
+    Use as a context manager, or call :meth:`close` to write the summary.
+
+    Parameters
+    ----------
+    output : path or binary stream
+        Where to write.
+    chunk_size : int
+        Bytes per MCAP chunk; a killed writer loses at most the open chunk.
+    compression : {"zstd", "lz4", "none"}
+        Chunk compression.
+    """
+
+    def __init__(self, output: str | Path | IO[bytes], chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
+        self._own_stream = isinstance(output, (str, Path))
+        self._stream: IO[bytes] = open(output, "wb") if self._own_stream else output  # type: ignore[assignment]
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
+        self._writer.start(profile=PROFILE, library="fleet")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._closed = False
+        self.count = 0
+
+    def add_config(self, config: FleetConfig) -> None:
+        """Store the run's config as metadata."""
+        self._writer.add_metadata(CONFIG_METADATA, {"json": config.model_dump_json()})
+
+    def channel(self, topic: str) -> int:
+        """Channel id of `topic`, registering it (and its schema) on first use."""
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            cls = MESSAGE_TYPES[keys.parse(topic).kind]
+            name = schema_name(cls)
+            schema_id = self._schemas.get(name)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(name, "jsonschema", json_schema(cls))
+                self._schemas[name] = schema_id
+            channel_id = self._writer.register_channel(topic, "json", schema_id)
+            self._channels[topic] = channel_id
+        return channel_id
+
+    def write(self, topic: str, message: Message, log_time: int | None = None) -> None:
+        """Write `message` on `topic`; ``log_time`` defaults to its stamp (ns)."""
+        stamp = message.header.stamp
+        self.write_raw(topic, message.model_dump_json().encode(), stamp if log_time is None else log_time, stamp, message.header.seq)
+
+    def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int, sequence: int = 0) -> None:
+        """Write an already encoded payload (the recorder does not re-encode)."""
+        self._writer.add_message(self.channel(topic), log_time, payload, publish_time, sequence % (1 << 32))
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the file (summary and footer); safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        if self._own_stream:
+            self._stream.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class LogRecord:
+    """One message read back from a log."""
+
+    topic: str
+    kind: str
+    vehicle: str | None
+    log_time: int
+    publish_time: int
+    message: Message
+
+
+def _reader(stream: IO[bytes]) -> Any:
+    try:
+        return make_reader(stream)
+    except Exception as error:  # mcap raises several types for a bad file
+        raise LogError(f"not an MCAP file: {error}") from None
+
+
+def read_config(path: str | Path) -> FleetConfig:
+    """The config stored in a log's metadata."""
+    with open(path, "rb") as stream:
+        try:
+            for record in _reader(stream).iter_metadata():
+                if record.name == CONFIG_METADATA:
+                    return parse_config(json.loads(record.metadata["json"]))
+        except LogError:
+            raise
+        except Exception as error:
+            raise LogError(f"{path}: unreadable metadata ({error}); the file may be truncated") from None
+    raise LogError(f"{path}: no '{CONFIG_METADATA}' metadata: not a fleet log")
+
+
+def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
+    """Decoded messages of a log, in log-time order.
+
+    Messages on topics that are not fleet keys, or that fail validation, are
+    skipped: a log is evidence, and one bad record must not hide the rest.
+    """
+    with open(path, "rb") as stream:
+        reader = _reader(stream)
+        try:
+            for _schema, channel, record in reader.iter_messages(topics=list(topics) if topics else None):
+                try:
+                    topic = keys.parse(channel.topic)
+                    message = decode(topic.kind, record.data)
+                except ValueError:
+                    continue
+                yield LogRecord(channel.topic, topic.kind, topic.vehicle, record.log_time, record.publish_time, message)
+        except LogError:
+            raise
+        except Exception as error:
+            raise LogError(f"{path}: unreadable ({error})") from None

@@ -1,0 +1,121 @@
+"""Independent continuous-time model of the closed loop, for checking the simulator.
+
+Written from the paper's equations with scipy's ``solve_ivp`` and none of
+fleet's core, so that agreement means something.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+
+def _ref(kind: str, t: float, p: dict) -> tuple[float, ...]:
+    """(x, y, theta, v, omega, v_dot, omega_dot) of circle or sine references."""
+    if kind == "circle":
+        cx, cy = p["center"]
+        R, w, ph = p["radius"], p["rate"], p.get("phase", 0.0)
+        a = w * t + ph
+        x, y = cx + R * math.cos(a), cy + R * math.sin(a)
+        return x, y, math.atan2(R * w * math.cos(a), -R * w * math.sin(a)), R * abs(w), w, 0.0, 0.0
+    x0, y0 = p.get("origin", (0.0, 0.0))
+    s, A, f = p["speed"], p["amplitude"], p["frequency"]
+    dx, dy = s, A * f * math.cos(f * t)
+    ddy, dddy = -A * f * f * math.sin(f * t), -A * f**3 * math.cos(f * t)
+    v2 = dx * dx + dy * dy
+    v = math.sqrt(v2)
+    om = dx * ddy / v2
+    vdot = dy * ddy / v
+    omdot = dx * dddy / v2 - 2 * dx * ddy * dy * ddy / v2**2
+    return x0 + s * t, y0 + A * math.sin(f * t), math.atan2(dy, dx), v, om, vdot, omdot
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
+    """Integrate the closed loop of a TOML-shaped config dict.
+
+    Returns vehicle postures at `t_eval`, shape (len(t_eval), N, 3).
+    """
+    names = [v["name"] for v in config["vehicles"]]
+    ref_name = config["reference"].get("name", "r")
+    kind = config["reference"]["kind"]
+    ctrl = config["controller"]
+    c1, c2 = ctrl["c1"], ctrl["c2"]
+    law = ctrl.get("law", "consensus")
+    sign = 1.0 if ctrl.get("coupling", "diffusive") == "paper" else -1.0
+    estimator = ctrl.get("estimator", "feedforward")
+    gamma = ctrl.get("gamma", 1.0)
+    edges = []
+    for e in config["edges"]:
+        share = e.get("share", {})
+        edges.append((e["leader"], names.index(e["follower"]), e.get("d", (0.0, 0.0)), e.get("weight", 1.0),
+                      (share.get("x", 1.0), share.get("y", 1.0), share.get("theta", 1.0))))
+    n = len(names)
+    # order vehicles so leaders come first (for the feedforward rates)
+    order: list[int] = []
+    while len(order) < n:
+        for i in range(n):
+            if i not in order and all(l == ref_name or names.index(l) in order for l, f, *_ in edges if f == i):
+                order.append(i)
+
+    def rhs(t: float, state: np.ndarray) -> np.ndarray:
+        pose = state[: 3 * n].reshape(n, 3)
+        est = state[3 * n:].reshape(n, 2)
+        r = _ref(kind, t, config["reference"])
+
+        def leader_pose(name: str) -> tuple[float, float, float]:
+            return r[:3] if name == ref_name else tuple(pose[names.index(name)])
+
+        err = np.zeros((n, 3))
+        for i in range(n):
+            xs = ys = sn = cs = 0.0
+            for l, f, d, a, s in edges:
+                if f == i:
+                    lp = leader_pose(l)
+                    xs += s[0] * (lp[0] - d[0])
+                    ys += s[1] * (lp[1] - d[1])
+                    sn += s[2] * math.sin(lp[2])
+                    cs += s[2] * math.cos(lp[2])
+            th = pose[i, 2]
+            dx, dy = xs - pose[i, 0], ys - pose[i, 1]
+            err[i] = (math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy,
+                      _wrap(math.atan2(sn, cs) - th))
+        out = np.zeros_like(state)
+        est_rate = np.zeros((n, 2))
+        for i in order:
+            if law == "basic":
+                v, w = r[3] + c2 * err[i, 0], r[4] + c1 * err[i, 2]
+            else:
+                cx = ct = 0.0
+                num = np.zeros(2)
+                den = 0.0
+                for l, f, d, a, s in edges:
+                    if f != i:
+                        continue
+                    le = np.zeros(3) if l == ref_name else err[names.index(l)]
+                    lest = np.array(r[3:5]) if l == ref_name else est[names.index(l)]
+                    lrate = np.array(r[5:7]) if l == ref_name else est_rate[names.index(l)]
+                    cx += a * (le[0] - err[i, 0])
+                    ct += a * (le[2] - err[i, 2])
+                    if estimator == "first-order":
+                        num += a * (lest - est[i])
+                        den = 1.0
+                    else:
+                        num += a * (lrate - gamma * (est[i] - lest))
+                        den += a
+                est_rate[i] = num / den
+                v = est[i, 0] + c2 * err[i, 0] + sign * cx
+                w = est[i, 1] + c1 * err[i, 2] + sign * ct
+            out[3 * i: 3 * i + 3] = (v * math.cos(pose[i, 2]), v * math.sin(pose[i, 2]), w)
+        out[3 * n:] = est_rate.ravel()
+        return out
+
+    state0 = np.concatenate([np.array([v["pose"] for v in config["vehicles"]], float).ravel(),
+                             np.tile(ctrl.get("refvel0", (0.0, 0.0)), n)])
+    sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), state0, t_eval=t_eval, method="DOP853", rtol=1e-10, atol=1e-10)
+    return sol.y[: 3 * n].T.reshape(len(t_eval), n, 3)
