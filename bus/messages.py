@@ -11,6 +11,7 @@ import json
 from typing import Annotated, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
+from pydantic_core import to_json
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -134,3 +135,20 @@ def encode(message: Message) -> bytes:
 def decode(kind: str, payload: bytes) -> Message:
     """Parse and validate a payload of `kind`; raises pydantic's ValidationError."""
     return MESSAGE_TYPES[kind].model_validate_json(payload)
+
+
+_BODY_FIELDS: dict[str, tuple[str, ...]] = {
+    kind: tuple(name for name in cls.model_fields if name != "header") for kind, cls in MESSAGE_TYPES.items()
+}
+
+
+def encode_fields(kind: str, sysid: int, compid: int, seq: int, stamp: int, t: float, values: tuple | list) -> bytes:
+    """JSON bytes of a `kind` message from plain values, without building a model.
+
+    The fast path for bulk writers (the simulator's log): the field order and
+    names come from the model, and tests decode every such payload with
+    :func:`decode`, so the two cannot drift apart.
+    """
+    body: dict[str, object] = {"header": {"sysid": sysid, "compid": compid, "seq": seq, "stamp": stamp, "t": t}}
+    body.update(zip(_BODY_FIELDS[kind], values))
+    return to_json(body)

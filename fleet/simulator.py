@@ -69,6 +69,14 @@ class _Level:
     local_follower: NDArray[np.intp]
 
 
+class SimulationDiverged(RuntimeError):
+    """The state left the floating-point range; ``t`` is when it was seen."""
+
+    def __init__(self, t: float) -> None:
+        super().__init__(f"the simulation diverged: state not finite at t = {t:g} s")
+        self.t = t
+
+
 class Simulation:
     """Closed loop of a :class:`~fleet.config.FleetConfig`.
 
@@ -195,14 +203,22 @@ class Simulation:
         ----------
         sink : callable, optional
             Receives each logged :class:`Snapshot`, the final instant included.
+
+        Raises
+        ------
+        SimulationDiverged
+            When a logged state is not finite; the sink has every earlier one.
         progress : callable, optional
             ``progress(step, steps)``, called about a hundred times a run.
         """
         report_every = max(1, self.steps // 100)
         while self.k < self.steps:
             snap = self.step()
-            if snap is not None and sink is not None:
-                sink(snap)
+            if snap is not None:
+                if not (np.isfinite(snap.pose).all() and np.isfinite(snap.command).all()):
+                    raise SimulationDiverged(snap.t)
+                if sink is not None:
+                    sink(snap)
             if progress is not None and self.k % report_every == 0:
                 progress(self.k, self.steps)
         final = self.snapshot()

@@ -1,0 +1,182 @@
+"""Reading a fleet log back as time series, and the figures of merit.
+
+Works on logs of ``fleet sim`` and of the distributed ``fleet up`` alike:
+per vehicle, its ``pose`` messages are the time base and the latest ``cmd``
+and ``refvel`` at or before each pose (as-of join) complete the row.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bus.messages import Command, Pose, RefVel
+from fleet.config import FleetConfig
+from fleet.logfile import iter_records, read_config
+
+Array = NDArray[np.float64]
+
+CSV_COLUMNS = ("t", "vehicle", "x", "y", "theta", "v", "omega", "xe", "ye", "thetae", "vr_hat", "omegar_hat")
+
+
+@dataclass(frozen=True)
+class Series:
+    """One vehicle's logged history; K rows in time order.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K,)
+        Simulated time of each pose, s.
+    pose : ndarray, shape (K, 3)
+        ``(x, y, theta)``, m, m, rad.
+    error : ndarray, shape (K, 3)
+        ``(x_e, y_e, theta_e)`` it published (zeros for the reference).
+    command : ndarray, shape (K, 2)
+        Latest ``(v, omega)`` at each pose (the reference's true velocities);
+        NaN before the first one.
+    refvel : ndarray, shape (K, 2)
+        Latest ``(v_hat_r, omega_hat_r)`` at each pose; NaN before the first.
+    """
+
+    t: Array
+    pose: Array
+    error: Array
+    command: Array
+    refvel: Array
+
+
+@dataclass(frozen=True)
+class RunLog:
+    """A whole log: its config and a :class:`Series` per vehicle and the reference."""
+
+    config: FleetConfig
+    series: dict[str, Series]
+
+    @property
+    def vehicles(self) -> tuple[str, ...]:
+        return tuple(name for name in self.config.graph.vehicles if name in self.series)
+
+    @property
+    def reference(self) -> str:
+        return self.config.reference.name
+
+    def formation_error(self, vehicle: str) -> tuple[Array, Array]:
+        """Distance from where the formation puts `vehicle` around the reference.
+
+        ``|| p_ref(t) + o_i - p_i(t) ||`` with ``o_i`` from
+        :meth:`~fleet.core.graph.FormationGraph.formation_offsets` and the
+        reference evaluated exactly at the vehicle's own sample times.
+
+        Returns
+        -------
+        t, error : ndarray, shape (K,)
+            Times (s) and errors (m).
+        """
+        graph = self.config.graph
+        offset = graph.formation_offsets()[graph.index(vehicle)]
+        s = self.series[vehicle]
+        ref = self.config.reference_model.state(s.t)
+        return s.t, np.hypot(ref.x + offset[0] - s.pose[:, 0], ref.y + offset[1] - s.pose[:, 1])
+
+
+def _as_of(base_t: Array, t: Array, values: Array) -> Array:
+    """Latest row of `values` (times `t`) at or before each of `base_t`; NaN where none."""
+    out = np.full((base_t.size, values.shape[1]), np.nan)
+    if t.size:
+        order = np.argsort(t, kind="stable")
+        t, values = t[order], values[order]
+        index = np.searchsorted(t, base_t, side="right") - 1
+        ok = index >= 0
+        out[ok] = values[index[ok]]
+    return out
+
+
+def load_run(path: str | Path) -> RunLog:
+    """Read a fleet log into per-vehicle :class:`Series`."""
+    config = read_config(path)
+    names = set(config.graph.vertex_names)
+    poses: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
+    cmds: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
+    refvels: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
+    for record in iter_records(path):
+        name, m = record.vehicle, record.message
+        if name not in names:
+            continue
+        if isinstance(m, Pose):
+            poses[name].append((m.header.t, m.x, m.y, m.theta, m.xe, m.ye, m.thetae))
+        elif isinstance(m, Command):
+            cmds[name].append((m.header.t, m.v, m.omega))
+        elif isinstance(m, RefVel):
+            refvels[name].append((m.header.t, m.v_hat, m.omega_hat))
+    series: dict[str, Series] = {}
+    for name in names:
+        if not poses[name]:
+            continue
+        p = np.array(sorted(poses[name]), dtype=float)
+        c = np.array(cmds[name], dtype=float).reshape(-1, 3)
+        r = np.array(refvels[name], dtype=float).reshape(-1, 3)
+        refvel = _as_of(p[:, 0], r[:, 0], r[:, 1:])
+        command = refvel.copy() if name == config.reference.name else _as_of(p[:, 0], c[:, 0], c[:, 1:])
+        series[name] = Series(p[:, 0], p[:, 1:4], p[:, 4:7], command, refvel)
+    return RunLog(config, series)
+
+
+@dataclass(frozen=True)
+class VehicleReport:
+    """Figures of merit of one vehicle (m, rad)."""
+
+    name: str
+    final_formation_error: float
+    max_formation_error_last_10pct: float
+    final_tracking_error: float
+    final_heading_error: float
+
+    def as_dict(self) -> dict[str, float | str]:
+        return {
+            "name": self.name,
+            "final_formation_error": self.final_formation_error,
+            "max_formation_error_last_10pct": self.max_formation_error_last_10pct,
+            "final_tracking_error": self.final_tracking_error,
+            "final_heading_error": self.final_heading_error,
+        }
+
+
+def report(run: RunLog) -> list[VehicleReport]:
+    """Formation error per vehicle: final, and max over the last 10 % of the log."""
+    rows = []
+    for name in run.vehicles:
+        t, err = run.formation_error(name)
+        s = run.series[name]
+        tail = t >= t[-1] - 0.1 * (t[-1] - t[0])
+        rows.append(
+            VehicleReport(
+                name=name,
+                final_formation_error=float(err[-1]),
+                max_formation_error_last_10pct=float(err[tail].max()),
+                final_tracking_error=float(math.hypot(s.error[-1, 0], s.error[-1, 1])),
+                final_heading_error=float(abs(s.error[-1, 2])),
+            )
+        )
+    return rows
+
+
+def csv_rows(run: RunLog) -> Iterator[tuple[float | str, ...]]:
+    """Rows of :data:`CSV_COLUMNS`: per logged instant, the reference then each vehicle."""
+    names = (run.reference,) + run.vehicles
+    rows: list[tuple[float | str, ...]] = []
+    for order, name in enumerate(names):
+        s = run.series.get(name)
+        if s is None:
+            continue
+        for k in range(s.t.size):
+            rows.append(
+                (float(s.t[k]), order, name, *s.pose[k].tolist(), *s.command[k].tolist(), *s.error[k].tolist(), *s.refvel[k].tolist())  # type: ignore[arg-type]
+            )
+    rows.sort(key=lambda row: (row[0], row[1]))
+    for row in rows:
+        yield (row[0],) + row[2:]

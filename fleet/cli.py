@@ -1,0 +1,216 @@
+"""The ``fleet`` command line: a thin layer over the library.
+
+Each command loads its input once, calls library functions and prints.
+Exit codes: 0 success; 1 a valid input whose result is negative (not
+certified, diverged); 2 invalid input (the message names the field).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from fleet.config import ConfigError, FleetConfig, load_config
+from fleet.core.control import Coupling
+from fleet.logfile import LogError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Decentralized formation tracking of unicycle fleets.")
+console = Console()
+errors = Console(stderr=True)
+
+INVALID = 2
+NEGATIVE = 1
+
+
+def _fail(message: str, code: int = INVALID) -> typer.Exit:
+    errors.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    return typer.Exit(code)
+
+
+def _config(path: Path) -> FleetConfig:
+    try:
+        return load_config(path)
+    except ConfigError as error:
+        raise _fail(str(error)) from None
+
+
+@app.command()
+def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML).")) -> None:
+    """Graph facts, mu2(-L_G), the stability certificate per vehicle and the PE verdict.
+
+    Exits 0 when certified, 1 when valid but not certified, 2 when invalid.
+    """
+    from fleet.checking import check_config
+
+    config = _config(config_path)
+    result = check_config(config)
+    ctrl = config.controller
+    graph = config.graph
+    console.print(f"[bold]{config.run.name}[/]: {graph.n_vehicles} vehicles, {len(graph.edges)} edges, reference '{graph.reference}' ({config.reference.kind})")
+    law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), coupling = {ctrl.coupling.value}, estimator = {ctrl.estimator.value}"
+    console.print(f"law: {law}; c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}")
+    table = Table(title="formation graph")
+    for column in ("vehicle", "leaders", "depth", "in-degree d_i"):
+        table.add_column(column)
+    degree = graph.in_degree()
+    for i, name in enumerate(graph.vehicles):
+        table.add_row(name, ", ".join(graph.leaders(name)), str(graph.depth[i]), f"{degree[i]:g}")
+    console.print(table)
+    console.print(f"Laplacian L_G (rows/cols {', '.join(graph.vertex_names)}):")
+    console.print(np.array2string(graph.laplacian(), precision=3, suppress_small=True), highlight=False)
+    cert = result.certificate
+    console.print(f"mu2(-L_G) = {cert.mu2:g}")
+    if ctrl.law == "consensus":
+        c_min = min(ctrl.c1, ctrl.c2)
+        console.print(
+            f"printed bound (21): min(c1, c2) = {c_min:g} > mu2 = {cert.mu2:g}: {'holds' if cert.printed_bound_holds else 'fails'} "
+            f"[dim](a sign slip: it holds for any positive gains)[/]"
+        )
+        if ctrl.coupling is Coupling.PAPER:
+            console.print(
+                f"corrected bound: min(c1, c2) = {c_min:g} > -mu2 = {-cert.mu2:g}: {'holds' if cert.corrected_bound_holds else 'fails'}"
+            )
+        else:
+            console.print("corrected bound: none needed: the diffusive coupling is stable for any c1, c2 > 0")
+    table = Table(title="certificate (Theorem 4, corrected)")
+    for column in ("vehicle", "c1_eff", "c2_eff", "verdict", "reason"):
+        table.add_column(column)
+    for v in cert.vehicles:
+        table.add_row(v.name, f"{v.effective_c1:g}", f"{v.effective_c2:g}", "[green]certified[/]" if v.certified else "[red]NOT certified[/]", v.reason)
+    console.print(table)
+    pe = result.excitation
+    verdict = "holds" if pe.holds else "[yellow]FAILS[/]: the cross-track error y_e need not converge"
+    console.print(
+        f"persistence of excitation (8): min over the run of ∫ω_r² over {pe.window:g} s windows = {pe.min_integral:.4g} rad²/s "
+        f"(k = {pe.threshold:g}): {verdict}"
+    )
+    if not cert.certified:
+        names = ", ".join(v.name for v in cert.failing)
+        errors.print(f"[bold red]not certified:[/] {names}", highlight=False)
+        raise typer.Exit(NEGATIVE)
+    console.print("[bold green]certified[/]")
+
+
+@app.command()
+def sim(
+    config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
+    out: Path = typer.Option(Path("run.mcap"), "--out", "-o", help="MCAP log to write."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (default: run.duration)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Run the closed loop in-process (deterministic) and write an MCAP log."""
+    from fleet.checking import check_config
+    from fleet.sim_log import simulate_to_log
+    from fleet.simulator import SimulationDiverged
+
+    config = _config(config_path)
+    try:
+        config = config.with_duration(duration)
+    except ConfigError as error:
+        raise _fail(f"--duration: {error}") from None
+    result = check_config(config)
+    if not result.certificate.certified:
+        names = ", ".join(f"{v.name} ({v.reason})" for v in result.certificate.failing)
+        errors.print(f"[yellow]warning:[/] not certified, expect divergence: {names}", highlight=False, soft_wrap=True)
+    if not result.excitation.holds:
+        errors.print("[yellow]warning:[/] ω_r is not persistently exciting (8): y_e need not converge", highlight=False)
+    try:
+        with Progress(TextColumn("simulating"), BarColumn(), TextColumn("{task.fields[t]} s"), TimeRemainingColumn(),
+                      console=errors, disable=quiet, transient=True) as bar:
+            task = bar.add_task("sim", total=1.0, t="0")
+            sim_run = simulate_to_log(
+                config, out, lambda k, n: bar.update(task, completed=k / n, t=f"{k * config.run.dt:.1f}")
+            )
+    except SimulationDiverged as error:
+        errors.print(f"[bold red]{error}[/]; the log {out} holds everything up to then", highlight=False)
+        raise typer.Exit(NEGATIVE) from None
+    console.print(f"wrote {out} ({sim_run.steps} steps of {config.run.dt:g} s, {sim_run.n} vehicles)")
+    _print_report(out)
+
+
+def _load(path: Path):  # -> RunLog
+    from fleet.analysis import load_run
+
+    try:
+        return load_run(path)
+    except FileNotFoundError:
+        raise _fail(f"{path}: no such file") from None
+    except (LogError, ConfigError) as error:
+        raise _fail(f"{path}: {error}") from None
+
+
+def _print_report(path: Path) -> None:
+    from fleet.analysis import report as run_report
+
+    run = _load(path)
+    table = Table(title=f"formation error, {path}")
+    for column in ("vehicle", "final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]"):
+        table.add_column(column, justify="right")
+    for row in run_report(run):
+        table.add_row(row.name, f"{row.final_formation_error:.4g}", f"{row.max_formation_error_last_10pct:.4g}",
+                      f"{row.final_tracking_error:.4g}", f"{row.final_heading_error:.4g}")
+    console.print(table)
+
+
+@app.command()
+def report(
+    log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+) -> None:
+    """Formation error per vehicle (final, max over the last 10 %)."""
+    from fleet.analysis import report as run_report
+
+    if as_json:
+        run = _load(log)
+        rows = run_report(run)
+        typer.echo(json.dumps({"run": run.config.run.name, "log": str(log), "vehicles": [r.as_dict() for r in rows]}, indent=2))
+        return
+    _print_report(log)
+
+
+@app.command()
+def export(
+    log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
+    csv_path: Path = typer.Option(..., "--csv", help="CSV file to write."),
+) -> None:
+    """One CSV row per vehicle (the reference included) per logged instant."""
+    from fleet.analysis import CSV_COLUMNS, csv_rows
+
+    run = _load(log)
+    with open(csv_path, "w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(CSV_COLUMNS)
+        count = 0
+        for row in csv_rows(run):
+            writer.writerow(row)
+            count += 1
+    console.print(f"wrote {csv_path} ({count} rows)")
+
+
+@app.command()
+def plot(
+    log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
+    out: Path = typer.Option(Path("run.png"), "--out", "-o", help="Figure to write (.png, .svg, .pdf)."),
+) -> None:
+    """The paper's figures: trajectories and formation, v and ω, formation error."""
+    from fleet.plotting import plot_run
+
+    run = _load(log)
+    plot_run(run, out)
+    console.print(f"wrote {out}")
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

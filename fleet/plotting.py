@@ -1,0 +1,95 @@
+"""The paper's figures from a log: trajectories with formation shapes
+(Figs. 4 and 7), control signals (Figs. 5 and 8) and formation errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on servers and CI
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from fleet.analysis import RunLog  # noqa: E402
+
+MARKERS = ("*", "s", "D", "o", "^", "v", "P", "X")
+SHAPE_INSTANTS = 5
+
+
+def _shape_instants(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """The start, then instants spread over the last lap (or the whole run if
+    the reference turns less than once), so the shapes do not pile up."""
+    turned = np.concatenate([[0.0], np.cumsum(np.abs(np.nan_to_num(omega[1:])) * np.diff(t))])
+    start = t[0]
+    if turned[-1] > 2 * np.pi:
+        start = t[int(np.searchsorted(turned, turned[-1] - 2 * np.pi * (1 - 1 / SHAPE_INSTANTS)))]
+    return np.concatenate([[t[0]], np.linspace(start, t[-1], SHAPE_INSTANTS)[int(start == t[0]):]])
+
+
+def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path:
+    """Write a 2 x 2 figure for `run` to `out` (PNG, SVG or PDF by suffix)."""
+    out = Path(out)
+    config = run.config
+    vehicles = run.vehicles[:max_vehicles_drawn]
+    ref = run.series[run.reference]
+    fig, axes = plt.subplots(2, 2, figsize=(13, 9.5))
+    ax_traj, ax_err, ax_v, ax_w = axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]
+    ax_traj.plot(ref.pose[:, 0], ref.pose[:, 1], "k-", lw=1.5, label=f"reference {run.reference}")
+    for i, name in enumerate(vehicles):
+        s = run.series[name]
+        ax_traj.plot(s.pose[:, 0], s.pose[:, 1], ls="--", lw=0.9, label=name if len(vehicles) <= 10 else None)
+    # formation shapes: the graph's edges drawn between the vehicles at a few instants
+    graph = config.graph
+    instants = _shape_instants(ref.t, ref.command[:, 1])
+    for t in instants:
+        where = {}
+        for name in (run.reference,) + vehicles:
+            s = run.series[name]
+            k = min(int(np.searchsorted(s.t, t)), s.t.size - 1)
+            where[name] = s.pose[k, :2]
+        for edge in graph.edges:
+            if edge.leader in where and edge.follower in where:
+                a, b = where[edge.leader], where[edge.follower]
+                ax_traj.plot([a[0], b[0]], [a[1], b[1]], color="0.55", lw=0.7)
+        for i, name in enumerate((run.reference,) + vehicles):
+            marker = "o" if name == run.reference else MARKERS[(i - 1) % len(MARKERS)]
+            ax_traj.plot(*where[name], marker=marker, ms=6, color="k" if name == run.reference else f"C{(i - 1) % 10}")
+    ax_traj.set_aspect("equal", adjustable="datalim")
+    ax_traj.set_xlabel("x [m]")
+    ax_traj.set_ylabel("y [m]")
+    ax_traj.set_title("trajectories and formation at %s s" % ", ".join(f"{t:.0f}" for t in instants))
+    if len(vehicles) <= 10:
+        ax_traj.legend(loc="best", fontsize=8)
+    for name in vehicles:
+        t, err = run.formation_error(name)
+        ax_err.semilogy(t, np.maximum(err, 1e-12), lw=1, label=name if len(vehicles) <= 10 else None)
+    ax_err.set_xlabel("t [s]")
+    ax_err.set_ylabel("formation error [m]")
+    ax_err.set_title("distance from the formation's place around the reference")
+    ax_err.grid(True, which="both", alpha=0.3)
+    if len(vehicles) <= 10:
+        ax_err.legend(fontsize=8)
+    for ax, column, label in ((ax_v, 0, "v [m/s]"), (ax_w, 1, "ω [rad/s]")):
+        ax.plot(ref.t, ref.command[:, column], "k-", lw=1.5, label=run.reference)
+        for name in vehicles:
+            s = run.series[name]
+            ax.plot(s.t, s.command[:, column], lw=0.9, ls="--", label=name if len(vehicles) <= 10 else None)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        values = np.concatenate([run.series[n].command[:, column] for n in (run.reference,) + vehicles])
+        if np.nanmax(np.abs(values), initial=0.0) > 1e3:  # a diverging run: keep small and huge values readable
+            ax.set_yscale("symlog", linthresh=1.0)
+        if len(vehicles) <= 10:
+            ax.legend(fontsize=8)
+    ax_v.set_title("forward speed")
+    ax_w.set_title("turn rate")
+    ctrl = config.controller
+    law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator"
+    fig.suptitle(f"{config.run.name}: {law}, c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

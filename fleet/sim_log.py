@@ -1,0 +1,64 @@
+"""Writes the simulator's snapshots as bus messages into a fleet log.
+
+The in-process simulator publishes nothing; this turns each logged
+:class:`~fleet.simulator.Snapshot` into exactly the messages the distributed
+agents would put on the bus (pose, refvel, cmd per vehicle; pose and refvel
+of the reference), so ``fleet report/export/plot`` read both kinds of run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from bus import keys
+from bus.messages import COMPID_CONTROLLER, encode_fields
+from fleet.config import FleetConfig
+from fleet.logfile import LogWriter
+from fleet.simulator import Simulation, Snapshot
+
+
+class SnapshotLogger:
+    """A simulator sink writing each snapshot to a :class:`LogWriter`."""
+
+    def __init__(self, writer: LogWriter, config: FleetConfig) -> None:
+        self._writer = writer
+        run = config.run.name
+        self._vehicles = [
+            (config.sysids[name], keys.pose(run, name), keys.refvel(run, name), keys.cmd(run, name))
+            for name in config.graph.vehicles
+        ]
+        ref = config.reference.name
+        self._reference = (config.sysids[ref], keys.pose(run, ref), keys.refvel(run, ref))
+        self._seq = 0
+
+    def __call__(self, snap: Snapshot) -> None:
+        write = self._writer.write_raw
+        seq, t = self._seq, snap.t
+        stamp = int(round(t * 1e9))  # no wall clock in a simulation: stamps are simulated time
+        pose, error = snap.pose.tolist(), snap.error.tolist()
+        command, refvel, rate = snap.command.tolist(), snap.refvel_hat.tolist(), snap.refvel_rate.tolist()
+        for i, (sysid, pose_key, refvel_key, cmd_key) in enumerate(self._vehicles):
+            write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, pose[i] + error[i]), stamp, stamp, seq)
+            write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, refvel[i] + rate[i]), stamp, stamp, seq)
+            write(cmd_key, encode_fields("cmd", sysid, COMPID_CONTROLLER, seq, stamp, t, command[i]), stamp, stamp, seq)
+        sysid, pose_key, refvel_key = self._reference
+        ref = snap.reference.tolist()  # x, y, theta, v, omega, v_dot, omega_dot
+        write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[:3] + [0.0, 0.0, 0.0]), stamp, stamp, seq)
+        write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[3:7]), stamp, stamp, seq)
+        self._seq += 1
+
+
+def simulate_to_log(
+    config: FleetConfig, out: str | Path, progress: Callable[[int, int], None] | None = None
+) -> Simulation:
+    """Run `config` in-process and write its log to `out`; returns the finished simulation.
+
+    The log is finalized also when the run diverges (then
+    :class:`~fleet.simulator.SimulationDiverged` propagates after closing).
+    """
+    sim = Simulation(config)
+    with LogWriter(out) as writer:
+        writer.add_config(config)
+        sim.run(SnapshotLogger(writer, config), progress)
+    return sim
