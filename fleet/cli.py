@@ -80,12 +80,10 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
             )
         else:
             console.print("corrected bound: none needed: the diffusive coupling is stable for any c1, c2 > 0")
-    table = Table(title="certificate (Theorem 4, corrected)")
-    for column in ("vehicle", "c1_eff", "c2_eff", "verdict", "reason"):
-        table.add_column(column)
+    console.print("[bold]certificate[/] (Theorem 4, corrected), per vehicle:")
     for v in cert.vehicles:
-        table.add_row(v.name, f"{v.effective_c1:g}", f"{v.effective_c2:g}", "[green]certified[/]" if v.certified else "[red]NOT certified[/]", v.reason)
-    console.print(table)
+        verdict = "[green]certified[/]" if v.certified else "[red]NOT certified[/]"
+        console.print(f"  {v.name}: {verdict}: {v.reason}", highlight=False, soft_wrap=True)
     pe = result.excitation
     verdict = "holds" if pe.holds else "[yellow]FAILS[/]: the cross-track error y_e need not converge"
     console.print(

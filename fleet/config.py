@@ -114,11 +114,14 @@ class WaypointsReference(_ReferenceBase):
                 raise ValueError(f"points {k} and {k + 1} coincide")
         return points
 
+    @model_validator(mode="after")
+    def _closed_needs_three(self) -> WaypointsReference:
+        if self.closed and len(self.points) < 3:
+            raise GraphError("reference.points", "a closed waypoint path needs at least 3 points")
+        return self
+
     def build(self) -> Reference:
-        try:
-            return Waypoints(self.points, self.speed, self.closed)
-        except ValueError as error:  # e.g. a closed path of two points
-            raise ConfigError(f"reference.points: {error}") from None
+        return Waypoints(self.points, self.speed, self.closed)
 
 
 ReferenceConfig = Annotated[

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,7 +60,11 @@ class LogWriter:
 
     def add_config(self, config: FleetConfig) -> None:
         """Store the run's config as metadata."""
-        self._writer.add_metadata(CONFIG_METADATA, {"json": config.model_dump_json()})
+        self.write_metadata_json(config.model_dump_json())
+
+    def write_metadata_json(self, config_json: str) -> None:
+        """Store an already serialised config as metadata."""
+        self._writer.add_metadata(CONFIG_METADATA, {"json": config_json})
 
     def channel(self, topic: str) -> int:
         """Channel id of `topic`, registering it (and its schema) on first use."""
@@ -99,6 +104,106 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class BackgroundLogWriter:
+    """A :class:`LogWriter` in a child process, fed in batches over a pipe.
+
+    MCAP encoding costs about 10 us a message in Python; moving it to another
+    process lets a simulator or a recorder keep one core for itself. Same
+    interface as :class:`LogWriter` (``add_config``, ``write_raw``, ``close``).
+
+    Parameters
+    ----------
+    path : path
+        Where to write.
+    batch : int
+        Records collected before they are sent to the writer process.
+    chunk_size, compression
+        As for :class:`LogWriter`.
+    """
+
+    def __init__(self, path: str | Path, batch: int = 2000, chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
+        # spawn, not fork: the parent may hold threads (zenoh) that a fork would copy half-way
+        context = multiprocessing.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(
+            target=_background_main, args=(child, str(path), chunk_size, compression), name="fleet-log-writer", daemon=True
+        )
+        self._process.start()
+        child.close()
+        self._pending: list[tuple[str, bytes, int, int, int]] = []
+        self._batch = batch
+        self._closed = False
+        self.count = 0
+
+    def _send(self, item: tuple[Any, ...]) -> None:
+        try:
+            self._conn.send(item)
+        except (BrokenPipeError, OSError) as error:
+            raise LogError(f"the log writer process died ({error})") from None
+
+    def add_config(self, config: FleetConfig) -> None:
+        self._send(("config", config.model_dump_json()))
+
+    def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int, sequence: int = 0) -> None:
+        self._pending.append((topic, payload, log_time, publish_time, sequence))
+        self.count += 1
+        if len(self._pending) >= self._batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the collected records to the writer process."""
+        if self._pending:
+            self._send(("batch", self._pending))
+            self._pending = []
+
+    def close(self) -> None:
+        """Flush, finish the file and wait for the writer process; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self.flush()
+        self._send(("close",))
+        try:
+            written = self._conn.recv()
+        except EOFError:
+            raise LogError("the log writer process died before finishing the file") from None
+        finally:
+            self._process.join(timeout=30)
+            self._conn.close()
+        if written != self.count:
+            raise LogError(f"the log writer wrote {written} of {self.count} messages")
+
+    def __enter__(self) -> BackgroundLogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _background_main(conn: Any, path: str, chunk_size: int, compression: str) -> None:
+    """Body of the writer process: apply what the parent sends until "close"."""
+    writer = LogWriter(path, chunk_size=chunk_size, compression=compression)
+    try:
+        while True:
+            try:
+                item = conn.recv()
+            except EOFError:  # parent gone: finish what we have
+                break
+            if item[0] == "batch":
+                for record in item[1]:
+                    writer.write_raw(*record)
+            elif item[0] == "config":
+                writer.write_metadata_json(item[1])
+            elif item[0] == "close":
+                break
+    finally:
+        writer.close()
+    try:
+        conn.send(writer.count)
+    except (BrokenPipeError, OSError):
+        pass
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,14 @@ from pathlib import Path
 from bus import keys
 from bus.messages import COMPID_CONTROLLER, encode_fields
 from fleet.config import FleetConfig
-from fleet.logfile import LogWriter
+from fleet.logfile import BackgroundLogWriter, LogWriter
 from fleet.simulator import Simulation, Snapshot
 
 
 class SnapshotLogger:
     """A simulator sink writing each snapshot to a :class:`LogWriter`."""
 
-    def __init__(self, writer: LogWriter, config: FleetConfig) -> None:
+    def __init__(self, writer: LogWriter | BackgroundLogWriter, config: FleetConfig) -> None:
         self._writer = writer
         run = config.run.name
         self._vehicles = [
@@ -49,16 +49,36 @@ class SnapshotLogger:
         self._seq += 1
 
 
+BACKGROUND_WRITER_ABOVE = 50_000  # messages; below this a writer process costs more than it saves
+
+
+def expected_messages(config: FleetConfig) -> int:
+    """Messages a simulation of `config` logs: 3 per vehicle and 2 for the reference per instant."""
+    instants = int(config.run.duration * config.run.log_rate) + 1
+    return instants * (3 * len(config.vehicles) + 2)
+
+
 def simulate_to_log(
-    config: FleetConfig, out: str | Path, progress: Callable[[int, int], None] | None = None
+    config: FleetConfig,
+    out: str | Path,
+    progress: Callable[[int, int], None] | None = None,
+    background: bool | None = None,
 ) -> Simulation:
     """Run `config` in-process and write its log to `out`; returns the finished simulation.
+
+    Parameters
+    ----------
+    background : bool, optional
+        Write the MCAP in a second process (default: when the run logs more
+        than :data:`BACKGROUND_WRITER_ABOVE` messages).
 
     The log is finalized also when the run diverges (then
     :class:`~fleet.simulator.SimulationDiverged` propagates after closing).
     """
     sim = Simulation(config)
-    with LogWriter(out) as writer:
+    if background is None:
+        background = expected_messages(config) > BACKGROUND_WRITER_ABOVE
+    with BackgroundLogWriter(out) if background else LogWriter(out) as writer:
         writer.add_config(config)
         sim.run(SnapshotLogger(writer, config), progress)
     return sim

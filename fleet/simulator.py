@@ -212,6 +212,15 @@ class Simulation:
             ``progress(step, steps)``, called about a hundred times a run.
         """
         report_every = max(1, self.steps // 100)
+        with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected and reported below
+            return self._run(sink, progress, report_every)
+
+    def _run(
+        self,
+        sink: Callable[[Snapshot], None] | None,
+        progress: Callable[[int, int], None] | None,
+        report_every: int,
+    ) -> Snapshot:
         while self.k < self.steps:
             snap = self.step()
             if snap is not None:

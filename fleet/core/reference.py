@@ -191,8 +191,9 @@ class Waypoints:
     """Cubic spline through ``points``, travelled at constant ``speed``.
 
     The spline is parameterised by chord length and re-parameterised by arc
-    length (a dense table), so ``v_r = speed`` exactly and
-    ``omega_r = speed * curvature``. An open path continues straight along
+    length (a dense table of Gauss-Legendre integrals, refined by Newton
+    steps), so ``v_r = speed`` and ``omega_r = speed * curvature`` to
+    round-off. An open path continues straight along
     its final tangent after the last point; a closed one repeats.
 
     Parameters
@@ -205,7 +206,8 @@ class Waypoints:
         Periodic spline through the points and back to the first.
     """
 
-    _SAMPLES_PER_SEGMENT = 400
+    _SAMPLES_PER_SEGMENT = 64
+    _GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(5)
 
     def __init__(self, points: ArrayLike, speed: float, closed: bool = False) -> None:
         pts = np.asarray(points, dtype=float)
@@ -232,10 +234,26 @@ class Waypoints:
             [np.linspace(a, b, self._SAMPLES_PER_SEGMENT, endpoint=False) for a, b in zip(self._knots[:-1], self._knots[1:])]
             + [self._knots[-1:]]
         )
-        speed_u = np.hypot(*self._eval(u, 1).T)
         self._u_table = u
-        self._s_table = np.concatenate([[0.0], np.cumsum(0.5 * (speed_u[1:] + speed_u[:-1]) * np.diff(u))])
+        self._s_table = np.concatenate([[0.0], np.cumsum(self._arc(u[:-1], u[1:]))])
         self.length = float(self._s_table[-1])
+
+    def _arc(self, start: Array, end: Array) -> Array:
+        """Arc length of the spline between parameters `start` and `end` (Gauss-Legendre)."""
+        mid, half = 0.5 * (end + start), 0.5 * (end - start)
+        total = np.zeros_like(mid)
+        for node, weight in zip(self._GAUSS_NODES, self._GAUSS_WEIGHTS):
+            total += weight * np.hypot(*self._eval(mid + half * node, 1).T)
+        return half * total
+
+    def _parameter(self, s: Array) -> Array:
+        """Spline parameter at arc length `s` (in [0, length])."""
+        u = np.interp(s, self._s_table, self._u_table)
+        for _ in range(2):  # Newton on s(u) - s, from the nearest table node
+            j = np.clip(np.searchsorted(self._u_table, u, side="right") - 1, 0, len(self._u_table) - 2)
+            arc = self._s_table[j] + self._arc(self._u_table[j], u)
+            u = np.clip(u - (arc - s) / np.hypot(*self._eval(u, 1).T), 0.0, self._knots[-1])
+        return u
 
     def _eval(self, u: Array, order: int) -> Array:
         """Spline derivative of `order` (0..3) at parameters `u` -> (K, 2)."""
@@ -261,7 +279,7 @@ class Waypoints:
         if self.closed:
             s = np.mod(s, self.length)
         beyond = np.maximum(s - self.length, 0.0)
-        u = np.interp(np.minimum(s, self.length), self._s_table, self._u_table)
+        u = self._parameter(np.minimum(s, self.length))
         d1, d2, d3 = self._eval(u, 1), self._eval(u, 2), self._eval(u, 3)
         norm = np.hypot(d1[:, 0], d1[:, 1])
         tangent = d1 / norm[:, None]

@@ -1,0 +1,77 @@
+"""Simulator throughput: N vehicles on a tree, vehicle-steps per second.
+
+Compares against a bare vectorised numpy unicycle step loop of the same size,
+measured in the same process (the floor). Prints a table and, last, one JSON
+line with the figures.
+
+    python benchmarks/bench_sim.py [--n 1000] [--duration 100] [--dt 0.01]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from fleet.config import parse_config
+from fleet.generate import tree_config_data
+from fleet.sim_log import simulate_to_log
+from fleet.simulator import Simulation
+
+
+def bare_unicycle_loop(n: int, steps: int, dt: float) -> float:
+    """Seconds for `steps` Euler steps of n unicycles with fixed commands: the floor."""
+    rng = np.random.default_rng(0)
+    x, y, theta = rng.normal(size=n), rng.normal(size=n), rng.normal(size=n)
+    v, omega = rng.uniform(0.5, 2.0, n), rng.normal(0, 0.2, n)
+    start = time.perf_counter()
+    for _ in range(steps):
+        x += dt * v * np.cos(theta)
+        y += dt * v * np.sin(theta)
+        theta += dt * omega
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=1000)
+    parser.add_argument("--duration", type=float, default=100.0)
+    parser.add_argument("--dt", type=float, default=0.01)
+    parser.add_argument("--log-rate", type=float, default=1.0)
+    args = parser.parse_args()
+    steps = int(round(args.duration / args.dt))
+    vehicle_steps = args.n * steps
+    figures: dict[str, float | int | str] = {"n": args.n, "steps": steps, "dt": args.dt, "log_rate_hz": args.log_rate}
+
+    floor = bare_unicycle_loop(args.n, steps, args.dt)
+    figures["floor_vehicle_steps_per_s"] = vehicle_steps / floor
+    for estimator in ("feedforward", "first-order"):
+        data = tree_config_data(args.n, duration=args.duration, dt=args.dt, log_rate=args.log_rate)
+        data["controller"]["estimator"] = estimator
+        config = parse_config(data)
+        start = time.perf_counter()
+        Simulation(config).run()
+        stepping = time.perf_counter() - start
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "bench.mcap")
+            start = time.perf_counter()
+            simulate_to_log(config, path)
+            logged = time.perf_counter() - start
+            figures[f"{estimator}_log_bytes"] = os.path.getsize(path)
+        key = estimator.replace("-", "_")
+        figures[f"{key}_vehicle_steps_per_s"] = vehicle_steps / logged
+        figures[f"{key}_vehicle_steps_per_s_no_log"] = vehicle_steps / stepping
+        figures[f"{key}_ratio_to_floor"] = logged / floor
+        figures[f"{key}_ratio_to_floor_no_log"] = stepping / floor
+        print(f"{estimator:12s} with log {vehicle_steps / logged:12.3e} vehicle-steps/s ({logged:.2f} s, {logged / floor:.1f}x floor); "
+              f"stepping only {vehicle_steps / stepping:.3e} ({stepping / floor:.1f}x floor)")
+    print(f"floor (bare numpy unicycle loop): {vehicle_steps / floor:.3e} vehicle-steps/s ({floor:.2f} s)")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,24 @@
+from __future__ import annotations
+
+import copy
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+sys.path.insert(0, str(Path(__file__).parent))  # continuous_reference
+
+
+def config_dict(name: str) -> dict[str, Any]:
+    """A shipped config as a TOML-shaped dict (a fresh copy)."""
+    with open(CONFIGS / f"{name}.toml", "rb") as stream:
+        return copy.deepcopy(tomllib.load(stream))
+
+
+@pytest.fixture
+def example2() -> dict[str, Any]:
+    return config_dict("paper_example2")

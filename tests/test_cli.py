@@ -1,0 +1,125 @@
+"""The fleet CLI end to end on real files (typer's CliRunner)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIGS, config_dict
+from test_config_validation import write_toml
+from typer.testing import CliRunner
+
+from fleet.cli import app
+
+runner = CliRunner()
+
+
+def _flat(output: str) -> str:
+    return " ".join(output.split())
+
+
+@pytest.mark.parametrize(
+    "name, code", [("paper_example1", 0), ("paper_example2", 1), ("paper_example2_fixed", 0), ("triangle", 0)]
+)
+def test_check_exit_codes(name: str, code: int) -> None:
+    result = runner.invoke(app, ["check", str(CONFIGS / f"{name}.toml")])
+    assert result.exit_code == code, result.output
+    assert "mu2(-L_G) =" in result.output
+
+
+def test_check_names_vehicles_and_the_violated_inequality() -> None:
+    result = runner.invoke(app, ["check", str(CONFIGS / "paper_example2.toml")])
+    text = _flat(result.output)
+    assert "mu2(-L_G) = -2" in text
+    assert "printed bound (21): min(c1, c2) = 0.3 > mu2 = -2: holds" in text
+    assert "corrected bound: min(c1, c2) = 0.3 > -mu2 = 2: fails" in text
+    assert "not certified: v1, v2, v3" in text
+    assert "needs min(c1, c2) = 0.3 > d_i = 2" in text  # v2's row
+
+
+def test_check_warns_when_omega_r_is_not_persistently_exciting(tmp_path: Path) -> None:
+    data = config_dict("paper_example1")
+    data["reference"] = {"kind": "line", "start": [0, 0], "heading": 0.0, "speed": 2.0}
+    result = runner.invoke(app, ["check", str(write_toml(data, tmp_path / "line.toml"))])
+    assert result.exit_code == 0  # gains are certified; PE is a warning
+    text = _flat(result.output)
+    assert "= 0 rad²/s" in text and "FAILS" in text and "y_e need not converge" in text
+
+
+def test_sim_report_export_plot(tmp_path: Path) -> None:
+    log = tmp_path / "ex1.mcap"
+    result = runner.invoke(app, ["sim", str(CONFIGS / "paper_example1.toml"), "--out", str(log), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert log.stat().st_size > 10_000
+
+    report = runner.invoke(app, ["report", str(log), "--json"])
+    assert report.exit_code == 0
+    doc = json.loads(report.output)
+    assert [v["name"] for v in doc["vehicles"]] == ["v1", "v2", "v3"]
+    assert all(v["final_formation_error"] < 1e-3 for v in doc["vehicles"])
+    assert all(v["max_formation_error_last_10pct"] >= v["final_formation_error"] for v in doc["vehicles"])
+
+    table = runner.invoke(app, ["report", str(log)])
+    assert table.exit_code == 0 and "v3" in table.output
+
+    out_csv = tmp_path / "ex1.csv"
+    exported = runner.invoke(app, ["export", str(log), "--csv", str(out_csv)])
+    assert exported.exit_code == 0, exported.output
+    with open(out_csv) as stream:
+        rows = list(csv.reader(stream))
+    assert rows[0] == ["t", "vehicle", "x", "y", "theta", "v", "omega", "xe", "ye", "thetae", "vr_hat", "omegar_hat"]
+    assert len(rows) == 1 + 4 * 1001
+    first = {row[1]: [float(x) for x in row[2:]] for row in rows[1:5]}
+    assert rows[1][0] == "0.0" and set(first) == {"r", "v1", "v2", "v3"}
+    np.testing.assert_allclose(first["v1"][:3], [-8.0, -9.0, 3 * np.pi / 5])
+    np.testing.assert_allclose(first["r"], [-15.0, 0.0, np.pi / 2, 2.0, 0.2, 0.0, 0.0, 0.0, 2.0, 0.2], atol=1e-12)
+    last = [row for row in rows if row[0] == "100.0"]
+    assert len(last) == 4
+
+    figure = tmp_path / "ex1.png"
+    plotted = runner.invoke(app, ["plot", str(log), "--out", str(figure)])
+    assert plotted.exit_code == 0, plotted.output
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 50_000
+
+
+def test_sim_warns_but_runs_when_not_certified(tmp_path: Path) -> None:
+    log = tmp_path / "ex2.mcap"
+    result = runner.invoke(app, ["sim", str(CONFIGS / "paper_example2.toml"), "--out", str(log), "--quiet", "--duration", "20"])
+    assert result.exit_code == 0
+    assert "not certified, expect divergence" in _flat(result.output)
+    doc = json.loads(runner.invoke(app, ["report", str(log), "--json"]).output)
+    assert max(v["final_formation_error"] for v in doc["vehicles"]) > 1e6
+
+
+def test_sim_is_deterministic_to_the_byte(tmp_path: Path) -> None:
+    paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
+    for path in paths:
+        assert runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(path), "-q", "--duration", "3"]).exit_code == 0
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+
+
+def test_sim_diverging_to_overflow_exits_1_and_keeps_the_log(tmp_path: Path) -> None:
+    data = config_dict("paper_example2")
+    data["run"]["duration"] = 120.0
+    for edge in data["edges"]:
+        edge["weight"] = 12.0
+    log = tmp_path / "boom.mcap"
+    result = runner.invoke(app, ["sim", str(write_toml(data, tmp_path / "boom.toml")), "--out", str(log), "-q"])
+    assert result.exit_code == 1
+    assert "diverged" in result.output
+    assert runner.invoke(app, ["report", str(log), "--json"]).exit_code == 0
+
+
+def test_bad_duration_and_bad_log_exit_2(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--duration", "-1", "--out", str(tmp_path / "x.mcap")])
+    assert result.exit_code == 2 and "--duration" in result.output and "run.duration" in result.output
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("nope")
+    for command in (["report", str(junk)], ["export", str(junk), "--csv", str(tmp_path / "o.csv")], ["plot", str(junk)]):
+        result = runner.invoke(app, command)
+        assert result.exit_code == 2, command
+        assert "junk.mcap" in result.output
+    assert runner.invoke(app, ["report", str(tmp_path / "missing.mcap")]).exit_code == 2

@@ -1,0 +1,83 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fleet.core.control import Coupling, basic_ftc, consensus_ftc
+from fleet.core.estimators import feedforward_rate, first_order_rate
+
+
+def test_basic_ftc_is_equation_13_without_the_dots() -> None:
+    error = np.array([[2.0, 5.0, 0.1], [-1.0, 0.0, -0.2]])
+    np.testing.assert_allclose(basic_ftc(error, 2.0, 0.2, c1=0.3, c2=0.5), [[3.0, 0.23], [1.5, 0.14]])
+
+
+@pytest.mark.parametrize("coupling, sign", [(Coupling.PAPER, 1.0), (Coupling.DIFFUSIVE, -1.0)])
+def test_consensus_ftc_coupling_terms(coupling: Coupling, sign: float) -> None:
+    # follower 0 has leaders A (error (1, 0, 0.2), a = 1) and B (error (0, 0, 0), a = 2)
+    error = np.array([[0.5, 9.0, 0.1]])
+    refvel = np.array([[1.5, 0.3]])
+    leader_error = np.array([[1.0, 0.0, 0.2], [0.0, 0.0, 0.0]])
+    weight = np.array([1.0, 2.0])
+    out = consensus_ftc(error, refvel, leader_error, weight, np.array([0, 0]), c1=0.3, c2=0.5, coupling=coupling)
+    coupling_x = 1.0 * (1.0 - 0.5) + 2.0 * (0.0 - 0.5)
+    coupling_theta = 1.0 * (0.2 - 0.1) + 2.0 * (0.0 - 0.1)
+    np.testing.assert_allclose(out, [[1.5 + 0.5 * 0.5 + sign * coupling_x, 0.3 + 0.3 * 0.1 + sign * coupling_theta]])
+
+
+@pytest.mark.parametrize("coupling", list(Coupling))
+def test_effective_gain_is_c_minus_s_times_in_degree(coupling: Coupling) -> None:
+    """The derivative of the command w.r.t. the own errors: the certificate's c - s d_i."""
+    weight = np.array([0.7, 1.6])
+    d = weight.sum()
+    base = np.array([[0.2, 0.0, 0.1]])
+
+    def command(err: np.ndarray) -> np.ndarray:
+        return consensus_ftc(err, np.zeros((1, 2)), np.zeros((2, 3)), weight, np.array([0, 0]), 0.3, 0.5, coupling)[0]
+
+    h = 1e-6
+    dv = (command(base + [[h, 0, 0]]) - command(base))[0] / h
+    dw = (command(base + [[0, 0, h]]) - command(base))[1] / h
+    assert dv == pytest.approx(0.5 - coupling.sign * d, abs=1e-6)
+    assert dw == pytest.approx(0.3 - coupling.sign * d, abs=1e-6)
+
+
+def test_first_order_rate() -> None:
+    own = np.array([[1.0, 0.1], [0.0, 0.0]])
+    leader = np.array([[2.0, 0.3], [1.0, 0.2], [3.0, 0.0]])
+    out = first_order_rate(own, leader, np.array([1.0, 2.0, 0.5]), np.array([0, 0, 1]))
+    np.testing.assert_allclose(out, [[1.0 * 1.0 + 2.0 * 0.0, 1.0 * 0.2 + 2.0 * 0.1], [1.5, 0.0]])
+
+
+def test_feedforward_rate_is_weighted_mean_of_leader_rates_plus_correction() -> None:
+    own = np.array([[1.0, 0.0]])
+    leader = np.array([[2.0, 0.0], [1.0, 1.0]])
+    leader_rate = np.array([[0.5, 0.1], [-0.5, 0.3]])
+    out = feedforward_rate(own, leader, leader_rate, np.array([1.0, 3.0]), np.array([0, 0]), gamma=2.0)
+    expected = (1.0 * (leader_rate[0] - 2.0 * (own[0] - leader[0])) + 3.0 * (leader_rate[1] - 2.0 * (own[0] - leader[1]))) / 4.0
+    np.testing.assert_allclose(out, [expected])
+
+
+def _track_ramp(estimator: str, slope: float = 0.2, dt: float = 1e-3, duration: float = 20.0) -> float:
+    """Estimate v_r(t) = 1 + slope t through a chain r -> 1 -> 2; return the final error of vehicle 2."""
+    est = np.zeros((2, 2))
+    rate = np.zeros((2, 2))
+    for k in range(int(duration / dt)):
+        t = k * dt
+        truth = np.array([1.0 + slope * t, 0.0])
+        truth_rate = np.array([slope, 0.0])
+        for i in range(2):
+            leader = truth if i == 0 else est[0]
+            leader_rate = truth_rate if i == 0 else rate[0]
+            if estimator == "first-order":
+                rate[i] = first_order_rate(est[i:i + 1], leader[None], np.ones(1), np.zeros(1, int))[0]
+            else:
+                rate[i] = feedforward_rate(est[i:i + 1], leader[None], leader_rate[None], np.ones(1), np.zeros(1, int), 1.0)[0]
+        est += dt * rate
+    return float(abs(est[1, 0] - (1.0 + slope * duration)))
+
+
+def test_feedforward_removes_the_lag_of_first_order_consensus() -> None:
+    # first order lags a ramp by slope / a per hop: 0.2 + 0.2 = 0.4 at the second vehicle
+    assert _track_ramp("first-order") == pytest.approx(0.4, rel=0.01)
+    assert _track_ramp("feedforward") < 1e-3

@@ -1,0 +1,114 @@
+"""The MCAP log format: round trip, schemas, metadata, bad files."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import pytest
+from conftest import config_dict
+from mcap.reader import make_reader
+
+from bus import keys
+from bus.messages import MESSAGE_TYPES, Command, Header, Pose, decode, encode_fields
+from fleet.config import parse_config
+from fleet.logfile import LogError, LogWriter, iter_records, read_config
+from fleet.sim_log import simulate_to_log
+
+
+def _short(name: str, duration: float = 2.0):
+    data = config_dict(name)
+    data["run"]["duration"] = duration
+    return parse_config(data)
+
+
+def test_round_trip_of_messages_and_config(tmp_path: Path) -> None:
+    config = _short("triangle")
+    path = tmp_path / "log.mcap"
+    sent = [
+        ("fleet/triangle/v1/pose", Pose(header=Header(sysid=1, compid=1, seq=k, stamp=1000 + k, t=0.1 * k), x=k, y=-k, theta=0.1, xe=0, ye=0, thetae=0))
+        for k in range(5)
+    ] + [("fleet/triangle/v1/cmd", Command(header=Header(sysid=1, compid=1, seq=0, stamp=5000, t=0.5), v=1.0, omega=-0.2))]
+    with LogWriter(path) as writer:
+        writer.add_config(config)
+        for topic, message in sent:
+            writer.write(topic, message, log_time=message.header.stamp + 7)
+    records = list(iter_records(path))
+    assert [(r.topic, r.message) for r in records] == sent
+    assert all(r.log_time == r.message.header.stamp + 7 and r.publish_time == r.message.header.stamp for r in records)
+    assert read_config(path) == config
+
+
+def test_one_json_schema_channel_per_topic(tmp_path: Path) -> None:
+    path = tmp_path / "sim.mcap"
+    simulate_to_log(_short("triangle"), path)
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    topics = sorted(c.topic for c in summary.channels.values())
+    expected = sorted(
+        [keys.pose("triangle", v) for v in ("v1", "v2", "v3", "r")]
+        + [keys.refvel("triangle", v) for v in ("v1", "v2", "v3", "r")]
+        + [keys.cmd("triangle", v) for v in ("v1", "v2", "v3")]
+    )
+    assert topics == expected
+    assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+    for schema in summary.schemas.values():
+        assert schema.encoding == "jsonschema"
+        doc = json.loads(schema.data)
+        assert doc["type"] == "object" and "header" in doc["properties"]
+    assert summary.statistics.message_count == 21 * 11  # 2 s at 10 Hz, both ends: 21 instants
+
+
+def test_every_logged_payload_validates_against_its_schema(tmp_path: Path) -> None:
+    path = tmp_path / "sim.mcap"
+    simulate_to_log(_short("paper_example2_fixed"), path)
+    seen = 0
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        for schema, channel, message in reader.iter_messages():
+            kind = keys.parse(channel.topic).kind
+            cls = MESSAGE_TYPES[kind]
+            decoded = decode(kind, message.data)
+            assert set(json.loads(message.data)) == set(json.loads(schema.data)["properties"])
+            assert decoded.header.seq == message.sequence and isinstance(decoded, cls)
+            seen += 1
+    assert seen > 100
+
+
+def test_fast_encoder_matches_the_model() -> None:
+    payload = encode_fields("cmd", 3, 1, 9, 123, 0.5, [1.25, -0.5])
+    assert decode("cmd", payload) == Command(header=Header(sysid=3, compid=1, seq=9, stamp=123, t=0.5), v=1.25, omega=-0.5)
+
+
+def test_writer_on_a_stream_is_readable_after_close() -> None:
+    buffer = io.BytesIO()
+    writer = LogWriter(buffer, compression="none")
+    writer.write("fleet/x/a/cmd", Command(header=Header(sysid=1, compid=1, seq=0, stamp=1, t=0.0), v=1, omega=0))
+    writer.close()
+    writer.close()  # idempotent
+    buffer.seek(0)
+    assert sum(1 for _ in make_reader(buffer).iter_messages()) == 1
+
+
+def test_not_an_mcap_file(tmp_path: Path) -> None:
+    path = tmp_path / "junk.mcap"
+    path.write_bytes(b"definitely not mcap")
+    with pytest.raises(LogError):
+        read_config(path)
+
+
+def test_log_without_fleet_metadata(tmp_path: Path) -> None:
+    path = tmp_path / "plain.mcap"
+    with LogWriter(path):
+        pass
+    with pytest.raises(LogError, match="no 'fleet.config' metadata"):
+        read_config(path)
+
+
+def test_background_writer_gives_the_same_file_as_the_foreground_one(tmp_path: Path) -> None:
+    config = _short("triangle", duration=3.0)
+    fore, back = tmp_path / "fore.mcap", tmp_path / "back.mcap"
+    simulate_to_log(config, fore, background=False)
+    simulate_to_log(config, back, background=True)
+    assert fore.read_bytes() == back.read_bytes()
