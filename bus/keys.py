@@ -8,6 +8,8 @@ Layout (``run`` is ``[run].name`` of the config)::
     fleet/{run}/{vehicle}/heartbeat     1 Hz liveness
     fleet/{run}/world/{vehicle}/pose    the world's measurement of it
     fleet/{run}/world/clock             simulated time
+    fleet/{run}/world/event             what the world did (stopped a vehicle, ...)
+    fleet/{run}/recorder/heartbeat      the recorder's liveness
 
 The reference vehicle publishes ``pose`` and ``refvel`` under its own name.
 """
@@ -18,6 +20,8 @@ import re
 from dataclasses import dataclass
 
 WORLD = "world"
+RECORDER = "recorder"
+RESERVED_NAMES = (WORLD, RECORDER)
 VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat")
 NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
 _NAME = re.compile(NAME_PATTERN)
@@ -25,6 +29,8 @@ _NAME = re.compile(NAME_PATTERN)
 
 def check_name(name: str) -> str:
     """Return `name` if it can be one chunk of a key expression, else raise."""
+    if name in RESERVED_NAMES:
+        raise ValueError(f"'{name}' is reserved for the {name} process")
     if not _NAME.match(name):
         raise ValueError(f"'{name}' cannot be used in a key: use letters, digits, '_', '.', '-' (no '/', '*', '$', '?', '#')")
     return name
@@ -58,6 +64,15 @@ def world_clock(run: str) -> str:
     return f"fleet/{run}/{WORLD}/clock"
 
 
+def world_event(run: str) -> str:
+    return f"fleet/{run}/{WORLD}/event"
+
+
+def heartbeats(run: str) -> str:
+    """Wildcard over every process's heartbeat."""
+    return f"fleet/{run}/*/heartbeat"
+
+
 def everything(run: str) -> str:
     """Wildcard over a whole run (the recorder's subscription)."""
     return f"fleet/{run}/**"
@@ -77,6 +92,8 @@ def parse(key: str) -> Topic:
     parts = key.split("/")
     if len(parts) == 4 and parts[0] == "fleet" and parts[2] == WORLD and parts[3] == "clock":
         return Topic(parts[1], "clock", None)
+    if len(parts) == 4 and parts[0] == "fleet" and parts[2] == WORLD and parts[3] == "event":
+        return Topic(parts[1], "event", None)
     if len(parts) == 5 and parts[0] == "fleet" and parts[2] == WORLD and parts[4] == "pose":
         return Topic(parts[1], "world_pose", parts[3])
     if len(parts) == 4 and parts[0] == "fleet" and parts[3] in VEHICLE_KINDS and parts[2] != WORLD:

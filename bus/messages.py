@@ -18,6 +18,8 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 COMPID_CONTROLLER = 1  # a vehicle's formation controller, or the reference
 COMPID_WORLD = 2
 COMPID_RECORDER = 3
+WORLD_SYSID = 0  # the world process; vehicles are 1..N, the reference N + 1 by default
+RECORDER_SYSID = 0
 
 
 class Header(BaseModel):
@@ -89,11 +91,33 @@ class Command(Message):
 
 
 class Heartbeat(Message):
-    """1 Hz liveness of a process."""
+    """1 Hz liveness of a process, with what it listens to and how its links are.
+
+    Attributes
+    ----------
+    role : str
+        ``vehicle``, ``reference``, ``world`` or ``recorder``.
+    status : str
+        ``ok``, ``waiting`` (for leaders or the world), ``running``, ...
+    subscriptions : list of str
+        Every key expression the process subscribed to.
+    leader_age : dict of str to float
+        Seconds (simulated) since the latest sample of each leader, as of the
+        process's latest own measurement.
+    rx_rate, tx_rate : float
+        Messages per second received and sent over the last heartbeat period.
+    dropped : dict of str to int
+        Messages dropped so far, by reason.
+    """
 
     kind: ClassVar[str] = "heartbeat"
     role: str
     status: str = "ok"
+    subscriptions: list[str] = []
+    leader_age: dict[str, Finite] = {}
+    rx_rate: Finite = 0.0
+    tx_rate: Finite = 0.0
+    dropped: dict[str, int] = {}
 
 
 class WorldPose(Message):
@@ -110,10 +134,20 @@ class Clock(Message):
 
     kind: ClassVar[str] = "clock"
     speed: Finite = 1.0
+    running: bool = True
+
+
+class Event(Message):
+    """Something a process did that a log reader should see (world: stopped a vehicle)."""
+
+    kind: ClassVar[str] = "event"
+    vehicle: str = ""
+    what: str
+    detail: str = ""
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock)
+    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock, Event)
 }
 
 

@@ -206,6 +206,136 @@ def plot(
     console.print(f"wrote {out}")
 
 
+def _bus_options(config: FleetConfig, role: str, hub: Optional[str], connect: list[str], listen: list[str], mode: Optional[str] = None):
+    from bus.settings import settings_for
+
+    bus = config.bus if mode is None else config.bus.model_copy(update={"mode": mode})
+    return settings_for(bus, role, connect=connect, listen=listen, hub=hub)
+
+
+@app.command()
+def agent(
+    role: str = typer.Argument(..., help="world | reference | vehicle | recorder"),
+    config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
+    vehicle: Optional[str] = typer.Option(None, "--vehicle", help="Which vehicle (role vehicle)."),
+    hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint of the world (peers) or router (clients); default bus.hub."),
+    connect: list[str] = typer.Option([], "--connect", help="Extra Zenoh endpoint to connect to (repeatable)."),
+    listen: list[str] = typer.Option([], "--listen", help="Zenoh endpoint to listen on (repeatable)."),
+    mode: Optional[str] = typer.Option(None, "--mode", help="peer | client (default bus.mode)."),
+    out: Path = typer.Option(Path("run.mcap"), "--out", help="Log to write (role recorder)."),
+    speed: float = typer.Option(1.0, "--speed", help="Simulated seconds per wall second (role world)."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (role world)."),
+    start_timeout: float = typer.Option(30.0, "--start-timeout", help="Seconds the world waits for the fleet's heartbeats."),
+) -> None:
+    """Run one process of the fleet by hand, on this or any host."""
+    from agents.process import run_role
+
+    config = _config(config_path)
+    if speed <= 0:
+        raise _fail(f"--speed must be > 0, got {speed}")
+    if mode not in (None, "peer", "client"):
+        raise _fail(f"--mode must be peer or client, got {mode!r}")
+    try:
+        settings = _bus_options(config, role, hub, connect, listen, mode)
+        summary = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout)
+    except ValueError as error:
+        raise _fail(str(error)) from None
+    errors.print(summary, highlight=False)
+
+
+@app.command()
+def router(
+    config_path: Optional[Path] = typer.Argument(None, metavar="[CONFIG]", help="Fleet config (for bus.hub)."),
+    hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint to listen on (default bus.hub or tcp/127.0.0.1:7447)."),
+    listen: list[str] = typer.Option([], "--listen", help="More endpoints to listen on, e.g. tcp/0.0.0.0:7447."),
+) -> None:
+    """Run a Zenoh router, for clients and for agents spread over several hosts."""
+    from agents.common import stop_on_signals
+    from bus.settings import settings_for
+    from bus.zenoh_bus import ZenohBus
+    from fleet.config import BusConfig
+
+    bus_config = _config(config_path).bus if config_path is not None else BusConfig()
+    settings = settings_for(bus_config, "router", listen=listen, hub=hub)
+    stop = stop_on_signals()
+    with ZenohBus(settings):
+        errors.print(f"zenoh router listening on {', '.join(settings.listen)}", highlight=False)
+        stop.wait()
+
+
+@app.command()
+def up(
+    config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (default: run.duration)."),
+    speed: float = typer.Option(1.0, "--speed", help="Simulated seconds per wall second."),
+    out: Path = typer.Option(Path("run.mcap"), "--out", "-o", help="MCAP log the recorder writes."),
+    only: Optional[str] = typer.Option(None, "--only", help="Start only these roles or vehicles, comma-separated (the rest run elsewhere)."),
+    hub: Optional[str] = typer.Option(None, "--hub", help="Override bus.hub."),
+    connect: list[str] = typer.Option([], "--connect", help="Extra endpoint every process connects to (repeatable)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No live table."),
+) -> None:
+    """Start the fleet as separate OS processes over Zenoh, with a live status table."""
+    from rich.live import Live
+
+    from agents.launcher import default_log_dir, plan
+    from agents.launcher import up as launch
+    from agents.status import StatusBoard
+    from bus.zenoh_bus import ZenohBus
+
+    config = _config(config_path)
+    if speed <= 0:
+        raise _fail(f"--speed must be > 0, got {speed}")
+    try:
+        config = config.with_duration(duration)
+    except ConfigError as error:
+        raise _fail(f"--duration: {error}") from None
+    roles = None
+    if only:
+        roles = {part.strip() for part in only.split(",") if part.strip()}
+        known = {"router", "recorder", "reference", "vehicle", "world", config.reference.name, *config.graph.vehicles}
+        unknown = sorted(roles - known)
+        if unknown:
+            raise _fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    log_dir = default_log_dir(out)
+    children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect))
+    board = StatusBoard(config)
+    watcher = ZenohBus(_bus_options(config, "launcher", hub, connect, []))
+    for key in board.subscriptions():
+        watcher.subscribe(key, board.on_message)
+    console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); logs in {log_dir}/")
+    try:
+        if quiet or not console.is_terminal:
+            result = launch(children)
+        else:
+            with Live(board.table(), console=console, refresh_per_second=4) as live:
+                result = launch(children, tick=lambda: live.update(board.table()))
+    finally:
+        watcher.close()
+    console.print(board.table())
+    if result.code != 0:
+        raise _fail(result.message, NEGATIVE if result.code == 1 else result.code)
+    console.print(f"finished: log {out}")
+    if "recorder" in {c.role for c in children}:
+        _print_report(out)
+
+
+@app.command()
+def compose(
+    config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write here instead of standard output."),
+) -> None:
+    """A docker-compose file running CONFIG as one service per process plus a Zenoh router."""
+    from fleet.compose import compose_yaml
+
+    config = _config(config_path)
+    text = compose_yaml(config, config_path)
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        out.write_text(text)
+        console.print(f"wrote {out}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import tomllib
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from bus.keys import NAME_PATTERN
+from bus.keys import NAME_PATTERN, RESERVED_NAMES
 from fleet.core.control import Coupling
 from fleet.core.estimators import Estimator
 from fleet.core.graph import Edge, FormationGraph, GraphError
@@ -39,19 +39,63 @@ class RunConfig(_Strict):
     duration: Positive = 60.0
     dt: Positive = 0.01
     log_rate: Positive = 10.0
+    control_rate: Optional[Positive] = None  # Hz; default: every step (1 / dt)
+    command_timeout: Positive = 0.5  # s of simulated time; the world stops a vehicle whose command is older
 
     @model_validator(mode="after")
-    def _log_rate_fits(self) -> RunConfig:
+    def _rates_fit(self) -> RunConfig:
         if self.log_rate * self.dt > 1.0 + 1e-9:
             raise ValueError(f"log_rate = {self.log_rate} Hz is faster than one sample per step (dt = {self.dt} s)")
         if self.dt > self.duration:
             raise ValueError(f"dt = {self.dt} s is longer than duration = {self.duration} s")
+        if self.control_rate is not None:
+            steps = 1.0 / (self.control_rate * self.dt)
+            if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6:
+                raise GraphError(
+                    "run.control_rate",
+                    f"{self.control_rate} Hz must divide the step rate 1 / dt = {1.0 / self.dt:g} Hz",
+                )
         return self
+
+    @property
+    def control_every(self) -> int:
+        """World steps per control tick."""
+        return 1 if self.control_rate is None else int(round(1.0 / (self.control_rate * self.dt)))
+
+    @property
+    def control_period(self) -> float:
+        """Seconds of simulated time between control ticks."""
+        return self.control_every * self.dt
+
+
+Endpoint = Annotated[str, Field(pattern=r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")]
+
+
+class BusConfig(_Strict):
+    """How the processes of ``fleet up`` reach each other over Zenoh.
+
+    Peers (default): the world listens on ``hub``; every other process listens
+    on an ephemeral loopback port and connects to the hub, and gossip makes
+    the mesh. Clients: a router (``fleet router``) listens on ``hub``.
+    """
+
+    mode: Literal["peer", "client"] = "peer"
+    hub: Endpoint = "tcp/127.0.0.1:7447"
+    multicast: bool = False
+    listen: list[Endpoint] = []
+    connect: list[Endpoint] = []
 
 
 class _ReferenceBase(_Strict):
     name: Name = "r"
     sysid: int | None = Field(default=None, ge=1, le=65535)
+
+    @field_validator("name")
+    @classmethod
+    def _not_reserved(cls, name: str) -> str:
+        if name in RESERVED_NAMES:
+            raise ValueError(f"'{name}' is reserved for the {name} process")
+        return name
 
 
 class CircleReference(_ReferenceBase):
@@ -144,6 +188,13 @@ class VehicleConfig(_Strict):
     pose: tuple[Finite, Finite, Finite]
     sysid: int | None = Field(default=None, ge=1, le=65535)
 
+    @field_validator("name")
+    @classmethod
+    def _not_reserved(cls, name: str) -> str:
+        if name in RESERVED_NAMES:
+            raise ValueError(f"'{name}' is reserved for the {name} process")
+        return name
+
 
 class ShareConfig(_Strict):
     x: Annotated[float, Field(ge=0, le=1)] = 1.0
@@ -177,6 +228,7 @@ class FleetConfig(_Strict):
     vehicles: list[VehicleConfig] = Field(min_length=1)
     edges: list[EdgeConfig] = Field(min_length=1)
     check: CheckConfig = CheckConfig()
+    bus: BusConfig = BusConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:

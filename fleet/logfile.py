@@ -19,11 +19,12 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from bus import keys
 from bus.messages import MESSAGE_TYPES, Message, decode, json_schema, schema_name
-from fleet.config import FleetConfig, parse_config
+from fleet.config import ConfigError, FleetConfig, parse_config
 
 CONFIG_METADATA = "fleet.config"
 PROFILE = "fleet"
@@ -46,12 +47,24 @@ class LogWriter:
         Bytes per MCAP chunk; a killed writer loses at most the open chunk.
     compression : {"zstd", "lz4", "none"}
         Chunk compression.
+    chunked : bool
+        Chunks (compressed, indexed) or records straight to the file; the
+        recorder writes unchunked so that :meth:`flush` bounds what a kill
+        loses, and readers fall back to a linear read of such files.
     """
 
-    def __init__(self, output: str | Path | IO[bytes], chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
+    def __init__(
+        self,
+        output: str | Path | IO[bytes],
+        chunk_size: int = 1 << 20,
+        compression: str = "zstd",
+        chunked: bool = True,
+    ) -> None:
         self._own_stream = isinstance(output, (str, Path))
         self._stream: IO[bytes] = open(output, "wb") if self._own_stream else output  # type: ignore[assignment]
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
+        self._writer = Writer(
+            self._stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()], use_chunking=chunked
+        )
         self._writer.start(profile=PROFILE, library="fleet")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -89,6 +102,10 @@ class LogWriter:
         """Write an already encoded payload (the recorder does not re-encode)."""
         self._writer.add_message(self.channel(topic), log_time, payload, publish_time, sequence % (1 << 32))
         self.count += 1
+
+    def flush(self) -> None:
+        """Push what was written so far to the operating system (unchunked mode: all of it)."""
+        self._stream.flush()
 
     def close(self) -> None:
         """Finish the file (summary and footer); safe to call twice."""
@@ -225,18 +242,49 @@ def _reader(stream: IO[bytes]) -> Any:
         raise LogError(f"not an MCAP file: {error}") from None
 
 
+def _is_complete(stream: IO[bytes]) -> bool:
+    """Whether the file has its summary (a finished log), checked cheaply."""
+    try:
+        _reader(stream).get_summary()
+        return True
+    except LogError:
+        raise
+    except Exception:  # truncated: no footer; read it linearly instead
+        return False
+    finally:
+        stream.seek(0)
+
+
 def read_config(path: str | Path) -> FleetConfig:
-    """The config stored in a log's metadata."""
+    """The config stored in a log's metadata (also from a truncated log)."""
     with open(path, "rb") as stream:
+        if stream.read(8)[:5] != b"\x89MCAP":
+            raise LogError(f"{path}: not an MCAP file")
+        stream.seek(0)
         try:
-            for record in _reader(stream).iter_metadata():
+            if _is_complete(stream):
+                metadata = _reader(stream).iter_metadata()
+            else:
+                metadata = _linear_metadata(stream)
+            for record in metadata:
                 if record.name == CONFIG_METADATA:
                     return parse_config(json.loads(record.metadata["json"]))
-        except LogError:
+        except (LogError, ConfigError):
             raise
         except Exception as error:
-            raise LogError(f"{path}: unreadable metadata ({error}); the file may be truncated") from None
+            raise LogError(f"{path}: unreadable metadata ({error})") from None
     raise LogError(f"{path}: no '{CONFIG_METADATA}' metadata: not a fleet log")
+
+
+def _linear_metadata(stream: IO[bytes]) -> Iterator[Any]:
+    from mcap.records import Metadata
+
+    try:
+        for record in StreamReader(stream, skip_magic=False).records:
+            if isinstance(record, Metadata):
+                yield record
+    except Exception:  # the cut: everything before it was read
+        return
 
 
 def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
@@ -246,6 +294,9 @@ def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Itera
     skipped: a log is evidence, and one bad record must not hide the rest.
     """
     with open(path, "rb") as stream:
+        if not _is_complete(stream):
+            yield from _truncated_records(stream, set(topics) if topics else None)
+            return
         reader = _reader(stream)
         try:
             for _schema, channel, record in reader.iter_messages(topics=list(topics) if topics else None):
@@ -259,3 +310,26 @@ def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Itera
             raise
         except Exception as error:
             raise LogError(f"{path}: unreadable ({error})") from None
+
+
+def _truncated_records(stream: IO[bytes], topics: set[str] | None) -> Iterator[LogRecord]:
+    """Messages of a log whose writer was killed: in file order, up to the cut."""
+    from mcap.records import Channel, Message as McapMessage
+
+    channels: dict[int, str] = {}
+    try:
+        for record in StreamReader(stream, skip_magic=False).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, McapMessage):
+                topic_name = channels.get(record.channel_id)
+                if topic_name is None or (topics is not None and topic_name not in topics):
+                    continue
+                try:
+                    topic = keys.parse(topic_name)
+                    message = decode(topic.kind, record.data)
+                except ValueError:
+                    continue
+                yield LogRecord(topic_name, topic.kind, topic.vehicle, record.log_time, record.publish_time, message)
+    except Exception:  # the cut: a partial record at the end
+        return

@@ -92,6 +92,8 @@ class Simulation:
         self.dt = config.run.dt
         self.steps = int(round(config.run.duration / self.dt))
         self.log_every = max(1, int(round(1.0 / (config.run.log_rate * self.dt))))
+        self.control_every = config.run.control_every
+        self._held: tuple[Array, Array, Array] | None = None
         edges = graph.arrays
         self._leader = edges.leader
         self._follower = edges.follower
@@ -183,8 +185,14 @@ class Simulation:
         return Snapshot(k, self.t, self.pose.copy(), error, command, self.refvel_hat.copy(), rate, reference)
 
     def step(self) -> Snapshot | None:
-        """Advance one ``dt``; returns the pre-step snapshot on logged steps."""
-        error, command, rate = self._control()
+        """Advance one ``dt``; returns the pre-step snapshot on logged steps.
+
+        Control runs every ``control_every`` steps; in between the command
+        and the estimator rate are held (zero-order hold), as in the world.
+        """
+        if self._held is None or self.k % self.control_every == 0:
+            self._held = self._control()
+        error, command, rate = self._held
         snap = self._snapshot(error, command, rate) if self.k % self.log_every == 0 else None
         n = self.n
         self._vertex_pose[:n] = integrate_unicycle(self._vertex_pose[:n], command[:, 0], command[:, 1], self.dt)

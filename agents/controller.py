@@ -1,0 +1,135 @@
+"""One vehicle's formation controller, as a state machine without I/O.
+
+:class:`VehicleController` holds what the vehicle knows (its leaders' latest
+samples, its reference-velocity estimate) and turns each measurement of its
+own pose into a :class:`Decision`, using exactly the core functions the
+simulator uses, with the vehicle's own incoming edges and ``n = 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bus.messages import Pose, RefVel, WorldPose
+from fleet.config import FleetConfig
+from fleet.core.control import basic_ftc, consensus_ftc
+from fleet.core.estimators import Estimator, feedforward_rate, first_order_rate
+from fleet.core.formation import tracking_errors
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the vehicle does at one measurement.
+
+    Attributes
+    ----------
+    t : float
+        Simulated time of the measurement, s.
+    pose : tuple of float
+        ``(x, y, theta)`` measured.
+    error : tuple of float
+        ``(x_e, y_e, theta_e)`` to its setpoint.
+    command : tuple of float
+        ``(v, omega)``.
+    refvel_hat, refvel_rate : tuple of float
+        Its estimate of ``(v_r, omega_r)`` and that estimate's rate.
+    used : tuple of (str, int, int)
+        ``(leader, pose seq, refvel seq)`` of the samples it used.
+    """
+
+    t: float
+    pose: tuple[float, float, float]
+    error: tuple[float, float, float]
+    command: tuple[float, float]
+    refvel_hat: tuple[float, float]
+    refvel_rate: tuple[float, float]
+    used: tuple[tuple[str, int, int], ...]
+
+
+class VehicleController:
+    """The control law of vehicle `name` of `config`, fed message by message."""
+
+    def __init__(self, config: FleetConfig, name: str) -> None:
+        graph = config.graph
+        if name not in graph.vehicles:
+            raise ValueError(f"'{name}' is not a vehicle of this config (vehicles: {', '.join(graph.vehicles)})")
+        self.name = name
+        self.reference = graph.reference
+        incoming = graph.incoming(name)
+        self.leaders = tuple(edge.leader for edge in incoming)
+        self._offset = np.array([edge.offset for edge in incoming], dtype=float)
+        self._share = np.array([edge.share for edge in incoming], dtype=float)
+        self._weight = np.array([edge.weight for edge in incoming], dtype=float)
+        self._follower = np.zeros(len(incoming), dtype=np.intp)
+        ctrl = config.controller
+        self._law = ctrl.law
+        self._c1, self._c2 = ctrl.c1, ctrl.c2
+        self._coupling = ctrl.coupling
+        self._estimator = ctrl.estimator
+        self._gamma = ctrl.gamma
+        self.refvel_hat = np.array([ctrl.refvel0], dtype=float)
+        self.refvel_rate = np.zeros((1, 2))
+        self.last_t: float | None = None
+        self.leader_pose: dict[str, Pose] = {}
+        self.leader_refvel: dict[str, RefVel] = {}
+
+    def on_leader_pose(self, leader: str, message: Pose) -> None:
+        self.leader_pose[leader] = message
+
+    def on_leader_refvel(self, leader: str, message: RefVel) -> None:
+        self.leader_refvel[leader] = message
+
+    @property
+    def ready(self) -> bool:
+        """Whether every leader has been heard on both its topics."""
+        return all(lead in self.leader_pose and lead in self.leader_refvel for lead in self.leaders)
+
+    def missing(self) -> tuple[str, ...]:
+        return tuple(lead for lead in self.leaders if lead not in self.leader_pose or lead not in self.leader_refvel)
+
+    def leader_age(self, t: float) -> dict[str, float]:
+        """Simulated seconds since each heard leader's latest pose, at time `t`."""
+        return {lead: max(0.0, t - msg.header.t) for lead, msg in self.leader_pose.items()}
+
+    def on_world_pose(self, message: WorldPose) -> Decision | None:
+        """Decide on a measurement of the own pose; None until every leader is heard."""
+        if not self.ready:
+            return None
+        t = message.header.t
+        if self.last_t is not None and t > self.last_t:
+            # explicit Euler over the time since the last decision, as the simulator does
+            self.refvel_hat = self.refvel_hat + (t - self.last_t) * self.refvel_rate
+        poses = [self.leader_pose[lead] for lead in self.leaders]
+        refvels = [self.leader_refvel[lead] for lead in self.leaders]
+        own = np.array([[message.x, message.y, message.theta]])
+        leader_pose = np.array([[p.x, p.y, p.theta] for p in poses])
+        error = tracking_errors(own, leader_pose, self._offset, self._share, self._follower)
+        leader_refvel = np.array([[r.v_hat, r.omega_hat] for r in refvels])
+        if self._law == "basic":
+            ref = refvels[self.leaders.index(self.reference)]
+            command = basic_ftc(error, ref.v_hat, ref.omega_hat, self._c1, self._c2)
+            self.refvel_hat = np.array([[ref.v_hat, ref.omega_hat]])
+            rate = np.zeros((1, 2))
+        else:
+            leader_error = np.array([[p.xe, p.ye, p.thetae] for p in poses])
+            command = consensus_ftc(
+                error, self.refvel_hat, leader_error, self._weight, self._follower, self._c1, self._c2, self._coupling
+            )
+            if self._estimator is Estimator.FIRST_ORDER:
+                rate = first_order_rate(self.refvel_hat, leader_refvel, self._weight, self._follower)
+            else:
+                leader_rate = np.array([[r.v_hat_rate, r.omega_hat_rate] for r in refvels])
+                rate = feedforward_rate(self.refvel_hat, leader_refvel, leader_rate, self._weight, self._follower, self._gamma)
+        self.refvel_rate = rate
+        self.last_t = t
+        return Decision(
+            t=t,
+            pose=(message.x, message.y, message.theta),
+            error=tuple(error[0].tolist()),  # type: ignore[arg-type]
+            command=tuple(command[0].tolist()),  # type: ignore[arg-type]
+            refvel_hat=tuple(self.refvel_hat[0].tolist()),  # type: ignore[arg-type]
+            refvel_rate=tuple(rate[0].tolist()),  # type: ignore[arg-type]
+            used=tuple((lead, p.header.seq, r.header.seq) for lead, p, r in zip(self.leaders, poses, refvels)),
+        )

@@ -1,0 +1,66 @@
+"""The reference process: the virtual leader, on the world's clock.
+
+On each world clock tick it publishes the reference vehicle's pose (errors
+zero) and its true ``(v_r, omega_r)`` with their true derivatives.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from agents.common import Heartbeater, Inbox, heartbeater
+from bus import keys
+from bus.base import Bus
+from bus.clock import Clock
+from bus.link import LinkPublisher, LinkReceiver
+from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Clock as ClockMessage
+from fleet.config import FleetConfig
+
+
+class ReferenceAgent:
+    """Publishes the reference vehicle's state whenever the world clock ticks."""
+
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock) -> None:
+        run = config.run.name
+        name = config.reference.name
+        sysid = config.sysids[name]
+        self.bus = bus
+        self.clock = clock
+        self.model = config.reference_model
+        self.receiver = LinkReceiver(keys.world_clock(run), "clock", WORLD_SYSID)
+        self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sysid, COMPID_CONTROLLER, clock)
+        self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sysid, COMPID_CONTROLLER, clock)
+        self.heart: Heartbeater = heartbeater(bus, run, name, "reference", sysid, COMPID_CONTROLLER, clock)
+        self.inbox = Inbox(clock)
+        self.t = 0.0
+        self.ticks = 0
+        bus.subscribe(self.receiver.key, self.inbox.callback)
+
+    def handle(self, payload: bytes) -> bool:
+        """Process one clock payload; True when it published."""
+        self.heart.rates.rx += 1
+        message = self.receiver.accept(payload)
+        if not isinstance(message, ClockMessage):
+            return False
+        self.t = message.header.t
+        state = self.model.state(self.t)
+        self.pose.send(self.t, (float(state.x[0]), float(state.y[0]), float(state.theta[0]), 0.0, 0.0, 0.0))
+        self.refvel.send(self.t, (float(state.v[0]), float(state.omega[0]), float(state.v_dot[0]), float(state.omega_dot[0])))
+        self.heart.rates.tx += 2
+        self.ticks += 1
+        return True
+
+    def run(self, stop: threading.Event) -> int:
+        self.heart.beat(0.0, "ok", self.bus.subscriptions, dropped=self.receiver.dropped)
+        while not stop.is_set():
+            item = self.inbox.get(timeout=min(0.2, max(0.0, self.heart.next_due - self.clock.monotonic())))
+            if item is not None:
+                self.handle(item[1])
+            if self.heart.due():
+                self.heart.beat(self.t, "ok", self.bus.subscriptions, dropped=self.receiver.dropped)
+        return self.ticks
+
+
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event) -> int:
+    """Run the reference until `stop` is set; returns how many ticks it published."""
+    return ReferenceAgent(config, bus, clock).run(stop)

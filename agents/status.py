@@ -1,0 +1,80 @@
+"""The live status of a running fleet, from what the launcher hears on the bus.
+
+Per vehicle: formation error (from its broadcast pose and the reference model
+at the same simulated time), its command, the age of each leader's latest
+sample and messages per second (from its heartbeat).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+from rich.table import Table
+
+from bus import keys
+from bus.messages import Command, Heartbeat, Pose, decode
+from fleet.config import FleetConfig
+
+
+@dataclass
+class VehicleStatus:
+    t: float = float("nan")
+    formation_error: float = float("nan")
+    command: tuple[float, float] = (float("nan"), float("nan"))
+    leader_age: dict[str, float] = field(default_factory=dict)
+    rx_rate: float = 0.0
+    tx_rate: float = 0.0
+    status: str = "not heard"
+
+
+class StatusBoard:
+    """Collects status from bus callbacks (any thread) and renders a table."""
+
+    def __init__(self, config: FleetConfig) -> None:
+        self.config = config
+        self.run = config.run.name
+        graph = config.graph
+        self._offsets = dict(zip(graph.vehicles, graph.formation_offsets().tolist()))
+        self.vehicles = {name: VehicleStatus() for name in graph.vehicles}
+        self.world_t = 0.0
+        self._lock = threading.Lock()
+
+    def subscriptions(self) -> tuple[str, ...]:
+        return (f"fleet/{self.run}/*/pose", f"fleet/{self.run}/*/cmd", keys.heartbeats(self.run), keys.world_clock(self.run))
+
+    def on_message(self, key: str, payload: bytes) -> None:
+        try:
+            topic = keys.parse(key)
+            message = decode(topic.kind, payload)
+        except ValueError:
+            return
+        with self._lock:
+            if topic.kind == "clock":
+                self.world_t = message.header.t
+                return
+            status = self.vehicles.get(topic.vehicle or "")
+            if status is None:
+                return
+            if isinstance(message, Pose):
+                ref = self.config.reference_model.state(message.header.t)
+                ox, oy = self._offsets[topic.vehicle]  # type: ignore[index]
+                status.t = message.header.t
+                status.formation_error = float(np.hypot(ref.x[0] + ox - message.x, ref.y[0] + oy - message.y))
+            elif isinstance(message, Command):
+                status.command = (message.v, message.omega)
+            elif isinstance(message, Heartbeat):
+                status.leader_age = dict(message.leader_age)
+                status.rx_rate, status.tx_rate, status.status = message.rx_rate, message.tx_rate, message.status
+
+    def table(self) -> Table:
+        table = Table(title=f"{self.run}   t = {self.world_t:.1f} s")
+        for column in ("vehicle", "formation error [m]", "v [m/s]", "ω [rad/s]", "leader age [s]", "rx/s", "tx/s", "status"):
+            table.add_column(column, justify="left" if column in ("vehicle", "leader age [s]", "status") else "right")
+        with self._lock:
+            for name, s in self.vehicles.items():
+                ages = ", ".join(f"{lead} {age:.2f}" for lead, age in s.leader_age.items())
+                table.add_row(name, f"{s.formation_error:.4g}", f"{s.command[0]:.3f}", f"{s.command[1]:.3f}", ages,
+                              f"{s.rx_rate:.0f}", f"{s.tx_rate:.0f}", s.status)
+        return table

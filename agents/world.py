@@ -1,0 +1,169 @@
+"""The world process: integrates every vehicle's kinematics, paced to the wall clock.
+
+Every ``dt`` it advances all vehicles with their latest commands (zero-order
+hold) using the core's exact unicycle step; every control period it publishes
+the clock and each vehicle's measured pose. A vehicle whose latest command is
+older than ``run.command_timeout`` (simulated) is stopped (v = omega = 0) and
+an event says so; it resumes when commands come back. Before starting the
+clock it waits until every vehicle and the reference have sent a heartbeat.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.common import Heartbeater, Inbox, heartbeater, total_dropped
+from bus import keys
+from bus.base import Bus
+from bus.clock import Clock
+from bus.link import LinkPublisher, LinkReceiver
+from bus.messages import COMPID_WORLD, WORLD_SYSID, Command
+from fleet.config import FleetConfig
+from fleet.core.kinematics import integrate_unicycle
+
+
+@dataclass
+class WorldStats:
+    """What the world measured about its own timing and the fleet's commands."""
+
+    ticks: int = 0
+    late_ticks: int = 0  # control ticks published more than one control period behind schedule
+    max_lag: float = 0.0  # s of wall time behind schedule, worst
+    stopped_events: int = 0
+    waited_for_start: float = 0.0
+    commands: dict[str, int] = field(default_factory=dict)
+
+
+class WorldAgent:
+    """The world over an injected bus and clock."""
+
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, speed: float = 1.0, duration: float | None = None) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.config = config
+        self.bus = bus
+        self.clock = clock
+        self.speed = speed
+        self.duration = config.run.duration if duration is None else duration
+        run = config.run.name
+        self.names = config.graph.vehicles
+        self.pose = np.array([v.pose for v in config.vehicles], dtype=float)
+        self.command = np.zeros((len(self.names), 2))
+        self.command_time = np.full(len(self.names), -np.inf)  # world t when each latest command arrived
+        self.stopped = np.ones(len(self.names), dtype=bool)  # no command yet: standing still
+        self.t = 0.0
+        self.receivers = {
+            keys.cmd(run, name): (i, LinkReceiver(keys.cmd(run, name), "cmd", config.sysids[name]))
+            for i, name in enumerate(self.names)
+        }
+        self.inbox = Inbox(clock)
+        for key in self.receivers:
+            bus.subscribe(key, self.inbox.callback)
+        self.expected = set(self.names) | {config.reference.name}
+        self.alive: set[str] = set()
+        bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
+        self.pose_out = [
+            LinkPublisher(bus, keys.world_pose(run, name), "world_pose", WORLD_SYSID, COMPID_WORLD, clock) for name in self.names
+        ]
+        self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", WORLD_SYSID, COMPID_WORLD, clock)
+        self.event_out = LinkPublisher(bus, keys.world_event(run), "event", WORLD_SYSID, COMPID_WORLD, clock)
+        self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", WORLD_SYSID, COMPID_WORLD, clock)
+        self.stats = WorldStats(commands={name: 0 for name in self.names})
+
+    def _on_heartbeat(self, key: str, payload: bytes) -> None:
+        try:
+            name = keys.parse(key).vehicle
+        except ValueError:
+            return
+        if name is not None:
+            self.alive.add(name)  # set.add is atomic under the GIL: safe from a transport thread
+
+    def wait_for_fleet(self, stop: threading.Event, timeout: float) -> set[str]:
+        """Wait until every vehicle and the reference sent a heartbeat; returns who is missing."""
+        start = self.clock.monotonic()
+        while not stop.is_set() and not self.expected <= self.alive and self.clock.monotonic() - start < timeout:
+            self.clock.sleep(0.05)
+            if self.heart.due():
+                self.heart.beat(0.0, "waiting for " + ", ".join(sorted(self.expected - self.alive)), self.bus.subscriptions)
+        self.stats.waited_for_start = self.clock.monotonic() - start
+        return self.expected - self.alive
+
+    def take_commands(self) -> None:
+        """Apply every command received so far."""
+        for key, payload, _arrival in self.inbox.drain():
+            self.heart.rates.rx += 1
+            index, receiver = self.receivers[key]
+            message = receiver.accept(payload)
+            if isinstance(message, Command):
+                self.command[index] = (message.v, message.omega)
+                self.command_time[index] = self.t
+                self.stats.commands[self.names[index]] += 1
+                if self.stopped[index] and np.isfinite(self.command_time[index]):
+                    self.stopped[index] = False
+                    if self.stats.commands[self.names[index]] > 1:
+                        self._event(self.names[index], "command_resumed", "commands are back")
+
+    def _event(self, vehicle: str, what: str, detail: str) -> None:
+        self.event_out.send_message({"vehicle": vehicle, "what": what, "detail": detail}, self.t)
+        self.heart.rates.tx += 1
+
+    def step(self) -> None:
+        """Advance the world by ``dt`` with the commands held."""
+        timeout = self.config.run.command_timeout
+        stale = (self.t - self.command_time) > timeout
+        for index in np.flatnonzero(stale & ~self.stopped):
+            self.stopped[index] = True
+            self.stats.stopped_events += 1
+            self._event(self.names[index], "command_timeout", f"no command for {timeout:g} s: stopped")
+        command = np.where(self.stopped[:, None], 0.0, self.command)
+        self.pose = integrate_unicycle(self.pose, command[:, 0], command[:, 1], self.config.run.dt)
+
+    def publish(self) -> None:
+        """Publish the clock and every measured pose at the current time."""
+        self.clock_out.send_message({"speed": self.speed, "running": True}, self.t)
+        for publisher, pose in zip(self.pose_out, self.pose.tolist()):
+            publisher.send(self.t, pose)
+        self.heart.rates.tx += 1 + len(self.pose_out)
+
+    def run(self, stop: threading.Event, start_timeout: float = 30.0) -> WorldStats:
+        """Wait for the fleet, then run to ``duration`` (or until `stop`)."""
+        self.wait_for_fleet(stop, start_timeout)
+        run = self.config.run
+        steps = int(round(self.duration / run.dt))
+        every = run.control_every
+        start = self.clock.monotonic()
+        self._event("", "started", f"speed {self.speed:g}, {len(self.names)} vehicles")
+        for k in range(steps + 1):
+            if stop.is_set():
+                break
+            self.t = k * run.dt
+            if k % every == 0:
+                lag = self.clock.monotonic() - (start + self.t / self.speed)
+                self.stats.max_lag = max(self.stats.max_lag, lag)
+                if lag > run.control_period / self.speed:
+                    self.stats.late_ticks += 1
+                self.take_commands()
+                self.publish()
+                self.stats.ticks += 1
+            if self.heart.due():
+                missing = sorted(self.expected - self.alive)
+                status = "running" if not missing else "running without " + ", ".join(missing)
+                self.heart.beat(self.t, status, self.bus.subscriptions, dropped=total_dropped([r for _, r in self.receivers.values()]))
+            if k == steps:
+                break
+            # sleep to the next step's wall deadline (take commands as late as possible)
+            self.clock.sleep(start + (k + 1) * run.dt / self.speed - self.clock.monotonic())
+            self.take_commands()
+            self.step()
+        self._event("", "finished", f"t = {self.t:g} s, late ticks {self.stats.late_ticks} of {self.stats.ticks}")
+        self.clock_out.send_message({"speed": self.speed, "running": False}, self.t)
+        return self.stats
+
+
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event, speed: float = 1.0,
+        duration: float | None = None, start_timeout: float = 30.0) -> WorldStats:
+    """Run the world until the duration is reached or `stop` is set."""
+    return WorldAgent(config, bus, clock, speed, duration).run(stop, start_timeout)

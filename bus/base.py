@@ -1,0 +1,53 @@
+"""What agents need from a bus: publish bytes on a key, subscribe with a callback.
+
+Agents are written against :class:`Bus`; :class:`bus.zenoh_bus.ZenohBus` is
+the real one, :class:`bus.memory.MemoryBus` the in-process double for unit
+tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+Callback = Callable[[str, bytes], None]  # (key, payload)
+
+
+class Bus(Protocol):
+    """A publish/subscribe transport of byte payloads on key expressions."""
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send `payload` on `key` (a concrete key, no wildcards)."""
+        ...
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        """Call ``callback(key, payload)`` for every sample matching `key`.
+
+        The callback may run on a transport thread: keep it short (enqueue).
+        """
+        ...
+
+    @property
+    def subscriptions(self) -> tuple[str, ...]:
+        """The key expressions subscribed so far, in order."""
+        ...
+
+    def close(self) -> None:
+        """Release the transport; later calls are errors."""
+        ...
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression matching for ``*`` (one chunk) and ``**`` (any number)."""
+    return _match(pattern.split("/"), key.split("/"))
+
+
+def _match(pattern: list[str], key: list[str]) -> bool:
+    if not pattern:
+        return not key
+    head = pattern[0]
+    if head == "**":
+        return any(_match(pattern[1:], key[i:]) for i in range(len(key) + 1))
+    if not key:
+        return False
+    return (head == "*" or head == key[0]) and _match(pattern[1:], key[1:])

@@ -1,0 +1,46 @@
+"""In-memory bus double, for unit tests only (end-to-end tests use Zenoh)."""
+
+from __future__ import annotations
+
+from bus.base import Callback, key_matches
+
+
+class MemoryBus:
+    """Synchronous in-process bus: ``publish`` calls matching callbacks at once.
+
+    Several :class:`MemoryBus` objects made with the same ``hub`` list share
+    their subscribers, like processes on one network.
+    """
+
+    def __init__(self, hub: list[tuple[str, Callback]] | None = None) -> None:
+        self._hub: list[tuple[str, Callback]] = hub if hub is not None else []
+        self._mine: list[str] = []
+        self.published: list[tuple[str, bytes]] = []
+        self.closed = False
+
+    def sibling(self) -> MemoryBus:
+        """Another endpoint on the same in-memory network."""
+        return MemoryBus(self._hub)
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check_open()
+        self.published.append((key, payload))
+        for pattern, callback in list(self._hub):
+            if key_matches(pattern, key):
+                callback(key, payload)
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        self._check_open()
+        self._hub.append((key, callback))
+        self._mine.append(key)
+
+    @property
+    def subscriptions(self) -> tuple[str, ...]:
+        return tuple(self._mine)
+
+    def close(self) -> None:
+        self.closed = True
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError("bus is closed")

@@ -1,0 +1,81 @@
+"""The real bus: a Zenoh session (the only module that imports zenoh)."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import zenoh
+
+from bus.base import Callback
+from bus.settings import BusSettings
+
+
+def zenoh_config(settings: BusSettings) -> zenoh.Config:
+    """A ``zenoh.Config`` from :class:`BusSettings`."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(settings.mode))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+    config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    return config
+
+
+class ZenohBus:
+    """:class:`bus.base.Bus` over a Zenoh session.
+
+    Publishers are declared once per key and kept; subscriber handles are
+    kept for the life of the bus (an undeclared handle stops delivery).
+    """
+
+    def __init__(self, settings: BusSettings) -> None:
+        self.settings = settings
+        self._session = zenoh.open(zenoh_config(settings))
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._keys: list[str] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def publish(self, key: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            with self._lock:
+                publisher = self._publishers.get(key)
+                if publisher is None:
+                    publisher = self._session.declare_publisher(key)
+                    self._publishers[key] = publisher
+        publisher.put(payload)
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        with self._lock:
+            self._subscribers.append(self._session.declare_subscriber(key, on_sample))
+            self._keys.append(key)
+
+    @property
+    def subscriptions(self) -> tuple[str, ...]:
+        return tuple(self._keys)
+
+    def peers(self) -> int:
+        """Number of Zenoh peers and routers this session is connected to."""
+        info = self._session.info
+        return len(list(info.peers_zid())) + len(list(info.routers_zid()))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._session.close()
+
+    def __enter__(self) -> ZenohBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,5 @@
+"""``python -m fleet``: the same CLI as the ``fleet`` command."""
+
+from fleet.cli import app
+
+app(prog_name="fleet")
