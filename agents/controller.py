@@ -46,6 +46,7 @@ class Decision:
     refvel_hat: tuple[float, float]
     refvel_rate: tuple[float, float]
     used: tuple[tuple[str, int, int], ...]
+    leader_age: tuple[float, ...] = ()
 
 
 class VehicleController:
@@ -85,6 +86,13 @@ class VehicleController:
     def ready(self) -> bool:
         """Whether every leader has been heard on both its topics."""
         return all(lead in self.leader_pose and lead in self.leader_refvel for lead in self.leaders)
+
+    def fresh(self, t: float) -> bool:
+        """Whether every leader's latest pose and refvel are from `t` or later."""
+        return self.ready and all(
+            self.leader_pose[lead].header.t >= t - 1e-9 and self.leader_refvel[lead].header.t >= t - 1e-9
+            for lead in self.leaders
+        )
 
     def missing(self) -> tuple[str, ...]:
         return tuple(lead for lead in self.leaders if lead not in self.leader_pose or lead not in self.leader_refvel)
@@ -132,4 +140,5 @@ class VehicleController:
             refvel_hat=tuple(self.refvel_hat[0].tolist()),  # type: ignore[arg-type]
             refvel_rate=tuple(rate[0].tolist()),  # type: ignore[arg-type]
             used=tuple((lead, p.header.seq, r.header.seq) for lead, p, r in zip(self.leaders, poses, refvels)),
+            leader_age=tuple(max(0.0, t - p.header.t) for p in poses),
         )

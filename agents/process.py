@@ -42,5 +42,5 @@ def run_role(
         if role == "recorder":
             rec = recorder.run(config, bus, clock, stop, out)
             return f"recorder: {rec.written} messages to {out}"
-        result = vehicle.run(config, str(vehicle_name), bus, clock, stop)
+        result = vehicle.run(config, str(vehicle_name), bus, clock, stop, speed=speed)
         return f"vehicle {vehicle_name}: {result.decisions} decisions"

@@ -4,7 +4,10 @@ Subscriptions (one per topic, never a wildcard over the fleet): its own
 world pose, and each leader's ``pose`` and ``refvel``. On every measurement
 of its own pose it decides with :class:`agents.controller.VehicleController`
 and publishes ``cmd``, ``pose`` (with its errors) and ``refvel``; a heartbeat
-goes out every second.
+goes out every second. It decides as soon as every leader's sample of the
+measurement's instant has arrived, or after ``run.leader_wait`` at the latest
+with whatever it has: no lock-step with anyone, and a late leader costs at
+most that wait.
 """
 
 from __future__ import annotations
@@ -34,8 +37,12 @@ class VehicleAgent:
     :meth:`handle` takes one received payload; :meth:`run` loops until `stop`.
     """
 
-    def __init__(self, config: FleetConfig, name: str, bus: Bus, clock: Clock) -> None:
+    def __init__(self, config: FleetConfig, name: str, bus: Bus, clock: Clock, speed: float = 1.0) -> None:
         self.config = config
+        # wall seconds to wait for the leaders' samples of a measurement's instant
+        self.max_wait = config.run.leader_wait_s / speed
+        self.pending: WorldPose | None = None
+        self.pending_deadline = 0.0
         self.name = name
         self.bus = bus
         self.clock = clock
@@ -73,9 +80,25 @@ class VehicleAgent:
                 self.controller.on_leader_pose(leader, message)
             elif isinstance(message, RefVel):
                 self.controller.on_leader_refvel(leader, message)
+            if self.pending is not None and self.controller.fresh(self.pending.header.t):
+                return self.decide()
             return None
         if not isinstance(message, WorldPose):  # cannot happen: the receiver decodes its own kind
             return None
+        if self.pending is not None:  # a newer measurement: act on the older one now
+            self.decide()
+        self.pending = message
+        self.pending_deadline = self.clock.monotonic() + self.max_wait
+        if self.controller.fresh(message.header.t) or self.max_wait <= 0:
+            return self.decide()
+        return None
+
+    def decide(self) -> Decision | None:
+        """Act on the pending measurement with the latest leader samples."""
+        message = self.pending
+        if message is None:
+            return None
+        self.pending = None
         self._last_t = message.header.t
         decision = self.controller.on_world_pose(message)
         if decision is None:
@@ -104,14 +127,17 @@ class VehicleAgent:
     def run(self, stop: threading.Event) -> VehicleStats:
         self.beat()
         while not stop.is_set():
-            item = self.inbox.get(timeout=min(0.2, max(0.0, self.heart.next_due - self.clock.monotonic())))
+            wake = self.heart.next_due if self.pending is None else min(self.heart.next_due, self.pending_deadline)
+            item = self.inbox.get(timeout=min(0.2, max(0.0, wake - self.clock.monotonic())))
             if item is not None:
                 self.handle(item[0], item[1])
+            if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
+                self.decide()  # the leaders are late: go with what we have
             if self.heart.due():
                 self.beat()
         return self.stats
 
 
-def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: threading.Event) -> VehicleStats:
+def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: threading.Event, speed: float = 1.0) -> VehicleStats:
     """Run vehicle `name` until `stop` is set."""
-    return VehicleAgent(config, name, bus, clock).run(stop)
+    return VehicleAgent(config, name, bus, clock, speed).run(stop)

@@ -41,6 +41,7 @@ class RunConfig(_Strict):
     log_rate: Positive = 10.0
     control_rate: Optional[Positive] = None  # Hz; default: every step (1 / dt)
     command_timeout: Positive = 0.5  # s of simulated time; the world stops a vehicle whose command is older
+    leader_wait: Optional[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = None  # s simulated; default half a control period
 
     @model_validator(mode="after")
     def _rates_fit(self) -> RunConfig:
@@ -66,6 +67,11 @@ class RunConfig(_Strict):
     def control_period(self) -> float:
         """Seconds of simulated time between control ticks."""
         return self.control_every * self.dt
+
+    @property
+    def leader_wait_s(self) -> float:
+        """Longest a vehicle waits for its leaders' samples of an instant, s simulated."""
+        return 0.5 * self.control_period if self.leader_wait is None else self.leader_wait
 
 
 Endpoint = Annotated[str, Field(pattern=r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")]
