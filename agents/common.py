@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import queue
 import signal
 import threading
@@ -94,6 +95,7 @@ class Heartbeater:
                 "rx_rate": rx,
                 "tx_rate": tx,
                 "dropped": dict(dropped or {}),
+                "pid": os.getpid(),
             },
             t,
         )

@@ -94,6 +94,8 @@ def parse(key: str) -> Topic:
         return Topic(parts[1], "clock", None)
     if len(parts) == 4 and parts[0] == "fleet" and parts[2] == WORLD and parts[3] == "event":
         return Topic(parts[1], "event", None)
+    if len(parts) == 4 and parts[0] == "fleet" and parts[2] == WORLD and parts[3] == "heartbeat":
+        return Topic(parts[1], "heartbeat", WORLD)
     if len(parts) == 5 and parts[0] == "fleet" and parts[2] == WORLD and parts[4] == "pose":
         return Topic(parts[1], "world_pose", parts[3])
     if len(parts) == 4 and parts[0] == "fleet" and parts[3] in VEHICLE_KINDS and parts[2] != WORLD:

@@ -108,6 +108,8 @@ class Heartbeat(Message):
         Messages per second received and sent over the last heartbeat period.
     dropped : dict of str to int
         Messages dropped so far, by reason.
+    pid : int
+        The sender's OS process id (which process is which, in a log).
     """
 
     kind: ClassVar[str] = "heartbeat"
@@ -118,6 +120,7 @@ class Heartbeat(Message):
     rx_rate: Finite = 0.0
     tx_rate: Finite = 0.0
     dropped: dict[str, int] = {}
+    pid: int = 0
 
 
 class WorldPose(Message):

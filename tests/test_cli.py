@@ -123,3 +123,15 @@ def test_bad_duration_and_bad_log_exit_2(tmp_path: Path) -> None:
         assert result.exit_code == 2, command
         assert "junk.mcap" in result.output
     assert runner.invoke(app, ["report", str(tmp_path / "missing.mcap")]).exit_code == 2
+
+
+def test_agent_and_up_reject_bad_arguments() -> None:
+    triangle = str(CONFIGS / "triangle.toml")
+    result = runner.invoke(app, ["agent", "pilot", triangle])
+    assert result.exit_code == 2 and "unknown role 'pilot'" in _flat(result.output)
+    result = runner.invoke(app, ["agent", "vehicle", triangle, "--vehicle", "v9"])
+    assert result.exit_code == 2 and "--vehicle must name a vehicle" in _flat(result.output)
+    result = runner.invoke(app, ["up", triangle, "--only", "world,v7"])
+    assert result.exit_code == 2 and "--only: unknown role or vehicle v7" in _flat(result.output)
+    result = runner.invoke(app, ["up", triangle, "--speed", "0"])
+    assert result.exit_code == 2 and "--speed must be > 0" in _flat(result.output)

@@ -1,0 +1,191 @@
+"""Agents over the in-memory bus double (unit level; end-to-end tests use Zenoh)."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+from conftest import config_dict
+
+from agents.controller import VehicleController
+from agents.vehicle import VehicleAgent
+from agents.world import WorldAgent
+from bus import keys
+from bus.clock import ManualClock
+from bus.memory import MemoryBus
+from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
+from fleet.config import parse_config
+from fleet.simulator import Simulation
+
+
+def _header(sysid: int, seq: int, t: float) -> Header:
+    return Header(sysid=sysid, compid=1, seq=seq, stamp=0, t=t)
+
+
+@pytest.mark.parametrize("name", ["paper_example1", "paper_example2_fixed", "triangle"])
+def test_controller_reproduces_the_simulator_exactly(name: str) -> None:
+    """Fed the simulator's own states, each vehicle's controller makes the simulator's decisions."""
+    data = config_dict(name)
+    data["run"].update(duration=3.0, log_rate=1.0 / data["run"]["dt"])
+    data["controller"]["estimator"] = "feedforward" if name != "paper_example1" else data["controller"].get("estimator", "feedforward")
+    config = parse_config(data)
+    sim = Simulation(config)
+    graph = config.graph
+    controllers = {v: VehicleController(config, v) for v in graph.vehicles}
+    every = config.run.control_every
+    for k in range(sim.steps):
+        snap = sim.step()
+        if k % every:
+            continue
+        t = snap.t
+        ref = snap.reference
+        state = {graph.reference: (ref[:3], np.zeros(3), ref[3:5], ref[5:7])}
+        for i, v in enumerate(graph.vehicles):
+            state[v] = (snap.pose[i], snap.error[i], snap.refvel_hat[i], snap.refvel_rate[i])
+        for i, v in enumerate(graph.vehicles):
+            ctrl = controllers[v]
+            for lead in ctrl.leaders:
+                pose, err, refvel, rate = state[lead]
+                ctrl.on_leader_pose(lead, Pose(header=_header(1, k, t), x=pose[0], y=pose[1], theta=pose[2], xe=err[0], ye=err[1], thetae=err[2]))
+                ctrl.on_leader_refvel(lead, RefVel(header=_header(1, k, t), v_hat=refvel[0], omega_hat=refvel[1], v_hat_rate=rate[0], omega_hat_rate=rate[1]))
+            decision = ctrl.on_world_pose(WorldPose(header=_header(0, k, t), x=snap.pose[i, 0], y=snap.pose[i, 1], theta=snap.pose[i, 2]))
+            assert decision is not None
+            np.testing.assert_allclose(decision.command, snap.command[i], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(decision.error, snap.error[i], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(decision.refvel_hat, snap.refvel_hat[i], rtol=1e-10, atol=1e-12)
+
+
+def _triangle():
+    data = config_dict("triangle")
+    return parse_config(data)
+
+
+def test_vehicle_subscribes_to_exactly_its_leaders_and_its_own_world_pose() -> None:
+    config = _triangle()
+    bus = MemoryBus()
+    agent = VehicleAgent(config, "v3", bus, ManualClock())
+    assert sorted(bus.subscriptions) == sorted(
+        [keys.world_pose("triangle", "v3"), keys.pose("triangle", "v1"), keys.refvel("triangle", "v1"),
+         keys.pose("triangle", "v2"), keys.refvel("triangle", "v2")]
+    )
+    assert all("*" not in key for key in bus.subscriptions)
+    assert agent.controller.leaders == ("v1", "v2")
+
+
+def _feed_leaders(bus: MemoryBus, config, leaders: dict[str, tuple[float, float, float]], seq: int, t: float) -> None:
+    run = config.run.name
+    for name, (x, y, theta) in leaders.items():
+        sysid = config.sysids[name]
+        bus.publish(keys.pose(run, name), encode_fields("pose", sysid, 1, seq, 0, t, [x, y, theta, 0.1, 0.0, 0.05]))
+        bus.publish(keys.refvel(run, name), encode_fields("refvel", sysid, 1, seq, 0, t, [2.4, 0.4, 0.0, 0.0]))
+
+
+def _v1_commands(noise: bool, ticks: int = 5) -> list[tuple[float, float]]:
+    """v1's commands over a few measurements, with or without traffic from non-leaders."""
+    config = _triangle()
+    network = MemoryBus()
+    world, others = network.sibling(), network.sibling()
+    agent = VehicleAgent(config, "v1", network.sibling(), ManualClock())  # v1 follows r only
+    commands: list[tuple[float, float]] = []
+    world.subscribe(keys.cmd("triangle", "v1"), lambda key, payload: commands.append((decode("cmd", payload).v, decode("cmd", payload).omega)))
+    for seq in range(ticks):
+        t = 0.05 * seq
+        _feed_leaders(others, config, {"r": (0.1 * seq, -6.0, 0.02 * seq)}, seq, t)
+        if noise:  # v2, v3 and an impostor on v1's own pose key: none of them is v1's leader
+            for name in ("v2", "v3"):
+                sysid = config.sysids[name]
+                others.publish(keys.pose("triangle", name), encode_fields("pose", sysid, 1, seq, 0, t, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0]))
+                others.publish(keys.refvel("triangle", name), encode_fields("refvel", sysid, 1, seq, 0, t, [9.0, 3.0, 1.0, 1.0]))
+            others.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 0, t, [99.0, 0, 0, 0, 0, 0]))
+            others.publish(keys.cmd("triangle", "v2"), encode_fields("cmd", 2, 1, seq, 0, t, [7.0, 1.0]))
+        world.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, seq, 0, t, [-2.0 + 0.1 * seq, -4.0, 0.1]))
+        while (item := agent.inbox.get(timeout=0)) is not None:
+            agent.handle(item[0], item[1])
+    return commands
+
+
+def test_messages_from_non_leaders_change_nothing() -> None:
+    quiet = _v1_commands(noise=False)
+    assert len(quiet) == 5 and quiet[-1] != quiet[0]
+    assert _v1_commands(noise=True) == quiet
+
+
+def test_foreign_keys_handed_to_a_vehicle_are_ignored() -> None:
+    config = _triangle()
+    agent = VehicleAgent(config, "v1", MemoryBus(), ManualClock())
+    before = dict(agent.controller.leader_pose)
+    assert agent.handle(keys.pose("triangle", "v2"), encode_fields("pose", 2, 1, 0, 0, 0.0, [1, 2, 3, 0, 0, 0])) is None
+    assert agent.controller.leader_pose == before
+
+
+def test_bad_payloads_are_counted_and_the_vehicle_keeps_running() -> None:
+    config = _triangle()
+    bus = MemoryBus()
+    agent = VehicleAgent(config, "v1", bus, ManualClock())
+    key = keys.pose("triangle", "r")
+    for payload in (b"junk", b"{}", encode_fields("pose", 99, 1, 0, 0, 0.0, [0, 0, 0, 0, 0, 0])):
+        agent.handle(key, payload)
+    receiver = agent.receivers[key][0]
+    assert receiver.dropped == {"malformed": 1, "schema": 1, "sysid": 1}
+    assert not agent.controller.leader_pose
+
+
+def test_vehicle_waits_for_leaders_then_decides_on_fresh_samples() -> None:
+    config = _triangle()
+    network = MemoryBus()
+    clock = ManualClock()
+    agent = VehicleAgent(config, "v1", network.sibling(), clock)
+    feeder = network.sibling()
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1]))
+    item = agent.inbox.get(0)
+    assert agent.handle(item[0], item[1]) is None and agent.pending is not None  # waits for its leader
+    assert agent.decide() is None  # the wait ran out with no leader heard: stand still
+    assert decode("cmd", [p for k, p in agent.bus.published if k.endswith("/cmd")][-1]).v == 0.0
+    # a measurement at t = 0.05 with the leader's sample still at t = 0: wait, then decide when it arrives
+    _feed_leaders(feeder, config, {"r": (0.0, -6.0, 0.0)}, 0, 0.0)
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 1, 0, 0.05, [-2.0, -4.0, 0.1]))
+    decisions = [agent.handle(*item[:2]) for item in iter(lambda: agent.inbox.get(0), None)]
+    assert decisions[-1] is None and agent.pending is not None
+    _feed_leaders(feeder, config, {"r": (0.12, -6.0, 0.02)}, 1, 0.05)
+    decisions = [agent.handle(*item[:2]) for item in iter(lambda: agent.inbox.get(0), None)]
+    made = [d for d in decisions if d is not None]
+    assert len(made) == 1 and made[0].t == 0.05 and made[0].leader_age == (0.0,)
+    assert made[0].used == (("r", 1, 1),)
+
+
+def test_world_holds_commands_and_stops_silent_vehicles() -> None:
+    data = config_dict("triangle")
+    data["run"].update(duration=2.0, command_timeout=0.5)
+    config = parse_config(data)
+    network = MemoryBus()
+    clock = ManualClock()
+    world = WorldAgent(config, network.sibling(), clock, speed=1.0)
+    talker = network.sibling()
+    events: list[dict] = []
+    talker.subscribe(keys.world_event("triangle"), lambda k, p: events.append(json.loads(p)))
+    poses: list[bytes] = []
+    talker.subscribe(keys.world_pose("triangle", "v1"), lambda k, p: poses.append(p))
+    seq = {"n": 0}
+
+    def command_v1(key: str, payload: bytes) -> None:  # v1 answers each measurement until t = 1
+        t = decode("world_pose", payload).header.t
+        if t < 1.0:
+            talker.publish(keys.cmd("triangle", "v1"), encode_fields("cmd", 1, 1, seq["n"], 0, t, [1.0, 0.0]))
+            seq["n"] += 1
+
+    talker.subscribe(keys.world_pose("triangle", "v1"), command_v1)
+    world.alive = set(world.expected)  # everyone "sent a heartbeat"
+    stats = world.run(threading.Event())
+    assert stats.ticks == 41 and stats.stopped_events == 1
+    timeouts = [e for e in events if e["what"] == "command_timeout"]
+    assert [e["vehicle"] for e in timeouts] == ["v1"]
+    assert 1.45 <= timeouts[0]["header"]["t"] <= 1.56
+    first = decode("world_pose", poses[0])
+    last = decode("world_pose", poses[-1])
+    # v1 drove at 1 m/s until its last command (t < 1) went stale (0.5 s later), then stood still
+    travelled = np.hypot(last.x - first.x, last.y - first.y)
+    assert 1.4 < travelled < 1.56
+    # v2 and v3 never commanded: did not move
+    assert np.allclose(world.pose[1:], [v.pose for v in config.vehicles[1:]])

@@ -1,0 +1,72 @@
+"""The recorder over the in-memory bus, and logs cut short by a kill."""
+
+from __future__ import annotations
+
+import shutil
+import threading
+from pathlib import Path
+
+from conftest import config_dict
+
+from agents.recorder import RecorderAgent
+from bus import keys
+from bus.clock import ManualClock
+from bus.memory import MemoryBus
+from bus.messages import encode_fields
+from fleet.analysis import load_run
+from fleet.config import parse_config
+from fleet.logfile import iter_records, read_config
+
+
+def _record(path: Path, messages: int, finish: bool) -> RecorderAgent:
+    config = parse_config(config_dict("triangle"))
+    network = MemoryBus()
+    clock = ManualClock()
+    recorder = RecorderAgent(config, network.sibling(), clock, path)
+    sender = network.sibling()
+    for seq in range(messages):
+        t = 0.05 * seq
+        sender.publish(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, 10**9 + seq, t, [t, -6.0, 0.0, 0, 0, 0]))
+        sender.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 10**9 + seq, t, [t - 2, -4.0, 0.0, 0, 0, 0]))
+        sender.publish("fleet/triangle/not/a/fleet/key", b"x")
+        recorder.drain()
+    recorder.writer.flush()
+    if finish:
+        recorder.writer.close()
+    return recorder
+
+
+def test_recorder_writes_payloads_with_arrival_and_sender_stamps(tmp_path: Path) -> None:
+    path = tmp_path / "rec.mcap"
+    recorder = _record(path, 50, finish=True)
+    assert recorder.stats.written == 100
+    records = [r for r in iter_records(path) if r.kind == "pose"]
+    assert len(records) == 100
+    assert records[0].publish_time == 10**9 and records[0].message.header.seq == 0
+    assert recorder.stats.skipped == 50
+    assert read_config(path).run.name == "triangle"
+
+
+def test_a_log_cut_by_a_kill_still_reads_up_to_the_cut(tmp_path: Path) -> None:
+    path = tmp_path / "rec.mcap"
+    _record(path, 200, finish=False)  # flushed, never finalized: as after SIGKILL
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) - 37])  # and a partial record at the end
+    assert read_config(cut).run.name == "triangle"
+    poses = [r for r in iter_records(cut) if r.kind == "pose"]
+    assert 390 <= len(poses) < 400
+    assert [r.message.header.seq for r in poses if r.vehicle == "r"][:3] == [0, 1, 2]
+    run = load_run(cut)
+    assert set(run.series) == {"r", "v1"}
+
+
+def test_recorder_run_finalizes_on_stop(tmp_path: Path) -> None:
+    config = parse_config(config_dict("triangle"))
+    path = tmp_path / "rec.mcap"
+    stop = threading.Event()
+    stop.set()
+    stats = RecorderAgent(config, MemoryBus(), ManualClock(), path).run(stop)
+    assert stats.written == 1  # its own heartbeat, heard on the run's wildcard
+    shutil.copy(path, tmp_path / "copy.mcap")
+    assert read_config(tmp_path / "copy.mcap").run.name == "triangle"

@@ -1,0 +1,149 @@
+"""`fleet up`: real OS processes talking over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIGS, config_dict
+from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
+
+from bus import keys
+from bus.messages import Heartbeat
+from fleet.analysis import load_run, report
+from fleet.config import parse_config
+from fleet.logfile import iter_records
+from fleet.simulator import Simulation
+
+pytestmark = pytest.mark.slow
+TRIANGLE = str(CONFIGS / "triangle.toml")
+
+
+def _up(tmp_path: Path, *extra: str, duration: float = 30.0, speed: float = 2.0) -> tuple[list[str], str, Path]:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "run.mcap"
+    argv = fleet_argv("up", TRIANGLE, "--duration", str(duration), "--speed", str(speed), "--out", str(out), "--hub", hub, "-q", *extra)
+    return argv, hub, out
+
+
+def _sim_final_errors(duration: float) -> np.ndarray:
+    data = config_dict("triangle")
+    data["run"]["duration"] = duration
+    config = parse_config(data)
+    final = Simulation(config).run()
+    ref = final.reference
+    return np.hypot(*(ref[None, :2] + config.graph.formation_offsets() - final.pose[:, :2]).T)
+
+
+def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path) -> None:
+    argv, hub, out = _up(tmp_path)
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=180)
+    text = output.decode(errors="replace")
+    assert process.returncode == 0, text
+    assert "finished" in text
+    run = load_run(out)
+    rows = {r.name: r for r in report(run)}
+    sim = dict(zip(("v1", "v2", "v3"), _sim_final_errors(30.0)))
+    for name in ("v1", "v2", "v3"):
+        assert abs(rows[name].final_formation_error - sim[name]) < 0.1, (name, rows[name], sim[name])
+        assert run.series[name].t[-1] == pytest.approx(30.0, abs=0.06)
+    # every process its own: distinct pids in the heartbeats, none of them the launcher
+    pids: dict[str, set[int]] = {}
+    subscriptions: dict[str, set[str]] = {}
+    for record in iter_records(out):
+        if isinstance(record.message, Heartbeat):
+            pids.setdefault(record.vehicle, set()).add(record.message.pid)
+            subscriptions.setdefault(record.vehicle, set()).update(record.message.subscriptions)
+    assert set(pids) == {"v1", "v2", "v3", "r", "world", "recorder"}
+    assert all(len(p) == 1 for p in pids.values())
+    assert len({next(iter(p)) for p in pids.values()}) == 6
+    assert process.pid not in {next(iter(p)) for p in pids.values()}
+    # leader-only subscription, declared by the processes themselves
+    assert subscriptions["v3"] == {keys.world_pose("triangle", "v3"), keys.pose("triangle", "v1"), keys.refvel("triangle", "v1"),
+                                   keys.pose("triangle", "v2"), keys.refvel("triangle", "v2")}
+    assert subscriptions["v1"] == {keys.world_pose("triangle", "v1"), keys.pose("triangle", "r"), keys.refvel("triangle", "r")}
+    assert not processes_mentioning(hub)  # everything it started is gone
+
+
+def test_traffic_on_non_leader_keys_changes_nothing(tmp_path: Path) -> None:
+    """While the fleet runs, a rogue process floods v2's and v3's keys: v1 (led by r only) is unaffected."""
+    argv, hub, out = _up(tmp_path, duration=20.0)
+    rogue_code = f"""
+import time, sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+from bus.messages import encode_fields
+bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({hub!r},)))
+seq = 10**6
+end = time.monotonic() + 25
+while time.monotonic() < end:
+    for name, sysid in (("v2", 2), ("v3", 3)):
+        bus.publish(f"fleet/triangle/{{name}}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0]))
+        bus.publish(f"fleet/triangle/{{name}}/refvel", encode_fields("refvel", sysid, 1, seq, 0, 0.0, [9.0, 3.0, 1.0, 1.0]))
+    bus.publish("fleet/triangle/v1/pose", b"garbage from an impostor")
+    seq += 1
+    time.sleep(0.01)
+"""
+    with launched(argv, hub) as process, launched([os.sys.executable, "-c", rogue_code, hub], hub):
+        output, _ = process.communicate(timeout=180)
+    assert process.returncode == 0, output.decode(errors="replace")
+    run = load_run(out)
+    rogue = [r for r in iter_records(out) if r.topic == keys.pose("triangle", "v2") and r.message.header.seq >= 10**6]
+    assert len(rogue) > 100  # the flood really happened
+    data = config_dict("triangle")
+    data["run"].update(duration=20.0, log_rate=20.0)
+    config = parse_config(data)
+    snaps = []
+    Simulation(config).run(snaps.append)
+    sim_t = np.array([s.t for s in snaps])
+    sim_cmd = np.array([s.command[0] for s in snaps])
+    v1 = run.series["v1"]
+    index = np.searchsorted(sim_t, v1.t - 1e-9)
+    ok = index < sim_t.size
+    gap = np.abs(v1.command[ok] - sim_cmd[index[ok]]).max(axis=1)
+    assert np.mean(gap < 1e-6) > 0.97, np.sort(gap)[-10:]  # the odd late sample aside, v1 decides exactly as in the sim
+
+
+def test_a_dying_vehicle_fails_the_run_and_everything_is_stopped(tmp_path: Path) -> None:
+    argv, hub, out = _up(tmp_path, duration=60.0)
+    with launched(argv, hub) as process:
+        assert wait_for(lambda: any("--vehicle v2" in _cmdline(p) for p in processes_mentioning(hub)), timeout=30)
+        time.sleep(4.0)
+        victim = next(p for p in processes_mentioning(hub) if "--vehicle v2" in _cmdline(p))
+        os.kill(victim, signal.SIGKILL)
+        output, _ = process.communicate(timeout=60)
+    text = " ".join(output.decode(errors="replace").split())
+    assert process.returncode == 1, text
+    assert "process 'v2' (vehicle) was killed by signal 9" in text
+    assert not processes_mentioning(hub)
+    assert load_run(out).series["v1"].t.size > 10  # the recorder finalized what it had
+
+
+def test_a_killed_recorder_leaves_a_readable_log(tmp_path: Path) -> None:
+    argv, hub, out = _up(tmp_path, duration=60.0)
+    with launched(argv, hub) as process:
+        assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)
+        victim = next(p for p in processes_mentioning(hub) if " recorder " in _cmdline(p))
+        killed_at = time.time_ns()
+        os.kill(victim, signal.SIGKILL)
+        output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1
+    assert "process 'recorder' (recorder) was killed by signal 9" in " ".join(output.decode().split())
+    result = subprocess.run(fleet_argv("report", str(out), "--json"), capture_output=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    last = max(r.log_time for r in iter_records(out))
+    assert killed_at - last < 1.5e9  # at most about a second lost
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
