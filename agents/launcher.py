@@ -123,12 +123,20 @@ def supervise(
     children: list[Child],
     has_world: bool,
     tick: Callable[[], None] | None = None,
+    world_done: Callable[[], bool] | None = None,
     poll: float = 0.2,
 ) -> UpResult:
-    """Wait for the world to finish (or, without a world here, for a signal); stop on any failure."""
+    """Wait for the world to finish; stop everything on any failure.
+
+    Without a world among `children` (it runs elsewhere), `world_done` tells
+    when the remote world has finished; Ctrl-C ends the run in any case.
+    """
     finished: set[str] = set()
     try:
         while True:
+            if not has_world and world_done is not None and world_done():
+                stop_all(children)
+                return UpResult(0, "the world finished", children)
             for child in children:
                 code = child.process.poll() if child.process is not None else None
                 if code is None or child.name in finished:
@@ -155,14 +163,19 @@ def supervise(
         return UpResult(130, "stopped by Ctrl-C", children)
 
 
-def up(children: list[Child], tick: Callable[[], None] | None = None, settle: float = 0.3) -> UpResult:
+def up(
+    children: list[Child],
+    tick: Callable[[], None] | None = None,
+    world_done: Callable[[], bool] | None = None,
+    settle: float = 0.3,
+) -> UpResult:
     """Start `children` in order and supervise them; every child is stopped on the way out."""
     try:
         for child in children:
             start(child)
             if child.role in ("router", "recorder"):
                 time.sleep(settle)  # let it listen/subscribe before the traffic starts
-        return supervise(children, any(c.role == "world" for c in children), tick)
+        return supervise(children, any(c.role == "world" for c in children), tick, world_done)
     finally:
         stop_all(children, grace=2.0)
 

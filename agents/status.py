@@ -14,6 +14,7 @@ import numpy as np
 from rich.table import Table
 
 from bus import keys
+from bus.messages import Clock as ClockMessage
 from bus.messages import Command, Heartbeat, Pose, decode
 from fleet.config import FleetConfig
 
@@ -39,6 +40,7 @@ class StatusBoard:
         self._offsets = dict(zip(graph.vehicles, graph.formation_offsets().tolist()))
         self.vehicles = {name: VehicleStatus() for name in graph.vehicles}
         self.world_t = 0.0
+        self.world_finished = False
         self._lock = threading.Lock()
 
     def subscriptions(self) -> tuple[str, ...]:
@@ -51,8 +53,9 @@ class StatusBoard:
         except ValueError:
             return
         with self._lock:
-            if topic.kind == "clock":
+            if isinstance(message, ClockMessage):
                 self.world_t = message.header.t
+                self.world_finished = self.world_finished or not message.running
                 return
             status = self.vehicles.get(topic.vehicle or "")
             if status is None:

@@ -304,11 +304,12 @@ def up(
         watcher.subscribe(key, board.on_message)
     console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); logs in {log_dir}/")
     try:
+        done = lambda: board.world_finished  # noqa: E731 - a remote world's end, for subset runs
         if quiet or not console.is_terminal:
-            result = launch(children)
+            result = launch(children, world_done=done)
         else:
             with Live(board.table(), console=console, refresh_per_second=4) as live:
-                result = launch(children, tick=lambda: live.update(board.table()))
+                result = launch(children, tick=lambda: live.update(board.table()), world_done=done)
     finally:
         watcher.close()
     console.print(board.table())

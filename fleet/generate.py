@@ -56,3 +56,34 @@ def tree_config_data(
 def tree_config(n: int, **options: Any) -> FleetConfig:
     """Validated :func:`tree_config_data`."""
     return parse_config(tree_config_data(n, **options))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """TOML text of a config-shaped dict (tables and arrays of tables), for generated configs."""
+    def is_table_array(value: Any) -> bool:
+        return isinstance(value, list) and bool(value) and all(isinstance(item, dict) for item in value)
+
+    lines: list[str] = [
+        f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict) and not is_table_array(v)
+    ]
+    for key, value in data.items():
+        if isinstance(value, dict):
+            lines += ["", f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in value.items()]
+        elif is_table_array(value):
+            for item in value:
+                lines += ["", f"[[{key}]]"] + [f"{k} = {_toml_value(v)}" for k, v in item.items()]
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -12,37 +12,13 @@ from typer.testing import CliRunner
 
 from fleet.cli import app
 from fleet.config import ConfigError, load_config, parse_config
+from fleet.generate import dump_toml
 
 runner = CliRunner()
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return '"' + value + '"'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
-    return repr(value)
-
-
 def write_toml(data: dict[str, Any], path: Path) -> Path:
-    """Minimal TOML writer for config-shaped dicts (tables and arrays of tables)."""
-    lines: list[str] = []
-    for key, value in data.items():
-        if isinstance(value, dict):
-            lines.append(f"[{key}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in value.items()]
-        elif isinstance(value, list) and value and isinstance(value[0], dict):
-            for item in value:
-                lines.append(f"[[{key}]]")
-                lines += [f"{k} = {_toml_value(v)}" for k, v in item.items()]
-        else:
-            lines.insert(0, f"{key} = {_toml_value(value)}")
-        lines.append("")
-    path.write_text("\n".join(lines))
+    path.write_text(dump_toml(data))
     return path
 
 

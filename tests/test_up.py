@@ -147,3 +147,20 @@ def _cmdline(pid: int) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
         return ""
+
+
+def test_two_launchers_split_the_fleet_like_two_hosts(tmp_path: Path) -> None:
+    """`--only`: the world side and the vehicle side started separately, one Zenoh hub between them."""
+    argv, hub, out = _up(tmp_path, "--only", "recorder,world,reference", duration=20.0)
+    vehicles = fleet_argv("up", TRIANGLE, "--only", "vehicle", "--hub", hub, "--speed", "2", "--out", str(tmp_path / "unused.mcap"), "-q")
+    with launched(vehicles, hub) as vehicle_side, launched(argv, hub) as world_side:
+        world_out, _ = world_side.communicate(timeout=180)
+        vehicle_out, _ = vehicle_side.communicate(timeout=60)
+    assert world_side.returncode == 0, world_out.decode(errors="replace")
+    assert vehicle_side.returncode == 0, vehicle_out.decode(errors="replace")
+    assert "the world finished" in vehicle_out.decode() or "finished" in vehicle_out.decode()
+    assert not (tmp_path / "unused.mcap").exists()  # no recorder on the vehicle side
+    rows = {r.name: r for r in report(load_run(out))}
+    sim = dict(zip(("v1", "v2", "v3"), _sim_final_errors(20.0)))
+    for name in sim:
+        assert abs(rows[name].final_formation_error - sim[name]) < 0.1
