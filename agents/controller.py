@@ -8,6 +8,7 @@ simulator uses, with the vehicle's own incoming edges and ``n = 1``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,12 +76,26 @@ class VehicleController:
         self.last_t: float | None = None
         self.leader_pose: dict[str, Pose] = {}
         self.leader_refvel: dict[str, RefVel] = {}
+        # the latest samples as arrays, one row per leader, updated as they arrive
+        # (off the path from a measurement to its command)
+        self._row = {lead: i for i, lead in enumerate(self.leaders)}
+        count = len(self.leaders)
+        self._leader_pose = np.zeros((count, 3))
+        self._leader_error = np.zeros((count, 3))
+        self._leader_refvel = np.zeros((count, 2))
+        self._leader_rate = np.zeros((count, 2))
 
     def on_leader_pose(self, leader: str, message: Pose) -> None:
         self.leader_pose[leader] = message
+        row = self._row[leader]
+        self._leader_pose[row] = (message.x, message.y, message.theta)
+        self._leader_error[row] = (message.xe, message.ye, message.thetae)
 
     def on_leader_refvel(self, leader: str, message: RefVel) -> None:
         self.leader_refvel[leader] = message
+        row = self._row[leader]
+        self._leader_refvel[row] = (message.v_hat, message.omega_hat)
+        self._leader_rate[row] = (message.v_hat_rate, message.omega_hat_rate)
 
     @property
     def ready(self) -> bool:
@@ -101,42 +116,50 @@ class VehicleController:
         """Simulated seconds since each heard leader's latest pose, at time `t`."""
         return {lead: max(0.0, t - msg.header.t) for lead, msg in self.leader_pose.items()}
 
-    def on_world_pose(self, message: WorldPose) -> Decision | None:
-        """Decide on a measurement of the own pose; None until every leader is heard."""
+    def on_world_pose(
+        self, message: WorldPose, on_command: Callable[[float, tuple[float, float]], None] | None = None
+    ) -> Decision | None:
+        """Decide on a measurement of the own pose; None until every leader is heard.
+
+        ``on_command(t, (v, omega))``, if given, is called as soon as the
+        command is known, before the estimator update (the latency path).
+        """
         if not self.ready:
             return None
         t = message.header.t
         if self.last_t is not None and t > self.last_t:
             # explicit Euler over the time since the last decision, as the simulator does
             self.refvel_hat = self.refvel_hat + (t - self.last_t) * self.refvel_rate
-        poses = [self.leader_pose[lead] for lead in self.leaders]
-        refvels = [self.leader_refvel[lead] for lead in self.leaders]
         own = np.array([[message.x, message.y, message.theta]])
-        leader_pose = np.array([[p.x, p.y, p.theta] for p in poses])
-        error = tracking_errors(own, leader_pose, self._offset, self._share, self._follower)
-        leader_refvel = np.array([[r.v_hat, r.omega_hat] for r in refvels])
+        error = tracking_errors(own, self._leader_pose, self._offset, self._share, self._follower)
         if self._law == "basic":
-            ref = refvels[self.leaders.index(self.reference)]
-            command = basic_ftc(error, ref.v_hat, ref.omega_hat, self._c1, self._c2)
-            self.refvel_hat = np.array([[ref.v_hat, ref.omega_hat]])
+            ref = self._leader_refvel[self._row[self.reference]]
+            command = basic_ftc(error, ref[0], ref[1], self._c1, self._c2)
+            self.refvel_hat = ref[None, :].copy()
             rate = np.zeros((1, 2))
         else:
-            leader_error = np.array([[p.xe, p.ye, p.thetae] for p in poses])
             command = consensus_ftc(
-                error, self.refvel_hat, leader_error, self._weight, self._follower, self._c1, self._c2, self._coupling
+                error, self.refvel_hat, self._leader_error, self._weight, self._follower, self._c1, self._c2, self._coupling
             )
+        command_pair = (float(command[0, 0]), float(command[0, 1]))
+        if on_command is not None:
+            on_command(t, command_pair)
+        if self._law != "basic":
             if self._estimator is Estimator.FIRST_ORDER:
-                rate = first_order_rate(self.refvel_hat, leader_refvel, self._weight, self._follower)
+                rate = first_order_rate(self.refvel_hat, self._leader_refvel, self._weight, self._follower)
             else:
-                leader_rate = np.array([[r.v_hat_rate, r.omega_hat_rate] for r in refvels])
-                rate = feedforward_rate(self.refvel_hat, leader_refvel, leader_rate, self._weight, self._follower, self._gamma)
+                rate = feedforward_rate(
+                    self.refvel_hat, self._leader_refvel, self._leader_rate, self._weight, self._follower, self._gamma
+                )
         self.refvel_rate = rate
         self.last_t = t
+        poses = [self.leader_pose[lead] for lead in self.leaders]
+        refvels = [self.leader_refvel[lead] for lead in self.leaders]
         return Decision(
             t=t,
             pose=(message.x, message.y, message.theta),
             error=tuple(error[0].tolist()),  # type: ignore[arg-type]
-            command=tuple(command[0].tolist()),  # type: ignore[arg-type]
+            command=command_pair,
             refvel_hat=tuple(self.refvel_hat[0].tolist()),  # type: ignore[arg-type]
             refvel_rate=tuple(rate[0].tolist()),  # type: ignore[arg-type]
             used=tuple((lead, p.header.seq, r.header.seq) for lead, p, r in zip(self.leaders, poses, refvels)),

@@ -15,7 +15,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from agents.common import Heartbeater, Inbox, heartbeater, total_dropped
+from agents.common import Heartbeater, heartbeater, total_dropped
 from agents.controller import Decision, VehicleController
 from bus import keys
 from bus.base import Bus
@@ -59,11 +59,18 @@ class VehicleAgent:
         self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sysid, COMPID_CONTROLLER, clock)
         self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sysid, COMPID_CONTROLLER, clock)
         self.heart: Heartbeater = heartbeater(bus, run, name, "vehicle", sysid, COMPID_CONTROLLER, clock)
-        self.inbox = Inbox(clock)
         self.stats = VehicleStats()
         self._last_t = 0.0
+        # handled on the transport's thread, under a lock: a hand-off to another thread
+        # would add a context switch to every decision's latency
+        self._lock = threading.Lock()
         for key in self.receivers:
-            bus.subscribe(key, self.inbox.callback)
+            bus.subscribe(key, self.deliver)
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        """Bus callback: handle one payload (thread-safe)."""
+        with self._lock:
+            self.handle(key, payload)
 
     def handle(self, key: str, payload: bytes) -> Decision | None:
         """Process one payload received on `key`; returns the decision it caused, if any."""
@@ -100,13 +107,12 @@ class VehicleAgent:
             return None
         self.pending = None
         self._last_t = message.header.t
-        decision = self.controller.on_world_pose(message)
+        decision = self.controller.on_world_pose(message, on_command=self.cmd.send)  # cmd goes out first
         if decision is None:
             self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
             self.heart.rates.tx += 1
             return None
         t = decision.t
-        self.cmd.send(t, decision.command)
         self.pose.send(t, decision.pose + decision.error)
         self.refvel.send(t, decision.refvel_hat + decision.refvel_rate)
         self.heart.rates.tx += 3
@@ -125,16 +131,18 @@ class VehicleAgent:
         )
 
     def run(self, stop: threading.Event) -> VehicleStats:
-        self.beat()
+        """Messages are handled as they arrive; this loop keeps time: deadlines, heartbeats."""
+        with self._lock:
+            self.beat()
         while not stop.is_set():
-            wake = self.heart.next_due if self.pending is None else min(self.heart.next_due, self.pending_deadline)
-            item = self.inbox.get(timeout=min(0.2, max(0.0, wake - self.clock.monotonic())))
-            if item is not None:
-                self.handle(item[0], item[1])
-            if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
-                self.decide()  # the leaders are late: go with what we have
-            if self.heart.due():
-                self.beat()
+            with self._lock:
+                wake = self.heart.next_due if self.pending is None else min(self.heart.next_due, self.pending_deadline)
+            stop.wait(timeout=min(0.2, max(0.0005, wake - self.clock.monotonic())))
+            with self._lock:
+                if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
+                    self.decide()  # the leaders are late: go with what we have
+                if self.heart.due():
+                    self.beat()
         return self.stats
 
 

@@ -1,0 +1,169 @@
+"""Latency: world pose published -> that vehicle's command received by the world.
+
+Beside it, in the same run and at the same message rate, a raw zenoh-python
+ping-pong between two processes (the floor any Zenoh-based design pays).
+The vehicle is a real `fleet agent vehicle` process; this process plays the
+world and the reference. Prints a table, then one JSON line.
+
+    python benchmarks/bench_latency.py [--rate 100] [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh  # the raw baseline only; fleet itself talks through bus/
+
+from bus import keys
+from bus.clock import SystemClock
+from bus.link import LinkPublisher
+from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus, zenoh_config
+from fleet.config import parse_config
+from fleet.generate import dump_toml
+
+PONGER = """
+import json, sys, threading, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", '"peer"')
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+with zenoh.open(conf) as session:
+    pong = session.declare_publisher("bench/pong")
+    sub = session.declare_subscriber("bench/ping", lambda sample: pong.put(sample.payload))
+    print("ready", flush=True)
+    sys.stdin.read()  # until the parent closes our stdin
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def percentiles(samples: list[float]) -> dict[str, float]:
+    values = np.array(samples) * 1e6
+    return {"p50_us": float(np.percentile(values, 50)), "p99_us": float(np.percentile(values, 99)), "n": int(values.size)}
+
+
+def raw_ping_pong(rate: float, seconds: float) -> list[float]:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    settings = BusSettings("peer", (hub,), ())
+    arrivals: dict[int, float] = {}
+    done = threading.Event()
+    with zenoh.open(zenoh_config(settings)) as session:
+        def on_pong(sample: zenoh.Sample) -> None:
+            arrivals[int(sample.payload.to_bytes())] = time.perf_counter()
+
+        sub = session.declare_subscriber("bench/pong", on_pong)
+        ping = session.declare_publisher("bench/ping")
+        child = subprocess.Popen([sys.executable, "-c", PONGER, hub], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        try:
+            child.stdout.readline()  # ready
+            for warm in range(50):  # until the route exists
+                ping.put(str(-1 - warm).encode())
+                time.sleep(0.02)
+            sent: dict[int, float] = {}
+            for k in range(int(rate * seconds)):
+                sent[k] = time.perf_counter()
+                ping.put(str(k).encode())
+                time.sleep(max(0.0, sent[k] + 1.0 / rate - time.perf_counter()))
+            time.sleep(0.2)
+        finally:
+            child.stdin.close()
+            child.wait(timeout=10)
+        del sub, done
+    return [arrivals[k] - sent[k] for k in sent if k in arrivals]
+
+
+def fleet_round_trip(rate: float, seconds: float) -> tuple[list[float], int]:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    data = {
+        "run": {"name": "latency", "duration": 3600.0, "dt": 0.01, "control_rate": 100.0},
+        "reference": {"kind": "circle", "center": [0.0, 0.0], "radius": 10.0, "rate": 0.2},
+        "controller": {"law": "consensus", "c1": 1.0, "c2": 1.0},
+        "vehicles": [{"name": "v1", "pose": [10.0, 0.0, 1.57]}],
+        "edges": [{"leader": "r", "follower": "v1"}],
+    }
+    config = parse_config(data)
+    clock = SystemClock()
+    arrivals: dict[float, float] = {}
+    heard = threading.Event()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "latency.toml"
+        path.write_text(dump_toml(data))
+        with ZenohBus(BusSettings("peer", (hub,), ())) as bus:
+            def on_cmd(key: str, payload: bytes) -> None:
+                now = time.perf_counter()  # first, as the raw ponger's callback does
+                arrivals.setdefault(json.loads(payload)["header"]["t"], now)
+
+            bus.subscribe(keys.cmd("latency", "v1"), on_cmd)
+            bus.subscribe(keys.heartbeat("latency", "v1"), lambda k, p: heard.set())
+            vehicle = subprocess.Popen(
+                [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )
+            try:
+                heard.wait(timeout=30)
+                ref_pose = LinkPublisher(bus, keys.pose("latency", "r"), "pose", config.sysids["r"], COMPID_CONTROLLER, clock)
+                ref_vel = LinkPublisher(bus, keys.refvel("latency", "r"), "refvel", config.sysids["r"], COMPID_CONTROLLER, clock)
+                world = LinkPublisher(bus, keys.world_pose("latency", "v1"), "world_pose", WORLD_SYSID, COMPID_WORLD, clock)
+                model = config.reference_model
+                sent: dict[float, float] = {}
+                warmup = 50
+                for k in range(warmup + int(rate * seconds)):
+                    t = k * 0.01
+                    s = model.state(t)
+                    ref_pose.send(t, (float(s.x[0]), float(s.y[0]), float(s.theta[0]), 0.0, 0.0, 0.0))
+                    ref_vel.send(t, (float(s.v[0]), float(s.omega[0]), 0.0, 0.0))
+                    start = time.perf_counter()
+                    world.send(t, (float(s.x[0]) - 1.0, float(s.y[0]), float(s.theta[0])))
+                    if k >= warmup:
+                        sent[t] = start
+                    time.sleep(max(0.0, start + 1.0 / rate - time.perf_counter()))
+                time.sleep(0.3)
+            finally:
+                vehicle.terminate()
+                vehicle.wait(timeout=10)
+    samples = [arrivals[t] - sent[t] for t in sent if t in arrivals]
+    return samples, len(sent) - len(samples)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rate", type=float, default=100.0, help="messages per second, both measurements")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    args = parser.parse_args()
+    raw = percentiles(raw_ping_pong(args.rate, args.seconds))
+    fleet_samples, missing = fleet_round_trip(args.rate, args.seconds)
+    fleet = percentiles(fleet_samples)
+    figures = {
+        "rate_hz": args.rate,
+        "raw_ping_pong_p50_us": raw["p50_us"], "raw_ping_pong_p99_us": raw["p99_us"],
+        "fleet_pose_to_cmd_p50_us": fleet["p50_us"], "fleet_pose_to_cmd_p99_us": fleet["p99_us"],
+        "fleet_missing_commands": missing,
+        "p50_ratio_fleet_to_raw": fleet["p50_us"] / raw["p50_us"],
+        "p99_ratio_fleet_to_raw": fleet["p99_us"] / raw["p99_us"],
+        "cpu_count": os.cpu_count(),
+    }
+    print(f"raw zenoh ping-pong        p50 {raw['p50_us']:8.0f} us  p99 {raw['p99_us']:8.0f} us  ({raw['n']} samples)")
+    print(f"fleet world pose -> cmd     p50 {fleet['p50_us']:8.0f} us  p99 {fleet['p99_us']:8.0f} us  ({fleet['n']} samples, {missing} missing)")
+    print(f"ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 2)")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
