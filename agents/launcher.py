@@ -85,7 +85,8 @@ def plan(
     add(config.reference.name, "reference", [])
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])
-    add("world", "world", [])
+    # the world waits for everyone's heartbeat; dozens of processes take a while to import on 2 cores
+    add("world", "world", ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles))])
     return children
 
 
@@ -167,14 +168,27 @@ def up(
     children: list[Child],
     tick: Callable[[], None] | None = None,
     world_done: Callable[[], bool] | None = None,
+    after_router: Callable[[], None] | None = None,
     settle: float = 0.3,
 ) -> UpResult:
-    """Start `children` in order and supervise them; every child is stopped on the way out."""
+    """Start `children` in order and supervise them; every child is stopped on the way out.
+
+    `after_router` runs once the router (if any) is up, before the agents
+    start: the place to open the launcher's own session.
+    """
     try:
-        for child in children:
+        routers = [c for c in children if c.role == "router"]
+        for child in routers:
             start(child)
-            if child.role in ("router", "recorder"):
-                time.sleep(settle)  # let it listen/subscribe before the traffic starts
+            time.sleep(3 * settle)  # clients cannot connect before it listens
+        if after_router is not None:
+            after_router()
+        for child in children:
+            if child.role == "router":
+                continue
+            start(child)
+            if child.role == "recorder":
+                time.sleep(settle)  # let it subscribe before the traffic starts
         return supervise(children, any(c.role == "world" for c in children), tick, world_done)
     finally:
         stop_all(children, grace=2.0)

@@ -18,6 +18,9 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
     config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.mode == "client":
+        # keep trying for a while instead of failing when the router is not up yet
+        config.insert_json5("connect/timeout_ms", "15000")
     return config
 
 

@@ -299,19 +299,25 @@ def up(
     log_dir = default_log_dir(out)
     children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect))
     board = StatusBoard(config)
-    watcher = ZenohBus(_bus_options(config, "launcher", hub, connect, []))
-    for key in board.subscriptions():
-        watcher.subscribe(key, board.on_message)
+    watchers: list[ZenohBus] = []
+
+    def watch() -> None:  # the launcher's own session, for the live table (after the router is up)
+        watcher = ZenohBus(_bus_options(config, "launcher", hub, connect, []))
+        watchers.append(watcher)
+        for key in board.subscriptions():
+            watcher.subscribe(key, board.on_message)
+
     console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); logs in {log_dir}/")
     try:
         done = lambda: board.world_finished  # noqa: E731 - a remote world's end, for subset runs
         if quiet or not console.is_terminal:
-            result = launch(children, world_done=done)
+            result = launch(children, world_done=done, after_router=watch)
         else:
             with Live(board.table(), console=console, refresh_per_second=4) as live:
-                result = launch(children, tick=lambda: live.update(board.table()), world_done=done)
+                result = launch(children, tick=lambda: live.update(board.table()), world_done=done, after_router=watch)
     finally:
-        watcher.close()
+        for watcher in watchers:
+            watcher.close()
     console.print(board.table())
     if result.code != 0:
         raise _fail(result.message, NEGATIVE if result.code == 1 else result.code)

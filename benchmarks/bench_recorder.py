@@ -1,0 +1,112 @@
+"""Recorder throughput: messages per second written to MCAP without loss.
+
+A real `fleet agent recorder` process records while this process publishes
+pre-encoded pose messages over Zenoh at fixed rates; the log is then read
+back and every sequence number accounted for. Prints a table, then one JSON
+line.
+
+    python benchmarks/bench_recorder.py [--rates 20000,50000,80000] [--seconds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from bus.messages import encode_fields
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+from fleet.generate import dump_toml, tree_config_data
+from fleet.logfile import iter_records
+
+TOPICS = 20
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
+    data = tree_config_data(TOPICS, name="bench")
+    config_path = tmp / "bench.toml"
+    config_path.write_text(dump_toml(data))
+    out = tmp / f"rec{rate}.mcap"
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    heard = threading.Event()
+    with ZenohBus(BusSettings("peer", (hub,), ())) as bus:
+        bus.subscribe("fleet/bench/recorder/heartbeat", lambda k, p: heard.set())
+        recorder = subprocess.Popen(
+            [sys.executable, "-m", "fleet", "agent", "recorder", str(config_path), "--out", str(out), "--hub", hub],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )
+        try:
+            if not heard.wait(30):
+                raise RuntimeError("the recorder did not come up")
+            time.sleep(0.5)
+            count = int(rate * seconds)
+            keys_ = [f"fleet/bench/v{k + 1}/pose" for k in range(TOPICS)]
+            payloads = [
+                (keys_[i % TOPICS], encode_fields("pose", i % TOPICS + 1, 1, i // TOPICS, 0, 0.0, [1.0, 2.0, 0.5, 0.0, 0.0, 0.0]))
+                for i in range(count)
+            ]
+            batch = max(1, rate // 1000)  # publish in 1 ms bursts
+            start = time.perf_counter()
+            for first in range(0, count, batch):
+                for key, payload in payloads[first:first + batch]:
+                    bus.publish(key, payload)
+                ahead = start + (first + batch) / rate - time.perf_counter()
+                if ahead > 0:
+                    time.sleep(ahead)
+            publish_s = time.perf_counter() - start
+            time.sleep(1.0)
+            drain_start = time.perf_counter()
+            recorder.send_signal(signal.SIGTERM)
+            recorder.wait(timeout=120)
+            drain_s = time.perf_counter() - drain_start
+        finally:
+            if recorder.poll() is None:
+                recorder.kill()
+    written = sum(1 for r in iter_records(out) if r.kind == "pose")
+    return {
+        "rate_target": rate,
+        "published_per_s": count / publish_s,
+        "written": written,
+        "sent": count,
+        "lost": count - written,
+        "drain_after_stop_s": drain_s,
+        "written_per_s": written / (publish_s + 1.0 + drain_s),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rates", default="20000,50000,80000")
+    parser.add_argument("--seconds", type=float, default=5.0)
+    args = parser.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in (int(x) for x in args.rates.split(",")):
+            row = one_rate(rate, args.seconds, Path(tmp))
+            rows.append(row)
+            print(f"target {rate:6d} msg/s: published {row['published_per_s']:8.0f}/s, written {row['written']} of {row['sent']} "
+                  f"(lost {row['lost']}), drained {row['drain_after_stop_s']:.1f} s after stop", flush=True)
+    lossless = [r["published_per_s"] for r in rows if r["lost"] == 0]
+    figures = {f"rate{r['rate_target']}_{k}": v for r in rows for k, v in r.items() if k != "rate_target"}
+    figures["max_lossless_msgs_per_s"] = max(lossless) if lossless else 0.0
+    figures["cpu_count"] = os.cpu_count()
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
