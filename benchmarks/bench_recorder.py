@@ -85,13 +85,12 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
         "sent": count,
         "lost": count - written,
         "drain_after_stop_s": drain_s,
-        "written_per_s": written / (publish_s + 1.0 + drain_s),
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rates", default="20000,50000,80000")
+    parser.add_argument("--rates", default="20000,50000,65000,80000")
     parser.add_argument("--seconds", type=float, default=5.0)
     args = parser.parse_args()
     rows = []
