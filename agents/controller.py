@@ -18,6 +18,7 @@ from fleet.config import FleetConfig
 from fleet.core.control import basic_ftc, consensus_ftc
 from fleet.core.estimators import Estimator, feedforward_rate, first_order_rate
 from fleet.core.formation import tracking_errors
+from fleet.core.kinematics import integrate_unicycle
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class Decision:
     refvel_rate: tuple[float, float]
     used: tuple[tuple[str, int, int], ...]
     leader_age: tuple[float, ...] = ()
+    mode: str = "track"  # track | predict (a leader dead-reckoned) | stop (failsafe)
 
 
 class VehicleController:
@@ -71,6 +73,11 @@ class VehicleController:
         self._coupling = ctrl.coupling
         self._estimator = ctrl.estimator
         self._gamma = ctrl.gamma
+        links = config.links
+        self._max_age = links.max_age
+        self._hold = links.hold_s
+        self._predict = links.on_leader_lost == "predict"
+        self._compensate = links.delay_compensation
         self.refvel_hat = np.array([ctrl.refvel0], dtype=float)
         self.refvel_rate = np.zeros((1, 2))
         self.last_t: float | None = None
@@ -127,13 +134,31 @@ class VehicleController:
         if not self.ready:
             return None
         t = message.header.t
+        poses = [self.leader_pose[lead] for lead in self.leaders]
+        refvels = [self.leader_refvel[lead] for lead in self.leaders]
+        age = np.array([max(0.0, t - p.header.t) for p in poses])
+        mode = "track"
+        if np.any(age > self._max_age):
+            mode = "predict" if self._predict and np.all(age <= self._hold) else "stop"
+        used = tuple((lead, p.header.seq, r.header.seq) for lead, p, r in zip(self.leaders, poses, refvels))
+        if mode == "stop":
+            # failsafe: stand still, estimator frozen, until the leaders are back
+            if on_command is not None:
+                on_command(t, (0.0, 0.0))
+            self.last_t = None
+            return Decision(t, (message.x, message.y, message.theta), (0.0, 0.0, 0.0), (0.0, 0.0),
+                            tuple(self.refvel_hat[0].tolist()), (0.0, 0.0), used, tuple(age.tolist()), mode)  # type: ignore[arg-type]
         if self.last_t is not None and t > self.last_t:
             # explicit Euler over the time since the last decision, as the simulator does
             self.refvel_hat = self.refvel_hat + (t - self.last_t) * self.refvel_rate
+        leader_pose, leader_refvel = self._leader_pose, self._leader_refvel
+        if mode == "predict" or self._compensate:
+            # dead-reckon each sample to now with the leader's own v, omega (the core's exact step)
+            leader_pose, leader_refvel = self.extrapolated(age)
         own = np.array([[message.x, message.y, message.theta]])
-        error = tracking_errors(own, self._leader_pose, self._offset, self._share, self._follower)
+        error = tracking_errors(own, leader_pose, self._offset, self._share, self._follower)
         if self._law == "basic":
-            ref = self._leader_refvel[self._row[self.reference]]
+            ref = leader_refvel[self._row[self.reference]]
             command = basic_ftc(error, ref[0], ref[1], self._c1, self._c2)
             self.refvel_hat = ref[None, :].copy()
             rate = np.zeros((1, 2))
@@ -146,15 +171,13 @@ class VehicleController:
             on_command(t, command_pair)
         if self._law != "basic":
             if self._estimator is Estimator.FIRST_ORDER:
-                rate = first_order_rate(self.refvel_hat, self._leader_refvel, self._weight, self._follower)
+                rate = first_order_rate(self.refvel_hat, leader_refvel, self._weight, self._follower)
             else:
                 rate = feedforward_rate(
-                    self.refvel_hat, self._leader_refvel, self._leader_rate, self._weight, self._follower, self._gamma
+                    self.refvel_hat, leader_refvel, self._leader_rate, self._weight, self._follower, self._gamma
                 )
         self.refvel_rate = rate
         self.last_t = t
-        poses = [self.leader_pose[lead] for lead in self.leaders]
-        refvels = [self.leader_refvel[lead] for lead in self.leaders]
         return Decision(
             t=t,
             pose=(message.x, message.y, message.theta),
@@ -162,6 +185,14 @@ class VehicleController:
             command=command_pair,
             refvel_hat=tuple(self.refvel_hat[0].tolist()),  # type: ignore[arg-type]
             refvel_rate=tuple(rate[0].tolist()),  # type: ignore[arg-type]
-            used=tuple((lead, p.header.seq, r.header.seq) for lead, p, r in zip(self.leaders, poses, refvels)),
-            leader_age=tuple(max(0.0, t - p.header.t) for p in poses),
+            used=used,
+            leader_age=tuple(age.tolist()),
+            mode=mode,
         )
+
+    def extrapolated(self, age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Leader poses moved forward by `age` (s, per leader) with their published v, omega,
+        and their estimates moved forward with their published rates."""
+        speeds = np.array([[p.v, p.omega] for p in (self.leader_pose[lead] for lead in self.leaders)])
+        pose = integrate_unicycle(self._leader_pose, speeds[:, 0] * age, speeds[:, 1] * age, 1.0)
+        return pose, self._leader_refvel + age[:, None] * self._leader_rate

@@ -23,6 +23,7 @@ from pathlib import Path
 from fleet.config import FleetConfig
 
 STOP_GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
+RESTART_DELAY = 2.0  # s before a crashed vehicle is started again (no restart storms)
 ROLE_ORDER = ("router", "recorder", "reference", "vehicle", "world")
 
 
@@ -63,6 +64,7 @@ def plan(
     hub: str | None,
     only: set[str] | None,
     connect: tuple[str, ...] = (),
+    extra: tuple[str, ...] = (),
 ) -> list[Child]:
     """The processes to start, in start order. `only` holds roles and/or vehicle names."""
     base = [sys.executable, "-m", "fleet", "agent"]
@@ -71,6 +73,7 @@ def plan(
         common += ["--hub", hub]
     for endpoint in connect:
         common += ["--connect", endpoint]
+    common += list(extra)  # e.g. fault flags, which every process must know (the recorder logs them)
     children: list[Child] = []
 
     def add(name: str, role: str, extra: list[str]) -> None:
@@ -126,21 +129,32 @@ def supervise(
     tick: Callable[[], None] | None = None,
     world_done: Callable[[], bool] | None = None,
     poll: float = 0.2,
+    restarts: int = 0,
+    say: Callable[[str], None] | None = None,
 ) -> UpResult:
     """Wait for the world to finish; stop everything on any failure.
 
-    Without a world among `children` (it runs elsewhere), `world_done` tells
-    when the remote world has finished; Ctrl-C ends the run in any case.
+    A vehicle that dies is restarted (``restart = "on-failure"``) up to
+    `restarts` times; it rejoins from the pose the world still holds. Any
+    other death, or one restart too many, stops everything. Without a world
+    among `children` (it runs elsewhere), `world_done` tells when the remote
+    world has finished; Ctrl-C ends the run in any case.
     """
     finished: set[str] = set()
+    restarted: dict[str, int] = {}
+    due: dict[str, float] = {}  # vehicles waiting to be restarted, and when
     try:
         while True:
+            for child in children:
+                if child.name in due and time.monotonic() >= due[child.name]:
+                    del due[child.name]
+                    start(child)
             if not has_world and world_done is not None and world_done():
                 stop_all(children)
                 return UpResult(0, "the world finished", children)
             for child in children:
                 code = child.process.poll() if child.process is not None else None
-                if code is None or child.name in finished:
+                if code is None or child.name in finished or child.name in due:
                     continue
                 if code == 0 and not has_world:  # a subset run here: the world runs elsewhere
                     finished.add(child.name)
@@ -153,8 +167,16 @@ def supervise(
                     if recorder is not None and recorder.process is not None and recorder.process.returncode not in (0, None):
                         return UpResult(1, f"the recorder exited with {recorder.process.returncode}:\n{recorder.tail()}", children)
                     return UpResult(0, "finished", children)
-                stop_all(children)
                 how = f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
+                if child.role == "vehicle" and restarted.get(child.name, 0) < restarts:
+                    restarted[child.name] = restarted.get(child.name, 0) + 1
+                    child.log_path = child.log_path.with_name(f"{child.name}.restart{restarted[child.name]}.log")
+                    due[child.name] = time.monotonic() + RESTART_DELAY
+                    if say is not None:
+                        say(f"process '{child.name}' {how}: restarting in {RESTART_DELAY:g} s "
+                            f"({restarted[child.name]} of {restarts}), log {child.log_path}")
+                    continue
+                stop_all(children)
                 return UpResult(1, f"process '{child.name}' ({child.role}) {how} before the end of the run:\n{child.tail()}", children)
             if tick is not None:
                 tick()
@@ -170,6 +192,8 @@ def up(
     world_done: Callable[[], bool] | None = None,
     after_router: Callable[[], None] | None = None,
     settle: float = 0.3,
+    restarts: int = 0,
+    say: Callable[[str], None] | None = None,
 ) -> UpResult:
     """Start `children` in order and supervise them; every child is stopped on the way out.
 
@@ -189,7 +213,7 @@ def up(
             start(child)
             if child.role == "recorder":
                 time.sleep(settle)  # let it subscribe before the traffic starts
-        return supervise(children, any(c.role == "world" for c in children), tick, world_done)
+        return supervise(children, any(c.role == "world" for c in children), tick, world_done, restarts=restarts, say=say)
     finally:
         stop_all(children, grace=2.0)
 

@@ -1,27 +1,40 @@
 """The vehicle process: hears only its leaders, commands the world.
 
 Subscriptions (one per topic, never a wildcard over the fleet): its own
-world pose, and each leader's ``pose`` and ``refvel``. On every measurement
-of its own pose it decides with :class:`agents.controller.VehicleController`
-and publishes ``cmd``, ``pose`` (with its errors) and ``refvel``; a heartbeat
-goes out every second. It decides as soon as every leader's sample of the
+world pose, and each leader's ``pose``, ``refvel`` and ``heartbeat``. On
+every measurement of its own pose it decides with
+:class:`agents.controller.VehicleController` and publishes ``cmd`` (first),
+``pose`` (with its errors and velocities), ``refvel`` and a ``decision``
+record of what it used. It decides as soon as every leader's sample of the
 measurement's instant has arrived, or after ``run.leader_wait`` at the latest
-with whatever it has: no lock-step with anyone, and a late leader costs at
-most that wait.
+with whatever it has: no lock-step with anyone.
+
+Links: faults configured for a link are injected here, where the follower
+receives (drops, delays in simulated time). A leader whose heartbeat and data
+have been silent for ``links.link_timeout`` is *lost* (an event); samples
+older than ``links.max_age`` are dead-reckoned for up to ``links.hold_s``
+(``on_leader_lost = "predict"``) or the vehicle stops. Once a second it
+publishes a link report: received, lost, reordered, duplicated, drops by
+reason, latency percentiles and the age of each leader topic.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from agents.common import Heartbeater, heartbeater, total_dropped
 from agents.controller import Decision, VehicleController
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
+from bus.faults import LinkFaults
 from bus.link import LinkPublisher, LinkReceiver
-from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Pose, RefVel, WorldPose
+from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Heartbeat, Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
 
 
@@ -29,64 +42,125 @@ from fleet.config import FleetConfig
 class VehicleStats:
     decisions: int = 0
     last: Decision | None = None
+    modes: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class LeaderLink:
+    """What a follower knows about one leader's link."""
+
+    leader: str
+    receivers: dict[str, LinkReceiver]  # topic kind -> receiver
+    injected_drops: dict[str, int] = field(default_factory=dict)  # topic kind -> dropped by injection
+    last_activity: float | None = None  # monotonic s of the latest accepted message
+    lost: bool = False
 
 
 class VehicleAgent:
     """Vehicle `name`'s process logic over an injected bus and clock.
 
-    :meth:`handle` takes one received payload; :meth:`run` loops until `stop`.
+    Bus callbacks call :meth:`deliver`; :meth:`run` keeps time (delayed
+    messages, decision deadlines, link timeouts, heartbeats).
     """
 
     def __init__(self, config: FleetConfig, name: str, bus: Bus, clock: Clock, speed: float = 1.0) -> None:
         self.config = config
+        self.name = name
+        self.bus = bus
+        self.clock = clock
+        self.speed = speed
         # wall seconds to wait for the leaders' samples of a measurement's instant
         self.max_wait = config.run.leader_wait_s / speed
         self.pending: WorldPose | None = None
         self.pending_deadline = 0.0
-        self.name = name
-        self.bus = bus
-        self.clock = clock
         self.controller = VehicleController(config, name)
         run, sysids = config.run.name, config.sysids
         sysid = sysids[name]
+        future = int(config.links.future_tolerance * 1e9)
         self.receivers: dict[str, tuple[LinkReceiver, str | None]] = {}
+        self.faults: dict[str, LinkFaults] = {}
         own = keys.world_pose(run, name)
         self.receivers[own] = (LinkReceiver(own, "world_pose", WORLD_SYSID), None)
+        self.links: dict[str, LeaderLink] = {}
         for leader in self.controller.leaders:
-            for key, kind in ((keys.pose(run, leader), "pose"), (keys.refvel(run, leader), "refvel")):
-                self.receivers[key] = (LinkReceiver(key, kind, sysids[leader]), leader)
+            link = LeaderLink(leader, {})
+            for key, kind in (
+                (keys.pose(run, leader), "pose"),
+                (keys.refvel(run, leader), "refvel"),
+                (keys.heartbeat(run, leader), "heartbeat"),
+            ):
+                receiver = LinkReceiver(key, kind, sysids[leader], future_tolerance_ns=future)
+                self.receivers[key] = (receiver, leader)
+                link.receivers[kind] = receiver
+                faults = LinkFaults(config.faults, leader, name, kind)
+                if faults:
+                    self.faults[key] = faults
+            self.links[leader] = link
         self.cmd = LinkPublisher(bus, keys.cmd(run, name), "cmd", sysid, COMPID_CONTROLLER, clock)
         self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sysid, COMPID_CONTROLLER, clock)
         self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sysid, COMPID_CONTROLLER, clock)
+        self.decision_out = LinkPublisher(bus, keys.decision(run, name), "decision", sysid, COMPID_CONTROLLER, clock)
+        self.link_out = LinkPublisher(bus, keys.link(run, name), "link", sysid, COMPID_CONTROLLER, clock)
+        self.event_out = LinkPublisher(bus, keys.event(run, name), "event", sysid, COMPID_CONTROLLER, clock)
         self.heart: Heartbeater = heartbeater(bus, run, name, "vehicle", sysid, COMPID_CONTROLLER, clock)
         self.stats = VehicleStats()
         self._last_t = 0.0
+        self._mode = "track"
+        self._world_seq = -1
+        self._delayed: list[tuple[float, int, str, bytes, int]] = []  # (release, order, key, payload, arrival)
+        self._order = itertools.count()
         # handled on the transport's thread, under a lock: a hand-off to another thread
         # would add a context switch to every decision's latency
         self._lock = threading.Lock()
         for key in self.receivers:
             bus.subscribe(key, self.deliver)
 
-    def deliver(self, key: str, payload: bytes) -> None:
-        """Bus callback: handle one payload (thread-safe)."""
-        with self._lock:
-            self.handle(key, payload)
+    # -- receiving ---------------------------------------------------------------------------
 
-    def handle(self, key: str, payload: bytes) -> Decision | None:
+    def deliver(self, key: str, payload: bytes) -> None:
+        """Bus callback: inject this link's faults, then handle (thread-safe)."""
+        arrival = self.clock.wall_ns()
+        with self._lock:
+            faults = self.faults.get(key)
+            if faults is not None:
+                fate = faults.fate(payload)
+                if fate.dropped:
+                    self.heart.rates.rx += 1
+                    receiver, leader = self.receivers[key]
+                    drops = self.links[leader].injected_drops  # type: ignore[index]
+                    drops[receiver.kind] = drops.get(receiver.kind, 0) + 1
+                    return
+                if fate.delay > 0:
+                    release = self.clock.monotonic() + fate.delay / self.speed
+                    heapq.heappush(self._delayed, (release, next(self._order), key, payload, arrival))
+                    return
+            self.handle(key, payload, arrival)
+
+    def release_delayed(self) -> None:
+        """Handle the delayed messages whose time has come (call under the lock)."""
+        now = self.clock.monotonic()
+        while self._delayed and self._delayed[0][0] <= now:
+            _release, _order, key, payload, _arrival = heapq.heappop(self._delayed)
+            self.handle(key, payload, self.clock.wall_ns())  # heard now: latency includes the delay
+
+    def handle(self, key: str, payload: bytes, arrival_ns: int | None = None) -> Decision | None:
         """Process one payload received on `key`; returns the decision it caused, if any."""
         self.heart.rates.rx += 1
         entry = self.receivers.get(key)
         if entry is None:  # a transport delivering a key we did not ask for: ignore
             return None
         receiver, leader = entry
-        message = receiver.accept(payload)
+        message = receiver.accept(payload, arrival_ns if arrival_ns is not None else self.clock.wall_ns())
         if message is None:
             return None
         if leader is not None:
+            self._alive(leader)
             if isinstance(message, Pose):
                 self.controller.on_leader_pose(leader, message)
             elif isinstance(message, RefVel):
                 self.controller.on_leader_refvel(leader, message)
+            elif isinstance(message, Heartbeat):
+                return None
             if self.pending is not None and self.controller.fresh(self.pending.header.t):
                 return self.decide()
             return None
@@ -100,6 +174,52 @@ class VehicleAgent:
             return self.decide()
         return None
 
+    # -- links -------------------------------------------------------------------------------
+
+    def _alive(self, leader: str) -> None:
+        link = self.links[leader]
+        link.last_activity = self.clock.monotonic()
+        if link.lost:
+            link.lost = False
+            self._event("link_restored", leader, "heard again")
+
+    def check_links(self) -> None:
+        """Declare leaders lost whose heartbeat and data have been silent too long."""
+        timeout = self.config.links.link_timeout / self.speed
+        now = self.clock.monotonic()
+        for leader, link in self.links.items():
+            silent = now - link.last_activity if link.last_activity is not None else None
+            if not link.lost and silent is not None and silent > timeout:
+                link.lost = True
+                policy = self.config.links.on_leader_lost
+                self._event("link_lost", leader, f"no heartbeat and no data for {silent * self.speed:.2f} s: {policy}")
+
+    def _event(self, what: str, leader: str, detail: str) -> None:
+        self.event_out.send_message({"vehicle": self.name, "leader": leader, "what": what, "detail": detail}, self._last_t)
+        self.heart.rates.tx += 1
+
+    def report_links(self) -> None:
+        entries = []
+        for leader, link in self.links.items():
+            for kind in ("pose", "refvel", "heartbeat"):
+                r = link.receivers[kind]
+                # latency in simulated milliseconds, like the delays a fault injects
+                latency = (np.array(r.latencies_ms) if r.latencies_ms else np.zeros(1)) * self.speed
+                latest_t = r.latest.header.t if r.latest is not None else None
+                entries.append({
+                    "leader": leader, "topic": kind, "received": r.received, "accepted": r.accepted, "lost": r.lost,
+                    "reordered": r.reordered, "duplicated": r.duplicated, "dropped": dict(r.dropped),
+                    "injected_drops": link.injected_drops.get(kind, 0),
+                    "latency_p50_ms": float(np.percentile(latency, 50)), "latency_p95_ms": float(np.percentile(latency, 95)),
+                    "latency_max_ms": float(latency.max()),
+                    "age_s": max(0.0, self._last_t - latest_t) if latest_t is not None else 0.0,
+                    "state": "lost" if link.lost else "up",
+                })
+        self.link_out.send_message({"links": entries}, self._last_t)
+        self.heart.rates.tx += 1
+
+    # -- deciding ----------------------------------------------------------------------------
+
     def decide(self) -> Decision | None:
         """Act on the pending measurement with the latest leader samples."""
         message = self.pending
@@ -110,18 +230,31 @@ class VehicleAgent:
         decision = self.controller.on_world_pose(message, on_command=self.cmd.send)  # cmd goes out first
         if decision is None:
             self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
-            self.heart.rates.tx += 1
+            self.decision_out.send_message({"world_seq": message.header.seq, "mode": "wait", "used": [], "v": 0.0, "omega": 0.0},
+                                           message.header.t)
+            self.heart.rates.tx += 2
             return None
         t = decision.t
-        self.pose.send(t, decision.pose + decision.error)
+        self.pose.send(t, decision.pose + decision.error + decision.command)
         self.refvel.send(t, decision.refvel_hat + decision.refvel_rate)
-        self.heart.rates.tx += 3
+        self.decision_out.send_message(
+            {"world_seq": message.header.seq, "mode": decision.mode,
+             "used": [{"leader": lead, "pose_seq": p, "refvel_seq": r} for lead, p, r in decision.used],
+             "v": decision.command[0], "omega": decision.command[1]},
+            t,
+        )
+        self.heart.rates.tx += 4
+        if decision.mode != self._mode:
+            self._event(f"mode_{decision.mode}", "", f"leader ages {', '.join(f'{a:.2f}' for a in decision.leader_age)} s")
+            self._mode = decision.mode
         self.stats.decisions += 1
         self.stats.last = decision
+        self.stats.modes[decision.mode] = self.stats.modes.get(decision.mode, 0) + 1
         return decision
 
     def beat(self) -> None:
-        status = "running" if self.controller.ready else "waiting for " + ", ".join(self.controller.missing())
+        status = ("running" if self._mode == "track" else self._mode) if self.controller.ready else (
+            "waiting for " + ", ".join(self.controller.missing()))
         self.heart.beat(
             self._last_t,
             status,
@@ -129,18 +262,29 @@ class VehicleAgent:
             self.controller.leader_age(self._last_t),
             total_dropped([r for r, _ in self.receivers.values()]),
         )
+        self.report_links()
+
+    def next_wake(self) -> float:
+        wake = self.heart.next_due
+        if self.pending is not None:
+            wake = min(wake, self.pending_deadline)
+        if self._delayed:
+            wake = min(wake, self._delayed[0][0])
+        return wake
 
     def run(self, stop: threading.Event) -> VehicleStats:
-        """Messages are handled as they arrive; this loop keeps time: deadlines, heartbeats."""
+        """Messages are handled as they arrive; this loop keeps time."""
         with self._lock:
             self.beat()
         while not stop.is_set():
             with self._lock:
-                wake = self.heart.next_due if self.pending is None else min(self.heart.next_due, self.pending_deadline)
+                wake = self.next_wake()
             stop.wait(timeout=min(0.2, max(0.0005, wake - self.clock.monotonic())))
             with self._lock:
+                self.release_delayed()
                 if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
                     self.decide()  # the leaders are late: go with what we have
+                self.check_links()
                 if self.heart.due():
                     self.beat()
         return self.stats

@@ -6,6 +6,9 @@ Layout (``run`` is ``[run].name`` of the config)::
     fleet/{run}/{vehicle}/refvel        its reference-velocity estimate
     fleet/{run}/{vehicle}/cmd           its command to the world
     fleet/{run}/{vehicle}/heartbeat     1 Hz liveness
+    fleet/{run}/{vehicle}/link          1 Hz link report (received, lost, latency per leader topic)
+    fleet/{run}/{vehicle}/event         link lost / restored, failsafe
+    fleet/{run}/{vehicle}/decision      the inputs of each decision (sysid and seq of what it used)
     fleet/{run}/world/{vehicle}/pose    the world's measurement of it
     fleet/{run}/world/clock             simulated time
     fleet/{run}/world/event             what the world did (stopped a vehicle, ...)
@@ -22,7 +25,7 @@ from dataclasses import dataclass
 WORLD = "world"
 RECORDER = "recorder"
 RESERVED_NAMES = (WORLD, RECORDER)
-VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat")
+VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat", "link", "event", "decision")
 NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
 _NAME = re.compile(NAME_PATTERN)
 
@@ -54,6 +57,21 @@ def cmd(run: str, vehicle: str) -> str:
 
 def heartbeat(run: str, vehicle: str) -> str:
     return _vehicle_key(run, vehicle, "heartbeat")
+
+
+def link(run: str, vehicle: str) -> str:
+    """A vehicle's 1 Hz report on its links to its leaders."""
+    return _vehicle_key(run, vehicle, "link")
+
+
+def event(run: str, vehicle: str) -> str:
+    """What a vehicle did about its links (lost, restored, failsafe)."""
+    return _vehicle_key(run, vehicle, "event")
+
+
+def decision(run: str, vehicle: str) -> str:
+    """What a vehicle used for each decision (for replay --check)."""
+    return _vehicle_key(run, vehicle, "decision")
 
 
 def world_pose(run: str, vehicle: str) -> str:

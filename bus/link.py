@@ -9,7 +9,7 @@ one; anything else is counted by reason and dropped, never raised.
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Sequence
 
 from pydantic import ValidationError
@@ -70,25 +70,45 @@ class LinkReceiver:
         Messages that passed every check.
     dropped : Counter
         Drops by reason: ``oversized``, ``malformed``, ``non_finite``,
-        ``schema``, ``sysid``, ``seq``.
+        ``schema``, ``sysid``, ``future`` (stamp too far ahead of the
+        receiver's clock), ``duplicate``, ``reordered`` (arrived after a newer
+        one), ``old`` (a sequence number from before the window: a replay).
     lost : int
-        Messages missing from gaps in the sequence numbers.
-    latest : Message or None
-        The latest accepted message.
+        Messages still missing from gaps in the sequence numbers.
+    reordered, duplicated : int
+        Late arrivals that filled a gap, and repeats of a seen message.
+    latencies_ms : deque of float
+        Stamp-to-arrival times of accepted messages (most recent 100 000).
     """
 
-    def __init__(self, key: str, kind: str, sysid: int) -> None:
+    WINDOW = 4096  # recent sequence numbers remembered for reorder/duplicate accounting
+
+    def __init__(self, key: str, kind: str, sysid: int, future_tolerance_ns: int | None = None) -> None:
         self.key = key
         self.kind = kind
         self.sysid = sysid
+        self.future_tolerance_ns = future_tolerance_ns
         self.received = 0
         self.accepted = 0
         self.dropped: Counter[str] = Counter()
         self.lost = 0
+        self.reordered = 0
+        self.duplicated = 0
         self.last_seq: int | None = None
         self.latest: Message | None = None
+        self.last_arrival_ns: int | None = None
+        self.latencies_ms: deque[float] = deque(maxlen=100_000)
+        self._seen: deque[int] = deque(maxlen=self.WINDOW)
+        self._seen_set: set[int] = set()
+        self._missing: set[int] = set()
 
-    def accept(self, payload: bytes) -> Message | None:
+    def _remember(self, seq: int) -> None:
+        if len(self._seen) == self._seen.maxlen:
+            self._seen_set.discard(self._seen[0])
+        self._seen.append(seq)
+        self._seen_set.add(seq)
+
+    def accept(self, payload: bytes, arrival_ns: int | None = None) -> Message | None:
         """The message if it passes the checks, else None (and counted)."""
         self.received += 1
         if len(payload) > MAX_PAYLOAD:
@@ -103,12 +123,34 @@ class LinkReceiver:
         if header.sysid != self.sysid:
             self.dropped["sysid"] += 1
             return None
-        if self.last_seq is not None:
-            if header.seq <= self.last_seq:
-                self.dropped["seq"] += 1
-                return None
-            self.lost += header.seq - self.last_seq - 1
-        self.last_seq = header.seq
+        if arrival_ns is not None and self.future_tolerance_ns is not None and header.stamp - arrival_ns > self.future_tolerance_ns:
+            self.dropped["future"] += 1
+            return None
+        seq = header.seq
+        if self.last_seq is not None and seq <= self.last_seq:
+            if seq in self._missing:
+                self._missing.discard(seq)
+                self.lost -= 1
+                self.reordered += 1
+                self.dropped["reordered"] += 1
+            elif seq in self._seen_set:
+                self.duplicated += 1
+                self.dropped["duplicate"] += 1
+            else:
+                self.dropped["old"] += 1
+            self._remember(seq)
+            return None
+        if self.last_seq is not None and seq > self.last_seq + 1:
+            gap = range(max(self.last_seq + 1, seq - self.WINDOW), seq)
+            self._missing.update(gap)
+            self.lost += seq - self.last_seq - 1
+            if len(self._missing) > self.WINDOW:  # forget the oldest gaps
+                self._missing = {s for s in self._missing if s > seq - self.WINDOW}
+        self._remember(seq)
+        self.last_seq = seq
         self.latest = message
         self.accepted += 1
+        if arrival_ns is not None:
+            self.last_arrival_ns = arrival_ns
+            self.latencies_ms.append((arrival_ns - header.stamp) / 1e6)
         return message

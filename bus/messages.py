@@ -58,7 +58,9 @@ class Message(BaseModel):
 
 
 class Pose(Message):
-    """A vehicle's broadcast state: posture and own errors (m, m, rad)."""
+    """A vehicle's broadcast state: posture (m, m, rad), own errors, and the
+    velocities it is moving with (m/s, rad/s; the reference: v_r, omega_r),
+    which let a follower extrapolate a late or lost sample."""
 
     kind: ClassVar[str] = "pose"
     x: Finite
@@ -67,6 +69,8 @@ class Pose(Message):
     xe: Finite
     ye: Finite
     thetae: Finite
+    v: Finite = 0.0
+    omega: Finite = 0.0
 
 
 class RefVel(Message):
@@ -141,16 +145,67 @@ class Clock(Message):
 
 
 class Event(Message):
-    """Something a process did that a log reader should see (world: stopped a vehicle)."""
+    """Something a process did that a log reader should see (world: stopped a vehicle;
+    vehicle: lost or regained a leader)."""
 
     kind: ClassVar[str] = "event"
     vehicle: str = ""
+    leader: str = ""
     what: str
     detail: str = ""
 
 
+class LinkEntry(BaseModel):
+    """One leader topic as heard by the reporting vehicle (cumulative since start).
+
+    Latencies are sender stamp to arrival, in simulated milliseconds (wall
+    time times the run's speed), injected delays included.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    leader: str
+    topic: str
+    received: int
+    accepted: int
+    lost: int
+    reordered: int
+    duplicated: int
+    dropped: dict[str, int] = {}
+    injected_drops: int = 0
+    latency_p50_ms: Finite = 0.0
+    latency_p95_ms: Finite = 0.0
+    latency_max_ms: Finite = 0.0
+    age_s: Finite = 0.0
+    state: str = "up"
+
+
+class LinkReport(Message):
+    """A vehicle's 1 Hz report on its links."""
+
+    kind: ClassVar[str] = "link"
+    links: list[LinkEntry]
+
+
+class UsedSample(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    leader: str
+    pose_seq: int
+    refvel_seq: int
+
+
+class DecisionRecord(Message):
+    """The inputs and outcome of one decision: enough to re-execute it from the log."""
+
+    kind: ClassVar[str] = "decision"
+    world_seq: int
+    mode: str  # track | predict | stop | wait
+    used: list[UsedSample] = []
+    v: Finite
+    omega: Finite
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock, Event)
+    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock, Event, LinkReport, DecisionRecord)
 }
 
 

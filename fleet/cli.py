@@ -206,6 +206,21 @@ def plot(
     console.print(f"wrote {out}")
 
 
+def _with_fault_flags(config: FleetConfig, delay: list[str], jitter: list[str], drop: list[str], blackout: list[str]) -> FleetConfig:
+    from bus.faults import parse_fault_flags
+
+    try:
+        return config.with_faults(parse_fault_flags(delay, jitter, drop, blackout))
+    except (ValueError, ConfigError) as error:
+        raise _fail(str(error)) from None
+
+
+DELAY_HELP = "Inject a delay on a link, e.g. 'v2->v1=200ms' (simulated time; repeatable; '*' allowed)."
+JITTER_HELP = "Uniform jitter on a link's delay, e.g. 'v2->v1=20ms'."
+DROP_HELP = "Drop probability on a link, e.g. 'v2->v1=0.3'."
+BLACKOUT_HELP = "A link down from T1 to T2 (simulated s), e.g. 'v2->v1=10:15'."
+
+
 def _bus_options(config: FleetConfig, role: str, hub: Optional[str], connect: list[str], listen: list[str], mode: Optional[str] = None):
     from bus.settings import settings_for
 
@@ -226,11 +241,15 @@ def agent(
     speed: float = typer.Option(1.0, "--speed", help="Simulated seconds per wall second (role world)."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (role world)."),
     start_timeout: float = typer.Option(30.0, "--start-timeout", help="Seconds the world waits for the fleet's heartbeats."),
+    delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
+    jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
+    drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
+    blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
 ) -> None:
     """Run one process of the fleet by hand, on this or any host."""
     from agents.process import run_role
 
-    config = _config(config_path)
+    config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
     if speed <= 0:
         raise _fail(f"--speed must be > 0, got {speed}")
     if mode not in (None, "peer", "client"):
@@ -273,6 +292,11 @@ def up(
     hub: Optional[str] = typer.Option(None, "--hub", help="Override bus.hub."),
     connect: list[str] = typer.Option([], "--connect", help="Extra endpoint every process connects to (repeatable)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No live table."),
+    delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
+    jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
+    drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
+    blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
+    restart: int = typer.Option(3, "--restarts", help="How often a crashed vehicle is restarted (0: never)."),
 ) -> None:
     """Start the fleet as separate OS processes over Zenoh, with a live status table."""
     from rich.live import Live
@@ -282,13 +306,16 @@ def up(
     from agents.status import StatusBoard
     from bus.zenoh_bus import ZenohBus
 
-    config = _config(config_path)
+    config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
     if speed <= 0:
         raise _fail(f"--speed must be > 0, got {speed}")
+    if restart < 0:
+        raise _fail(f"--restarts must be >= 0, got {restart}")
     try:
         config = config.with_duration(duration)
     except ConfigError as error:
         raise _fail(f"--duration: {error}") from None
+    fault_args = [f"--{flag}={value}" for flag, values in (("delay", delay), ("jitter", jitter), ("drop", drop), ("blackout", blackout)) for value in values]
     roles = None
     if only:
         roles = {part.strip() for part in only.split(",") if part.strip()}
@@ -297,7 +324,7 @@ def up(
         if unknown:
             raise _fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
     log_dir = default_log_dir(out)
-    children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect))
+    children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args))
     board = StatusBoard(config)
     watchers: list[ZenohBus] = []
 
@@ -311,10 +338,11 @@ def up(
     try:
         done = lambda: board.world_finished  # noqa: E731 - a remote world's end, for subset runs
         if quiet or not console.is_terminal:
-            result = launch(children, world_done=done, after_router=watch)
+            result = launch(children, world_done=done, after_router=watch, restarts=restart, say=errors.print)
         else:
             with Live(board.table(), console=console, refresh_per_second=4) as live:
-                result = launch(children, tick=lambda: live.update(board.table()), world_done=done, after_router=watch)
+                result = launch(children, tick=lambda: live.update(board.table()), world_done=done, after_router=watch,
+                                restarts=restart, say=live.console.print)
     finally:
         for watcher in watchers:
             watcher.close()

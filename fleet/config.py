@@ -216,6 +216,50 @@ class EdgeConfig(_Strict):
     share: ShareConfig = ShareConfig()
 
 
+class LinksConfig(_Strict):
+    """How a vehicle watches and survives its links to its leaders (simulated seconds)."""
+
+    link_timeout: Positive = 3.0  # no heartbeat and no data for this long: the link is lost
+    on_leader_lost: Literal["predict", "stop"] = "predict"
+    hold_s: Positive = 2.0  # predict: dead-reckon a leader at most this long, then stop
+    max_age: Positive = 1.0  # a leader sample older than this is not used as it is
+    delay_compensation: bool = False  # extrapolate every sample by its age with the leader's v, omega
+    future_tolerance: Positive = 2.0  # s of wall time; stamps further ahead are rejected
+
+
+LINK_PATTERN = r"^([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)->([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)$"
+
+
+class FaultConfig(_Strict):
+    """Faults injected where a follower receives a leader's messages (simulated time)."""
+
+    link: Annotated[str, Field(pattern=LINK_PATTERN)]  # "leader->follower", either side may be "*"
+    delay_ms: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    jitter_ms: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    drop: Annotated[float, Field(ge=0, le=1)] = 0.0
+    blackout: list[tuple[Finite, Finite]] = []
+    seed: int = 0
+
+    @field_validator("blackout")
+    @classmethod
+    def _ordered(cls, blackout: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        for k, (start, end) in enumerate(blackout):
+            if not end > start:
+                raise ValueError(f"blackout {k}: end {end} must be after start {start}")
+        return blackout
+
+    @property
+    def leader(self) -> str:
+        return self.link.split("->")[0]
+
+    @property
+    def follower(self) -> str:
+        return self.link.split("->")[1]
+
+    def matches(self, leader: str, follower: str) -> bool:
+        return self.leader in ("*", leader) and self.follower in ("*", follower)
+
+
 class CheckConfig(_Strict):
     """Settings of the persistence-of-excitation check (8)."""
 
@@ -235,6 +279,8 @@ class FleetConfig(_Strict):
     edges: list[EdgeConfig] = Field(min_length=1)
     check: CheckConfig = CheckConfig()
     bus: BusConfig = BusConfig()
+    links: LinksConfig = LinksConfig()
+    faults: list[FaultConfig] = []
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:
@@ -247,6 +293,13 @@ class FleetConfig(_Strict):
                     f"basic FTC (13) needs an edge from the reference '{self.reference.name}' to every vehicle; "
                     f"missing for {', '.join(missing)} (use law = \"consensus\")",
                 )
+        for k, fault in enumerate(self.faults):
+            if fault.leader != "*" and fault.leader not in graph.vertex_names:
+                raise GraphError(f"faults[{k}].link", f"unknown leader '{fault.leader}'")
+            if fault.follower != "*" and fault.follower not in graph.vehicles:
+                raise GraphError(f"faults[{k}].link", f"unknown follower '{fault.follower}'")
+            if not any(fault.matches(e.leader, e.follower) for e in graph.edges):
+                raise GraphError(f"faults[{k}].link", f"'{fault.link}' matches no edge of the graph")
         sysids = self.sysids
         if len(set(sysids.values())) != len(sysids):
             raise GraphError("vehicles[].sysid", f"sysids must be unique, got {sysids}")
@@ -269,6 +322,14 @@ class FleetConfig(_Strict):
         ids = {v.name: v.sysid if v.sysid is not None else i + 1 for i, v in enumerate(self.vehicles)}
         ids[self.reference.name] = self.reference.sysid if self.reference.sysid is not None else len(self.vehicles) + 1
         return ids
+
+    def with_faults(self, faults: list[FaultConfig]) -> FleetConfig:
+        """A copy with `faults` added after the config's own (validated)."""
+        if not faults:
+            return self
+        data = self.model_dump(mode="json")
+        data["faults"] = data["faults"] + [f.model_dump(mode="json") for f in faults]
+        return parse_config(data)
 
     def with_duration(self, duration: float | None) -> FleetConfig:
         """A copy with another ``run.duration`` (validated)."""

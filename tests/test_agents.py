@@ -67,8 +67,8 @@ def test_vehicle_subscribes_to_exactly_its_leaders_and_its_own_world_pose() -> N
     bus = MemoryBus()
     agent = VehicleAgent(config, "v3", bus, ManualClock())
     assert sorted(bus.subscriptions) == sorted(
-        [keys.world_pose("triangle", "v3"), keys.pose("triangle", "v1"), keys.refvel("triangle", "v1"),
-         keys.pose("triangle", "v2"), keys.refvel("triangle", "v2")]
+        [keys.world_pose("triangle", "v3"), keys.pose("triangle", "v1"), keys.refvel("triangle", "v1"), keys.heartbeat("triangle", "v1"),
+         keys.pose("triangle", "v2"), keys.refvel("triangle", "v2"), keys.heartbeat("triangle", "v2")]
     )
     assert all("*" not in key for key in bus.subscriptions)
     assert agent.controller.leaders == ("v1", "v2")

@@ -46,8 +46,8 @@ def test_receiver_accepts_in_order_and_counts_gaps() -> None:
         (encode_fields("pose", 2, 1, 9, 1, 0.0, [float("inf"), 0, 0, 0, 0, 0]), "non_finite"),
         (b'{"header":{"sysid":2,"compid":1,"seq":9,"stamp":1,"t":0},"x":NaN,"y":0,"theta":0,"xe":0,"ye":0,"thetae":0}', "non_finite"),
         (_pose(3, 9), "sysid"),
-        (_pose(2, 0), "seq"),
-        (_pose(2, 1), "seq"),
+        (_pose(2, 0), "duplicate"),
+        (_pose(2, 1), "duplicate"),
         (b"{" + b" " * MAX_PAYLOAD + b"}", "oversized"),
     ],
 )

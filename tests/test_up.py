@@ -65,9 +65,10 @@ def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path)
     assert len({next(iter(p)) for p in pids.values()}) == 6
     assert process.pid not in {next(iter(p)) for p in pids.values()}
     # leader-only subscription, declared by the processes themselves
-    assert subscriptions["v3"] == {keys.world_pose("triangle", "v3"), keys.pose("triangle", "v1"), keys.refvel("triangle", "v1"),
-                                   keys.pose("triangle", "v2"), keys.refvel("triangle", "v2")}
-    assert subscriptions["v1"] == {keys.world_pose("triangle", "v1"), keys.pose("triangle", "r"), keys.refvel("triangle", "r")}
+    assert subscriptions["v3"] == {keys.world_pose("triangle", "v3")} | {
+        f(name) for name in ("v1", "v2") for f in (lambda n: keys.pose("triangle", n), lambda n: keys.refvel("triangle", n), lambda n: keys.heartbeat("triangle", n))
+    }
+    assert subscriptions["v1"] == {keys.world_pose("triangle", "v1"), keys.pose("triangle", "r"), keys.refvel("triangle", "r"), keys.heartbeat("triangle", "r")}
     assert not processes_mentioning(hub)  # everything it started is gone
 
 
@@ -115,7 +116,7 @@ while time.monotonic() < end:
 
 
 def test_a_dying_vehicle_fails_the_run_and_everything_is_stopped(tmp_path: Path) -> None:
-    argv, hub, out = _up(tmp_path, duration=60.0)
+    argv, hub, out = _up(tmp_path, "--restarts", "0", duration=60.0)
     with launched(argv, hub) as process:
         assert wait_for(lambda: any("--vehicle v2" in _cmdline(p) for p in processes_mentioning(hub)), timeout=30)
         time.sleep(4.0)
