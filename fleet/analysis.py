@@ -180,3 +180,109 @@ def csv_rows(run: RunLog) -> Iterator[tuple[float | str, ...]]:
     rows.sort(key=lambda row: (row[0], row[1]))
     for row in rows:
         yield (row[0],) + row[2:]
+
+
+@dataclass(frozen=True)
+class LinkRow:
+    """One leader topic as heard by one follower, over a whole log.
+
+    ``sent`` is what the recorder heard the leader publish; the rest is the
+    follower's final link report; ``longest_gap_s`` is the oldest leader
+    sample any of the follower's decisions had to use (simulated s).
+    """
+
+    leader: str
+    follower: str
+    topic: str
+    sent: int
+    received: int
+    lost_pct: float
+    latency_p50_ms: float
+    latency_p95_ms: float
+    latency_max_ms: float
+    longest_gap_s: float
+    link_lost_events: int
+    dropped: dict[str, int]
+
+    def as_dict(self) -> dict[str, object]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class FaultWindow:
+    """Formation error of the affected followers during and after one fault interval."""
+
+    link: str
+    start: float
+    end: float
+    during_max: dict[str, float]
+    after_max: dict[str, float]
+
+    def as_dict(self) -> dict[str, object]:
+        return dict(self.__dict__)
+
+
+def link_rows(path: str | Path) -> list[LinkRow]:
+    """The per-link table of a log of `fleet up`."""
+    from bus.messages import DecisionRecord, Event, LinkReport
+
+    config = read_config(path)
+    run = config.run.name
+    sent: dict[tuple[str, str], int] = {}
+    sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
+    reports: dict[str, LinkReport] = {}
+    lost_events: dict[tuple[str, str], int] = {}
+    decisions: dict[str, list[tuple[float, list[tuple[str, int]]]]] = {}
+    for record in iter_records(path):
+        m = record.message
+        if record.kind in ("pose", "refvel", "heartbeat") and record.vehicle is not None:
+            sent[(record.vehicle, record.kind)] = sent.get((record.vehicle, record.kind), 0) + 1
+            if isinstance(m, Pose):
+                sample_t[(record.vehicle, m.header.seq)] = m.header.t
+        elif isinstance(m, LinkReport) and record.vehicle is not None:
+            reports[record.vehicle] = m
+        elif isinstance(m, Event) and m.what == "link_lost":
+            lost_events[(m.leader, m.vehicle)] = lost_events.get((m.leader, m.vehicle), 0) + 1
+        elif isinstance(m, DecisionRecord) and record.vehicle is not None and m.used:
+            decisions.setdefault(record.vehicle, []).append((m.header.t, [(u.leader, u.pose_seq) for u in m.used]))
+    gaps: dict[tuple[str, str], float] = {}
+    for follower, items in decisions.items():
+        for t, used in items:
+            for leader, seq in used:
+                if (leader, seq) in sample_t:
+                    key = (leader, follower)
+                    gaps[key] = max(gaps.get(key, 0.0), t - sample_t[(leader, seq)])
+    rows = []
+    for follower, report_msg in sorted(reports.items()):
+        for entry in report_msg.links:
+            total = sent.get((entry.leader, entry.topic), 0)
+            rows.append(LinkRow(
+                leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=entry.accepted,
+                lost_pct=100.0 * (1.0 - entry.accepted / total) if total else 0.0,
+                latency_p50_ms=entry.latency_p50_ms, latency_p95_ms=entry.latency_p95_ms, latency_max_ms=entry.latency_max_ms,
+                longest_gap_s=gaps.get((entry.leader, follower), 0.0) if entry.topic == "pose" else 0.0,
+                link_lost_events=lost_events.get((entry.leader, follower), 0) if entry.topic == "pose" else 0,
+                dropped={**entry.dropped, **({"injected": entry.injected_drops} if entry.injected_drops else {})},
+            ))
+    del run
+    return rows
+
+
+def fault_windows(run_log: RunLog, settle: float = 5.0) -> list[FaultWindow]:
+    """Formation error during each blackout, and over `settle` s after it, of its followers."""
+    windows = []
+    graph = run_log.config.graph
+    for fault in run_log.config.faults:
+        followers = [v for v in graph.vehicles if any(fault.matches(e.leader, v) for e in graph.incoming(v))]
+        for start, end in fault.blackout:
+            during, after = {}, {}
+            for name in followers:
+                t, err = run_log.formation_error(name)
+                inside = (t >= start) & (t < end)
+                later = (t >= end) & (t < end + settle)
+                if inside.any():
+                    during[name] = float(err[inside].max())
+                if later.any():
+                    after[name] = float(err[later].max())
+            windows.append(FaultWindow(fault.link, start, end, during, after))
+    return windows

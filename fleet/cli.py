@@ -24,6 +24,8 @@ from fleet.logfile import LogError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Decentralized formation tracking of unicycle fleets.")
 console = Console()
+if not console.is_terminal:  # files and pipes: wide tables instead of 80 columns
+    console = Console(width=200)
 errors = Console(stderr=True)
 
 INVALID = 2
@@ -146,6 +148,7 @@ def _load(path: Path):  # -> RunLog
 
 
 def _print_report(path: Path) -> None:
+    from fleet.analysis import fault_windows, link_rows
     from fleet.analysis import report as run_report
 
     run = _load(path)
@@ -156,6 +159,21 @@ def _print_report(path: Path) -> None:
         table.add_row(row.name, f"{row.final_formation_error:.4g}", f"{row.max_formation_error_last_10pct:.4g}",
                       f"{row.final_tracking_error:.4g}", f"{row.final_heading_error:.4g}")
     console.print(table)
+    links = link_rows(path)
+    if links:
+        table = Table(title="links (leader -> follower, as heard by the follower; latency in simulated ms)")
+        for column in ("link", "topic", "sent", "received", "lost %", "p50", "p95", "max", "longest gap [s]", "lost events", "dropped"):
+            table.add_column(column, justify="left" if column in ("link", "topic", "dropped") else "right")
+        for row in links:
+            table.add_row(f"{row.leader}->{row.follower}", row.topic, str(row.sent), str(row.received), f"{row.lost_pct:.1f}",
+                          f"{row.latency_p50_ms:.1f}", f"{row.latency_p95_ms:.1f}", f"{row.latency_max_ms:.1f}",
+                          f"{row.longest_gap_s:.2f}" if row.topic == "pose" else "", str(row.link_lost_events) if row.topic == "pose" else "",
+                          ", ".join(f"{k} {v}" for k, v in sorted(row.dropped.items())))
+        console.print(table)
+    for window in fault_windows(run):
+        during = ", ".join(f"{k} {v:.3g}" for k, v in window.during_max.items())
+        after = ", ".join(f"{k} {v:.3g}" for k, v in window.after_max.items())
+        console.print(f"blackout {window.link} {window.start:g}-{window.end:g} s: max formation error during: {during}; in the 5 s after: {after} m")
 
 
 @app.command()
@@ -167,9 +185,14 @@ def report(
     from fleet.analysis import report as run_report
 
     if as_json:
+        from fleet.analysis import fault_windows, link_rows
+
         run = _load(log)
         rows = run_report(run)
-        typer.echo(json.dumps({"run": run.config.run.name, "log": str(log), "vehicles": [r.as_dict() for r in rows]}, indent=2))
+        typer.echo(json.dumps({
+            "run": run.config.run.name, "log": str(log), "vehicles": [r.as_dict() for r in rows],
+            "links": [r.as_dict() for r in link_rows(log)], "faults": [w.as_dict() for w in fault_windows(run)],
+        }, indent=2))
         return
     _print_report(log)
 
@@ -219,6 +242,49 @@ DELAY_HELP = "Inject a delay on a link, e.g. 'v2->v1=200ms' (simulated time; rep
 JITTER_HELP = "Uniform jitter on a link's delay, e.g. 'v2->v1=20ms'."
 DROP_HELP = "Drop probability on a link, e.g. 'v2->v1=0.3'."
 BLACKOUT_HELP = "A link down from T1 to T2 (simulated s), e.g. 'v2->v1=10:15'."
+
+
+@app.command()
+def replay(
+    log: Path = typer.Argument(..., metavar="RUN.mcap", help="A log of fleet up."),
+    check_only: bool = typer.Option(False, "--check", help="Re-execute every decision offline and report the deviation."),
+    speed: float = typer.Option(1.0, "--speed", help="Replay pace (republishing)."),
+    topics: Optional[str] = typer.Option(None, "--topics", help="Key expressions to republish, comma-separated (e.g. 'fleet/*/r/**')."),
+    hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint to listen on for agents (default: the log's bus.hub)."),
+) -> None:
+    """Republish a log on the bus with its timing, or (--check) re-execute its decisions."""
+    from fleet.replay import check, republish
+
+    if check_only:
+        try:
+            results = check(log)
+        except FileNotFoundError:
+            raise _fail(f"{log}: no such file") from None
+        except (LogError, ConfigError) as error:
+            raise _fail(f"{log}: {error}") from None
+        table = Table(title=f"replay --check {log}")
+        for column in ("vehicle", "decisions", "re-executed", "waiting", "missing inputs", "max |Δv| [m/s]", "max |Δω| [rad/s]", "modes"):
+            table.add_column(column, justify="right" if column not in ("vehicle", "modes") else "left")
+        for r in results:
+            table.add_row(r.name, str(r.decisions), str(r.checked), str(r.waiting), str(r.missing_inputs), f"{r.max_dv:.3g}",
+                          f"{r.max_domega:.3g}", ", ".join(f"{k} {v}" for k, v in sorted(r.modes.items())))
+        console.print(table)
+        worst = max((r.max_deviation for r in results), default=0.0)
+        if not any(r.checked for r in results):
+            raise _fail("no decision records in this log (a log of fleet sim has none): nothing to check", NEGATIVE)
+        if worst > 1e-9 or any(r.missing_inputs for r in results):
+            raise _fail(f"replay deviates: max {worst:.3g}, missing inputs {sum(r.missing_inputs for r in results)}", NEGATIVE)
+        console.print("every decision reproduced exactly from the log")
+        return
+    if speed <= 0:
+        raise _fail(f"--speed must be > 0, got {speed}")
+    from bus.settings import settings_for
+    from bus.zenoh_bus import ZenohBus
+
+    config = _load(log).config
+    with ZenohBus(settings_for(config.bus, "world", hub=hub)) as bus:
+        count = republish(log, bus, speed, [t.strip() for t in topics.split(",")] if topics else ())
+    console.print(f"republished {count} messages from {log}")
 
 
 def _bus_options(config: FleetConfig, role: str, hub: Optional[str], connect: list[str], listen: list[str], mode: Optional[str] = None):

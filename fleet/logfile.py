@@ -333,3 +333,24 @@ def _truncated_records(stream: IO[bytes], topics: set[str] | None) -> Iterator[L
                 yield LogRecord(topic_name, topic.kind, topic.vehicle, record.log_time, record.publish_time, message)
     except Exception:  # the cut: a partial record at the end
         return
+
+
+def iter_raw(path: str | Path) -> Iterator[tuple[str, bytes, int, int]]:
+    """``(topic, payload, log_time, publish_time)`` of every message in log-time order, undecoded
+    (a truncated log: in file order, up to the cut)."""
+    with open(path, "rb") as stream:
+        if not _is_complete(stream):
+            from mcap.records import Channel, Message as McapMessage
+
+            channels: dict[int, str] = {}
+            try:
+                for record in StreamReader(stream, skip_magic=False).records:
+                    if isinstance(record, Channel):
+                        channels[record.id] = record.topic
+                    elif isinstance(record, McapMessage) and record.channel_id in channels:
+                        yield channels[record.channel_id], record.data, record.log_time, record.publish_time
+            except Exception:  # the cut
+                return
+            return
+        for _schema, channel, record in _reader(stream).iter_messages(log_time_order=True):
+            yield channel.topic, record.data, record.log_time, record.publish_time

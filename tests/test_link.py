@@ -67,3 +67,28 @@ def test_key_matching() -> None:
     assert not key_matches("fleet/r/*/pose", "fleet/r/world/v1/pose")
     assert key_matches("fleet/r/**/pose", "fleet/r/world/v1/pose")
     assert not key_matches("fleet/r/v1/pose", "fleet/r/v10/pose")
+
+
+def test_reordered_duplicated_and_replayed_messages_are_told_apart() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2)
+    for seq in (0, 1, 3, 4):
+        receiver.accept(_pose(2, seq))
+    assert receiver.lost == 1
+    assert receiver.accept(_pose(2, 2)) is None  # late: fills the gap, but a newer one is in use
+    assert (receiver.lost, receiver.reordered) == (0, 1)
+    assert receiver.accept(_pose(2, 3)) is None
+    assert receiver.duplicated == 1
+    for seq in range(5, 5000):
+        receiver.accept(_pose(2, seq))
+    assert receiver.accept(_pose(2, 10)) is None  # from before the window: a replay
+    assert receiver.dropped == {"reordered": 1, "duplicate": 1, "old": 1}
+
+
+def test_stamps_far_in_the_future_are_rejected_and_latency_is_measured() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2, future_tolerance_ns=2_000_000_000)
+    now = 10**18
+    ahead = encode_fields("pose", 2, 1, 0, now + 5 * 10**9, 0.0, [0.0] * 8)
+    assert receiver.accept(ahead, arrival_ns=now) is None and receiver.dropped == {"future": 1}
+    fine = encode_fields("pose", 2, 1, 1, now - 3_000_000, 0.0, [0.0] * 8)
+    assert receiver.accept(fine, arrival_ns=now) is not None
+    assert list(receiver.latencies_ms) == [3.0]

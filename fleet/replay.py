@@ -1,0 +1,115 @@
+"""Replaying a log: re-execute every decision offline, or put the log back on a bus.
+
+``check`` feeds each vehicle's controller exactly the inputs its decision
+records name (its world pose by seq, each leader's pose and refvel by seq, all
+read from the log) and compares the commands it computes with the ones the
+vehicle sent. The log alone reproduces every decision: the deviation is zero.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from agents.controller import VehicleController
+from bus import keys
+from bus.base import Bus, key_matches
+from bus.messages import DecisionRecord, Message, Pose, RefVel, WorldPose
+from fleet.logfile import iter_raw, iter_records, read_config
+
+
+@dataclass
+class VehicleCheck:
+    """How one vehicle's recorded decisions compare with their re-execution."""
+
+    name: str
+    decisions: int = 0
+    checked: int = 0
+    waiting: int = 0
+    missing_inputs: int = 0
+    max_dv: float = 0.0
+    max_domega: float = 0.0
+    modes: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def max_deviation(self) -> float:
+        return max(self.max_dv, self.max_domega)
+
+
+def check(path: str | Path) -> list[VehicleCheck]:
+    """Re-execute every vehicle's decisions from the log at `path`."""
+    config = read_config(path)
+    run = config.run.name
+    vehicles = config.graph.vehicles
+    decisions: dict[str, list[DecisionRecord]] = {v: [] for v in vehicles}
+    world: dict[str, dict[int, WorldPose]] = {v: {} for v in vehicles}
+    poses: dict[str, dict[int, Pose]] = {}
+    refvels: dict[str, dict[int, RefVel]] = {}
+    for record in iter_records(path):
+        message: Message = record.message
+        if isinstance(message, DecisionRecord) and record.vehicle in decisions:
+            decisions[record.vehicle].append(message)
+        elif isinstance(message, WorldPose) and record.vehicle in world:
+            world[record.vehicle][message.header.seq] = message
+        elif isinstance(message, Pose) and record.topic == keys.pose(run, record.vehicle or ""):
+            poses.setdefault(record.vehicle or "", {})[message.header.seq] = message
+        elif isinstance(message, RefVel):
+            refvels.setdefault(record.vehicle or "", {})[message.header.seq] = message
+    results = []
+    for name in vehicles:
+        result = VehicleCheck(name)
+        controller = VehicleController(config, name)
+        for rec in sorted(decisions[name], key=lambda d: d.header.seq):
+            result.decisions += 1
+            result.modes[rec.mode] = result.modes.get(rec.mode, 0) + 1
+            if rec.mode == "wait":
+                result.waiting += 1
+                continue
+            measurement = world[name].get(rec.world_seq)
+            inputs = [(u.leader, poses.get(u.leader, {}).get(u.pose_seq), refvels.get(u.leader, {}).get(u.refvel_seq)) for u in rec.used]
+            if measurement is None or any(p is None or r is None for _, p, r in inputs):
+                result.missing_inputs += 1
+                continue
+            for leader, pose, refvel in inputs:
+                controller.on_leader_pose(leader, pose)  # type: ignore[arg-type]
+                controller.on_leader_refvel(leader, refvel)  # type: ignore[arg-type]
+            decision = controller.on_world_pose(measurement)
+            if decision is None:
+                result.missing_inputs += 1
+                continue
+            result.checked += 1
+            result.max_dv = max(result.max_dv, abs(decision.command[0] - rec.v))
+            result.max_domega = max(result.max_domega, abs(decision.command[1] - rec.omega))
+        results.append(result)
+    return results
+
+
+def republish(
+    path: str | Path,
+    bus: Bus,
+    speed: float = 1.0,
+    topics: Iterable[str] = (),
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+) -> int:
+    """Publish the log's messages on `bus` with their recorded timing (log time), like
+    ``ros2 bag play``; `topics` are key expressions (``*``, ``**``) to keep. Returns the count."""
+    if not speed > 0:
+        raise ValueError(f"speed must be > 0, got {speed}")
+    patterns = list(topics)
+    start_log: int | None = None
+    start_wall = clock()
+    count = 0
+    for topic, payload, log_time, _publish_time in iter_raw(path):
+        if patterns and not any(key_matches(p, topic) for p in patterns):
+            continue
+        if start_log is None:
+            start_log = log_time
+        ahead = start_wall + (log_time - start_log) / 1e9 / speed - clock()
+        if ahead > 0:
+            sleep(ahead)
+        bus.publish(topic, payload)
+        count += 1
+    return count
