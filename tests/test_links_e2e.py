@@ -1,0 +1,145 @@
+"""Link faults end to end: real processes, real Zenoh, faults injected and measured back."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIGS, config_dict
+from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
+
+from bus import keys
+from bus.messages import Event, Heartbeat, LinkReport
+from fleet.analysis import load_run, report
+from fleet.generate import dump_toml
+from fleet.logfile import iter_records
+
+pytestmark = pytest.mark.slow
+
+
+def _run(tmp_path: Path, config: str, *extra: str, duration: float = 30.0, speed: float = 2.0, timeout: float = 180):
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "run.mcap"
+    argv = fleet_argv("up", config, "--duration", str(duration), "--speed", str(speed), "--out", str(out), "--hub", hub, "-q", *extra)
+    return argv, hub, out
+
+
+def _report_json(out: Path) -> dict:
+    result = subprocess.run(fleet_argv("report", str(out), "--json"), capture_output=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+def test_injected_delay_and_drop_are_measured_back_and_replay_reproduces_every_decision(tmp_path: Path) -> None:
+    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"),
+                          "--delay", "v1->v3=200ms", "--jitter", "v1->v3=20ms", "--drop", "v1->v3=0.3")
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=180)
+    assert process.returncode == 0, output.decode(errors="replace")
+    doc = _report_json(out)
+    pose = next(r for r in doc["links"] if r["leader"] == "v1" and r["follower"] == "v3" and r["topic"] == "pose")
+    assert pose["latency_p50_ms"] == pytest.approx(200.0, rel=0.2)
+    assert pose["lost_pct"] == pytest.approx(30.0, abs=5.0)
+    assert pose["dropped"]["injected"] > 50
+    clean = next(r for r in doc["links"] if r["leader"] == "v2" and r["follower"] == "v3" and r["topic"] == "pose")
+    assert clean["latency_p50_ms"] < 20.0 and clean["lost_pct"] < 5.0
+    assert {f["link"] for f in json.loads(json.dumps(load_run(out).config.model_dump(mode="json")))["faults"]} == {"v1->v3"}
+    check = subprocess.run(fleet_argv("replay", str(out), "--check"), capture_output=True, timeout=120)
+    text = " ".join(check.stdout.decode().split())
+    assert check.returncode == 0, text + check.stderr.decode()
+    assert "every decision reproduced exactly from the log" in text
+
+
+def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_path: Path) -> None:
+    data = config_dict("triangle")
+    data["links"] = {"link_timeout": 1.0, "max_age": 0.5, "hold_s": 1.0, "on_leader_lost": "predict"}
+    config = tmp_path / "triangle_fast_links.toml"
+    config.write_text(dump_toml(data))
+    argv, hub, out = _run(tmp_path, str(config), duration=60.0, speed=1.0)
+    with launched(argv, hub) as process:
+        assert wait_for(lambda: out.exists() and out.stat().st_size > 200_000, timeout=60)
+        victim = next(p for p in processes_mentioning(hub) if "--vehicle v1" in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
+        os.kill(victim, signal.SIGKILL)
+        output, _ = process.communicate(timeout=180)
+    text = output.decode(errors="replace")
+    assert process.returncode == 0, text
+    assert "process 'v1' was killed by signal 9: restarting" in " ".join(text.split())
+    records = list(iter_records(out))
+    v1_poses = [r.message.header.t for r in records if r.topic == keys.pose("triangle", "v1")]
+    gaps = np.diff(v1_poses)
+    killed_at = v1_poses[int(np.argmax(gaps))]  # v1's last pose before the kill
+    events = [r.message for r in records if isinstance(r.message, Event) and r.message.vehicle == "v3"]
+    lost = [e for e in events if e.what == "link_lost" and e.leader == "v1"]
+    assert lost, [e.what for e in events]
+    assert lost[0].header.t - killed_at <= 1.0 + 0.5  # link_timeout + 0.5 s
+    assert any(e.what == "mode_predict" for e in events) and any(e.what == "mode_stop" for e in events)
+    assert any(e.what == "link_restored" and e.leader == "v1" for e in events)
+    pids = {r.message.pid for r in records if isinstance(r.message, Heartbeat) and r.vehicle == "v1"}
+    assert len(pids) == 2  # the restarted process
+    world_events = [r.message.what for r in records if isinstance(r.message, Event) and r.message.vehicle == "v1"]
+    assert "command_timeout" in world_events and "command_resumed" in world_events
+    final = {row.name: row.final_formation_error for row in report(load_run(out))}
+    assert max(final.values()) < 0.1  # re-converged
+    doc = _report_json(out)
+    assert next(r for r in doc["links"] if r["leader"] == "v1" and r["follower"] == "v3" and r["topic"] == "pose")["link_lost_events"] >= 1
+
+
+BAD_INPUTS = """
+import sys, time
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+from bus.messages import encode_fields
+hub = sys.argv[1]
+bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,)))
+key = "fleet/triangle/v1/pose"  # a leader topic of v3
+time.sleep(float(sys.argv[2]))
+now = time.time_ns()
+good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 8).decode()
+kinds = {
+    "malformed": [b"\\x00\\x01garbage", good[: len(good) // 2].encode()],
+    "oversized": [b'{"pad": "' + b"x" * 70000 + b'"}'],
+    "schema": [encode_fields("cmd", 1, 1, 10**9, now, 0.0, [1.0, 2.0])],
+    "non_finite": [good.replace('"x":0.0', '"x":NaN').replace('"seq":5', '"seq":999999999').encode(),
+                   good.replace('"y":0.0', '"y":Infinity').replace('"seq":5', '"seq":999999998').encode()],
+    "sysid": [encode_fields("pose", 7, 1, 10**9, now, 0.0, [9.0] * 8)],
+    "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 8)],
+    "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 8)],
+}
+for _ in range(3):
+    for payloads in kinds.values():
+        for p in payloads:
+            bus.publish(key, p)
+    time.sleep(0.3)
+time.sleep(1.0)
+bus.close()
+"""
+
+
+def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> None:
+    clean_argv, clean_hub, clean_out = _run(tmp_path / "clean", str(CONFIGS / "triangle.toml"), duration=20.0)
+    (tmp_path / "clean").mkdir()
+    with launched(clean_argv, clean_hub) as process:
+        process.communicate(timeout=180)
+    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=20.0)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
+    with launched(argv, hub) as process, launched([sys.executable, "-c", BAD_INPUTS, hub, "8"], hub, env=env) as injector:
+        output, _ = process.communicate(timeout=180)
+        injector.wait(timeout=60)
+    assert process.returncode == 0, output.decode(errors="replace")
+    reports = [r.message for r in iter_records(out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
+    entry = next(e for e in reports[-1].links if e.leader == "v1" and e.topic == "pose")
+    for reason in ("malformed", "oversized", "schema", "non_finite", "sysid", "future"):
+        assert entry.dropped.get(reason, 0) >= 3, (reason, entry.dropped)
+    # a replayed old seq is a "duplicate" while it is in the receiver's window, "old" after
+    assert entry.dropped.get("duplicate", 0) + entry.dropped.get("old", 0) >= 3, entry.dropped
+    dirty = {r.name: r.final_formation_error for r in report(load_run(out))}
+    clean = {r.name: r.final_formation_error for r in report(load_run(clean_out))}
+    for name in clean:
+        assert abs(dirty[name] - clean[name]) < 0.01, (name, dirty, clean)
