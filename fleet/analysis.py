@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import Command, Pose, RefVel
+from bus.messages import Command, Event, Pose, RefVel
 from fleet.config import FleetConfig
 from fleet.logfile import iter_records, read_config
 
@@ -56,6 +56,7 @@ class RunLog:
 
     config: FleetConfig
     series: dict[str, Series]
+    events: tuple[Event, ...] = ()
 
     @property
     def vehicles(self) -> tuple[str, ...]:
@@ -103,8 +104,12 @@ def load_run(path: str | Path) -> RunLog:
     poses: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
     cmds: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
     refvels: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
+    events: list[Event] = []
     for record in iter_records(path):
         name, m = record.vehicle, record.message
+        if isinstance(m, Event):
+            events.append(m)
+            continue
         if name not in names:
             continue
         if isinstance(m, Pose):
@@ -123,7 +128,7 @@ def load_run(path: str | Path) -> RunLog:
         refvel = _as_of(p[:, 0], r[:, 0], r[:, 1:])
         command = refvel.copy() if name == config.reference.name else _as_of(p[:, 0], c[:, 0], c[:, 1:])
         series[name] = Series(p[:, 0], p[:, 1:4], p[:, 4:7], command, refvel)
-    return RunLog(config, series)
+    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)))
 
 
 @dataclass(frozen=True)
@@ -286,3 +291,18 @@ def fault_windows(run_log: RunLog, settle: float = 5.0) -> list[FaultWindow]:
                     after[name] = float(err[later].max())
             windows.append(FaultWindow(fault.link, start, end, during, after))
     return windows
+
+
+def link_lost_intervals(run_log: RunLog) -> list[tuple[str, float, float]]:
+    """``(leader->follower, lost at, restored at)`` from the vehicles' events (end of log if never)."""
+    end = max((s.t[-1] for s in run_log.series.values()), default=0.0)
+    open_since: dict[str, float] = {}
+    intervals = []
+    for event in run_log.events:
+        link = f"{event.leader}->{event.vehicle}"
+        if event.what == "link_lost":
+            open_since.setdefault(link, event.header.t)
+        elif event.what == "link_restored" and link in open_since:
+            intervals.append((link, open_since.pop(link), event.header.t))
+    intervals += [(link, start, end) for link, start in open_since.items()]
+    return sorted(intervals, key=lambda item: item[1])

@@ -12,7 +12,7 @@ matplotlib.use("Agg")  # files only: no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from fleet.analysis import RunLog  # noqa: E402
+from fleet.analysis import RunLog, link_lost_intervals  # noqa: E402
 
 MARKERS = ("*", "s", "D", "o", "^", "v", "P", "X")
 SHAPE_INSTANTS = 5
@@ -65,11 +65,20 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     for name in vehicles:
         t, err = run.formation_error(name)
         ax_err.semilogy(t, np.maximum(err, 1e-12), lw=1, label=name if len(vehicles) <= 10 else None)
+    for k, fault in enumerate(config.faults):  # injected blackouts
+        for start, end in fault.blackout:
+            ax_err.axvspan(start, end, color="tab:red", alpha=0.12, label=f"blackout {fault.link}" if k == 0 else None)
+    delayed = [f.link for f in config.faults if f.delay_ms or f.drop]
+    if delayed:
+        ax_err.text(0.01, 0.02, "faults all run: " + ", ".join(delayed), transform=ax_err.transAxes, fontsize=8, color="tab:red")
+    for k, (link, start, end) in enumerate(link_lost_intervals(run)):
+        ax_err.axvspan(start, end, color="0.3", alpha=0.15, hatch="//", label="link lost" if k == 0 else None)
+        ax_err.text(start, 1.0, f" {link} lost", transform=ax_err.get_xaxis_transform(), fontsize=7, va="top")
     ax_err.set_xlabel("t [s]")
     ax_err.set_ylabel("formation error [m]")
     ax_err.set_title("distance from the formation's place around the reference")
     ax_err.grid(True, which="both", alpha=0.3)
-    if len(vehicles) <= 10:
+    if len(vehicles) <= 10 or config.faults:
         ax_err.legend(fontsize=8)
     for ax, column, label in ((ax_v, 0, "v [m/s]"), (ax_w, 1, "ω [rad/s]")):
         ax.plot(ref.t, ref.command[:, column], "k-", lw=1.5, label=run.reference)

@@ -135,3 +135,14 @@ def test_agent_and_up_reject_bad_arguments() -> None:
     assert result.exit_code == 2 and "--only: unknown role or vehicle v7" in _flat(result.output)
     result = runner.invoke(app, ["up", triangle, "--speed", "0"])
     assert result.exit_code == 2 and "--speed must be > 0" in _flat(result.output)
+
+
+def test_plot_marks_blackouts_and_lost_links(tmp_path: Path) -> None:
+    data = config_dict("triangle")
+    data["run"]["duration"] = 5.0
+    data["faults"] = [{"link": "v1->v3", "blackout": [[1.0, 2.0]]}]
+    log = tmp_path / "faults.mcap"
+    assert runner.invoke(app, ["sim", str(write_toml(data, tmp_path / "f.toml")), "--out", str(log), "-q"]).exit_code == 0
+    figure = tmp_path / "f.png"
+    assert runner.invoke(app, ["plot", str(log), "--out", str(figure)]).exit_code == 0
+    assert figure.stat().st_size > 50_000

@@ -143,3 +143,42 @@ def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> N
     clean = {r.name: r.final_formation_error for r in report(load_run(clean_out))}
     for name in clean:
         assert abs(dirty[name] - clean[name]) < 0.01, (name, dirty, clean)
+
+
+def test_replay_republishes_a_log_for_an_agent_to_run_against(tmp_path: Path) -> None:
+    """`fleet replay` plays v1's world poses and the reference back; a fresh v1 decides as the recorded one did."""
+    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=10.0)
+    with launched(argv, hub) as process:
+        process.communicate(timeout=180)
+    assert process.returncode == 0
+    recorded = {r.message.header.t: (r.message.v, r.message.omega) for r in iter_records(out) if r.topic == keys.cmd("triangle", "v1")}
+    replay_hub = f"tcp/127.0.0.1:{free_port()}"
+    listener = f"""
+import sys, time, json
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({replay_hub!r},)))
+seen = {{}}
+bus.subscribe("fleet/triangle/v1/cmd", lambda k, p: seen.setdefault(json.loads(p)["header"]["t"], json.loads(p)))
+time.sleep(float(sys.argv[1]))
+print(json.dumps([[t, m["v"], m["omega"]] for t, m in seen.items()]), flush=True)
+bus.close()
+"""
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
+    vehicle = fleet_argv("agent", "vehicle", str(CONFIGS / "triangle.toml"), "--vehicle", "v1", "--hub", replay_hub)
+    player = fleet_argv("replay", str(out), "--hub", replay_hub, "--speed", "2",
+                        "--topics", "fleet/triangle/world/v1/pose,fleet/triangle/r/**")
+    with launched(player, replay_hub) as replaying:
+        time.sleep(0.5)
+        with launched(vehicle, replay_hub), launched([sys.executable, "-c", listener, "12"], replay_hub, env=env) as listening:
+            heard, _ = listening.communicate(timeout=60)
+        replayed, _ = replaying.communicate(timeout=60)
+    assert replaying.returncode == 0, replayed.decode(errors="replace")
+    assert "republished" in replayed.decode()
+    commands = json.loads(heard.decode().strip().splitlines()[-1])
+    matched = [(recorded[t], (v, w)) for t, v, w in commands if t in recorded and t > 1.0]
+    assert len(matched) > 50
+    # the replayed v1 starts later (it waits for the vehicle process), so compare the law, not the start:
+    # once both have converged onto the same formation their commands agree closely
+    late = [(a, b) for a, b in matched[-20:]]
+    assert max(abs(a[0] - b[0]) for a, b in late) < 0.2
