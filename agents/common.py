@@ -13,7 +13,6 @@ from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver
-from bus.messages import COMPID_CONTROLLER
 
 HEARTBEAT_PERIOD = 1.0  # s of wall time
 
@@ -125,5 +124,3 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGTERM, handler)
     return stop
 
-
-__all__ = ["COMPID_CONTROLLER", "HEARTBEAT_PERIOD", "Heartbeater", "Inbox", "Rates", "heartbeater", "stop_on_signals", "total_dropped"]

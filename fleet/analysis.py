@@ -231,8 +231,6 @@ def link_rows(path: str | Path) -> list[LinkRow]:
     """The per-link table of a log of `fleet up`."""
     from bus.messages import DecisionRecord, Event, LinkReport
 
-    config = read_config(path)
-    run = config.run.name
     sent: dict[tuple[str, str], int] = {}
     sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
     reports: dict[str, LinkReport] = {}
@@ -269,7 +267,6 @@ def link_rows(path: str | Path) -> list[LinkRow]:
                 link_lost_events=lost_events.get((entry.leader, follower), 0) if entry.topic == "pose" else 0,
                 dropped={**entry.dropped, **({"injected": entry.injected_drops} if entry.injected_drops else {})},
             ))
-    del run
     return rows
 
 

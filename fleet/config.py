@@ -12,7 +12,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from bus.keys import NAME_PATTERN, RESERVED_NAMES
 from fleet.core.control import Coupling
@@ -24,6 +24,15 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Name = Annotated[str, Field(pattern=NAME_PATTERN, max_length=64)]
 Vec2 = tuple[Finite, Finite]
+
+
+def _not_reserved(name: str) -> str:
+    if name in RESERVED_NAMES:
+        raise ValueError(f"'{name}' is reserved for the {name} process")
+    return name
+
+
+VertexName = Annotated[Name, AfterValidator(_not_reserved)]  # a vehicle's or the reference's name
 
 
 class ConfigError(ValueError):
@@ -93,15 +102,8 @@ class BusConfig(_Strict):
 
 
 class _ReferenceBase(_Strict):
-    name: Name = "r"
+    name: VertexName = "r"
     sysid: int | None = Field(default=None, ge=1, le=65535)
-
-    @field_validator("name")
-    @classmethod
-    def _not_reserved(cls, name: str) -> str:
-        if name in RESERVED_NAMES:
-            raise ValueError(f"'{name}' is reserved for the {name} process")
-        return name
 
 
 class CircleReference(_ReferenceBase):
@@ -190,16 +192,9 @@ class ControllerConfig(_Strict):
 
 
 class VehicleConfig(_Strict):
-    name: Name
+    name: VertexName
     pose: tuple[Finite, Finite, Finite]
     sysid: int | None = Field(default=None, ge=1, le=65535)
-
-    @field_validator("name")
-    @classmethod
-    def _not_reserved(cls, name: str) -> str:
-        if name in RESERVED_NAMES:
-            raise ValueError(f"'{name}' is reserved for the {name} process")
-        return name
 
 
 class ShareConfig(_Strict):

@@ -77,6 +77,9 @@ CASES = [
     ("vehicle named like the reference", _set("vehicles.0.name", "r"), "vehicles[0].name: 'r' is the reference vehicle's name"),
     ("duplicate sysid", lambda d: (d["vehicles"][0].update(sysid=7), d["vehicles"][1].update(sysid=7)), "sysids must be unique"),
     ("no vehicles", _set("vehicles", []), "vehicles: List should have at least 1 item"),
+    ("reserved name", _set("vehicles.0.name", "world"), "vehicles[0].name: 'world' is reserved for the world process"),
+    ("fault on no edge", lambda d: d.update(faults=[{"link": "v1->v3", "delay_ms": 10}]), "faults[0].link: 'v1->v3' matches no edge of the graph"),
+    ("bad fault pattern", lambda d: d.update(faults=[{"link": "v1 to v3"}]), "faults[0].link: String should match pattern"),
 ]
 
 
