@@ -109,10 +109,10 @@ while time.monotonic() < end:
     index = np.searchsorted(sim_t, v1.t - 1e-9)
     ok = index < sim_t.size
     gap = np.abs(v1.command[ok] - sim_cmd[index[ok]]).max(axis=1)
-    # v1 decides exactly as in the sim but for the odd leader sample that came after its wait ran
-    # out (timing, small); one rogue sample at (50, 50) would have changed its command by metres/s
-    assert np.mean(gap < 1e-6) > 0.9, (np.mean(gap < 1e-6), np.sort(gap)[-10:])
-    assert gap.max() < 0.5, np.sort(gap)[-10:]
+    # v1 decides as in the sim: exactly on most ticks, within micro-units where a leader sample came
+    # after its wait ran out (timing); one rogue sample at (50, 50) would change its command by m/s
+    assert np.median(gap) < 1e-9, np.sort(gap)[-10:]
+    assert gap.max() < 1e-3, np.sort(gap)[-10:]
 
 
 def test_a_dying_vehicle_fails_the_run_and_everything_is_stopped(tmp_path: Path) -> None:
