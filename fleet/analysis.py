@@ -231,7 +231,7 @@ def link_rows(path: str | Path) -> list[LinkRow]:
     """The per-link table of a log of `fleet up`."""
     from bus.messages import DecisionRecord, Event, LinkReport
 
-    sent: dict[tuple[str, str], int] = {}
+    sent_t: dict[tuple[str, str], list[float]] = {}  # (leader, topic) -> send times (simulated)
     sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
     reports: dict[str, LinkReport] = {}
     lost_events: dict[tuple[str, str], int] = {}
@@ -239,7 +239,7 @@ def link_rows(path: str | Path) -> list[LinkRow]:
     for record in iter_records(path):
         m = record.message
         if record.kind in ("pose", "refvel", "heartbeat") and record.vehicle is not None:
-            sent[(record.vehicle, record.kind)] = sent.get((record.vehicle, record.kind), 0) + 1
+            sent_t.setdefault((record.vehicle, record.kind), []).append(m.header.t)
             if isinstance(m, Pose):
                 sample_t[(record.vehicle, m.header.seq)] = m.header.t
         elif isinstance(m, LinkReport) and record.vehicle is not None:
@@ -258,7 +258,8 @@ def link_rows(path: str | Path) -> list[LinkRow]:
     rows = []
     for follower, report_msg in sorted(reports.items()):
         for entry in report_msg.links:
-            total = sent.get((entry.leader, entry.topic), 0)
+            # what the leader sent up to the follower's last report, which the report's counts cover
+            total = sum(1 for t in sent_t.get((entry.leader, entry.topic), []) if t <= report_msg.header.t)
             rows.append(LinkRow(
                 leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=entry.accepted,
                 lost_pct=100.0 * (1.0 - entry.accepted / total) if total else 0.0,
