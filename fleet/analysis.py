@@ -231,19 +231,19 @@ def link_rows(path: str | Path) -> list[LinkRow]:
     """The per-link table of a log of `fleet up`."""
     from bus.messages import DecisionRecord, Event, LinkReport
 
-    sent_t: dict[tuple[str, str], list[float]] = {}  # (leader, topic) -> send times (simulated)
+    sent_at: dict[tuple[str, str], list[tuple[int, int]]] = {}  # (leader, topic) -> (heard at ns, seq)
     sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
-    reports: dict[str, LinkReport] = {}
+    reports: dict[str, tuple[LinkReport, int]] = {}  # follower -> latest report and when it was heard
     lost_events: dict[tuple[str, str], int] = {}
     decisions: dict[str, list[tuple[float, list[tuple[str, int]]]]] = {}
     for record in iter_records(path):
         m = record.message
         if record.kind in ("pose", "refvel", "heartbeat") and record.vehicle is not None:
-            sent_t.setdefault((record.vehicle, record.kind), []).append(m.header.t)
+            sent_at.setdefault((record.vehicle, record.kind), []).append((record.log_time, m.header.seq))
             if isinstance(m, Pose):
                 sample_t[(record.vehicle, m.header.seq)] = m.header.t
         elif isinstance(m, LinkReport) and record.vehicle is not None:
-            reports[record.vehicle] = m
+            reports[record.vehicle] = (m, record.log_time)
         elif isinstance(m, Event) and m.what == "link_lost":
             lost_events[(m.leader, m.vehicle)] = lost_events.get((m.leader, m.vehicle), 0) + 1
         elif isinstance(m, DecisionRecord) and record.vehicle is not None and m.used:
@@ -256,19 +256,34 @@ def link_rows(path: str | Path) -> list[LinkRow]:
                     key = (leader, follower)
                     gaps[key] = max(gaps.get(key, 0.0), t - sample_t[(leader, seq)])
     rows = []
-    for follower, report_msg in sorted(reports.items()):
+    for follower, (report_msg, reported_at) in sorted(reports.items()):
         for entry in report_msg.links:
-            # what the leader sent up to the follower's last report, which the report's counts cover
-            total = sum(1 for t in sent_t.get((entry.leader, entry.topic), []) if t <= report_msg.header.t)
+            # what the leader sent up to the follower's last report, from its sequence numbers
+            # (not the recorder's count, which misses what came before its routes were up)
+            total = _sent(sent_at.get((entry.leader, entry.topic), []), reported_at)
             rows.append(LinkRow(
                 leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=entry.accepted,
-                lost_pct=100.0 * (1.0 - entry.accepted / total) if total else 0.0,
+                # clamped: a message can reach the follower a hair before the recorder
+                lost_pct=max(0.0, 100.0 * (1.0 - entry.accepted / total)) if total else 0.0,
                 latency_p50_ms=entry.latency_p50_ms, latency_p95_ms=entry.latency_p95_ms, latency_max_ms=entry.latency_max_ms,
                 longest_gap_s=gaps.get((entry.leader, follower), 0.0) if entry.topic == "pose" else 0.0,
                 link_lost_events=lost_events.get((entry.leader, follower), 0) if entry.topic == "pose" else 0,
                 dropped={**entry.dropped, **({"injected": entry.injected_drops} if entry.injected_drops else {})},
             ))
     return rows
+
+
+def _sent(heard: list[tuple[int, int]], until: int) -> int:
+    """Messages a publisher sent up to `until`: its last seq + 1, summed over restarts (seq back to 0)."""
+    total, top, last = 0, -1, -1
+    for at, seq in heard:
+        if at > until:
+            break
+        if seq < last:  # a restarted publisher counts from 0 again
+            total += top + 1
+            top = -1
+        top, last = max(top, seq), seq
+    return total + top + 1
 
 
 def fault_windows(run_log: RunLog, settle: float = 5.0) -> list[FaultWindow]:
