@@ -82,6 +82,7 @@ class Heartbeater:
         subscriptions: tuple[str, ...],
         leader_age: dict[str, float] | None = None,
         dropped: Counter[str] | None = None,
+        heard: list[str] | None = None,
     ) -> None:
         now = self.clock.monotonic()
         rx, tx = self.rates.per_second(now)
@@ -95,6 +96,7 @@ class Heartbeater:
                 "tx_rate": tx,
                 "dropped": dict(dropped or {}),
                 "pid": os.getpid(),
+                "heard": heard or [],
             },
             t,
         )

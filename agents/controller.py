@@ -92,6 +92,20 @@ class VehicleController:
         self._leader_refvel = np.zeros((count, 2))
         self._leader_rate = np.zeros((count, 2))
 
+    def estimator_state(self) -> tuple[tuple[float, float], tuple[float, float], float]:
+        """``(estimate, its rate, time of the last decision or -1)``: what a decision starts from."""
+        return (
+            (float(self.refvel_hat[0, 0]), float(self.refvel_hat[0, 1])),
+            (float(self.refvel_rate[0, 0]), float(self.refvel_rate[0, 1])),
+            -1.0 if self.last_t is None else float(self.last_t),
+        )
+
+    def set_estimator_state(self, estimate: tuple[float, float], rate: tuple[float, float], t: float) -> None:
+        """Restore a state from :meth:`estimator_state` (replay)."""
+        self.refvel_hat = np.array([estimate], dtype=float)
+        self.refvel_rate = np.array([rate], dtype=float)
+        self.last_t = None if t < 0 else t
+
     def on_leader_pose(self, leader: str, message: Pose) -> None:
         self.leader_pose[leader] = message
         row = self._row[leader]

@@ -89,7 +89,8 @@ def plan(
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])
     # the world waits for everyone's heartbeat; dozens of processes take a while to import on 2 cores
-    add("world", "world", ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles))])
+    recording = any(c.role == "recorder" for c in children)
+    add("world", "world", ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles))] + (["--wait-for-recorder"] if recording else []))
     return children
 
 

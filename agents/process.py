@@ -22,6 +22,7 @@ def run_role(
     speed: float = 1.0,
     duration: float | None = None,
     start_timeout: float = 30.0,
+    wait_for_recorder: bool = False,
 ) -> str:
     """Open the bus, run `role` until it ends or a signal stops it; returns a summary line."""
     if role not in ROLES:
@@ -34,7 +35,8 @@ def run_role(
     clock = SystemClock()
     with ZenohBus(settings) as bus:
         if role == "world":
-            stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout)
+            stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
+                              wait_for_recorder=wait_for_recorder)
             return f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
         if role == "reference":
             ticks = reference.run(config, bus, clock, stop)

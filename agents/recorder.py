@@ -44,6 +44,7 @@ class RecorderAgent:
         self.writer.add_config(config)
         self.writer.flush()
         self._pending: deque[tuple[str, bytes, int]] = deque()
+        self.heard: set[str] = set()  # processes whose heartbeats are in the log
         self.stats = RecorderStats()
         self.heart: Heartbeater = heartbeater(bus, config.run.name, keys.RECORDER, "recorder", RECORDER_SYSID, COMPID_RECORDER, clock)
         bus.subscribe(keys.everything(config.run.name), self._on_message)
@@ -59,10 +60,12 @@ class RecorderAgent:
         while pending:
             key, payload, arrival = pending.popleft()
             try:
-                keys.parse(key)
+                topic = keys.parse(key)
             except ValueError:
                 self.stats.skipped += 1
                 continue
+            if topic.kind == "heartbeat" and topic.vehicle is not None:
+                self.heard.add(topic.vehicle)
             stamp = _STAMP.search(payload)
             seq = _SEQ.search(payload)
             self.writer.write_raw(key, payload, arrival, int(stamp.group(1)) if stamp else 0, int(seq.group(1)) if seq else 0)
@@ -83,7 +86,7 @@ class RecorderAgent:
                     self.writer.flush()
                     next_flush = now + self.flush_period
                 if self.heart.due():
-                    self.heart.beat(0.0, f"recording: {self.stats.written} messages", self.bus.subscriptions)
+                    self.heart.beat(0.0, f"recording: {self.stats.written} messages", self.bus.subscriptions, heard=sorted(self.heard))
         finally:
             self.drain()
             self.writer.close()

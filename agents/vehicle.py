@@ -227,11 +227,13 @@ class VehicleAgent:
             return None
         self.pending = None
         self._last_t = message.header.t
+        estimate, estimate_rate, estimate_t = self.controller.estimator_state()
+        state = {"estimate": estimate, "estimate_rate": estimate_rate, "estimate_t": estimate_t}
         decision = self.controller.on_world_pose(message, on_command=self.cmd.send)  # cmd goes out first
         if decision is None:
             self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
-            self.decision_out.send_message({"world_seq": message.header.seq, "mode": "wait", "used": [], "v": 0.0, "omega": 0.0},
-                                           message.header.t)
+            self.decision_out.send_message(
+                {"world_seq": message.header.seq, "mode": "wait", "used": [], "v": 0.0, "omega": 0.0, **state}, message.header.t)
             self.heart.rates.tx += 2
             return None
         t = decision.t
@@ -240,7 +242,7 @@ class VehicleAgent:
         self.decision_out.send_message(
             {"world_seq": message.header.seq, "mode": decision.mode,
              "used": [{"leader": lead, "pose_seq": p, "refvel_seq": r} for lead, p, r in decision.used],
-             "v": decision.command[0], "omega": decision.command[1]},
+             "v": decision.command[0], "omega": decision.command[1], **state},
             t,
         )
         self.heart.rates.tx += 4

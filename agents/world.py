@@ -20,7 +20,7 @@ from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver
-from bus.messages import COMPID_WORLD, WORLD_SYSID, Command
+from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, decode
 from fleet.config import FleetConfig
 from fleet.core.kinematics import integrate_unicycle
 
@@ -64,6 +64,7 @@ class WorldAgent:
             bus.subscribe(key, self.inbox.callback)
         self.expected = set(self.names) | {config.reference.name}
         self.alive: set[str] = set()
+        self.recorder_heard: set[str] | None = None  # what a recorder says it has recorded, once it speaks
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
         self.pose_out = [
             LinkPublisher(bus, keys.world_pose(run, name), "world_pose", WORLD_SYSID, COMPID_WORLD, clock) for name in self.names
@@ -78,13 +79,27 @@ class WorldAgent:
             name = keys.parse(key).vehicle
         except ValueError:
             return
+        if name == keys.RECORDER:
+            try:
+                heard = decode("heartbeat", payload).heard  # type: ignore[attr-defined]
+            except ValueError:
+                return
+            self.recorder_heard = set(heard)  # one assignment: safe from a transport thread
         if name is not None:
             self.alive.add(name)  # set.add is atomic under the GIL: safe from a transport thread
 
-    def wait_for_fleet(self, stop: threading.Event, timeout: float) -> set[str]:
+    def ready(self, wait_for_recorder: bool) -> bool:
+        """Everyone sent a heartbeat (and, with a recorder, it has heard everyone: nothing is lost)."""
+        if not self.expected <= self.alive:
+            return False
+        if not wait_for_recorder:
+            return True
+        return self.recorder_heard is not None and (self.expected | {keys.WORLD}) <= self.recorder_heard
+
+    def wait_for_fleet(self, stop: threading.Event, timeout: float, wait_for_recorder: bool = False) -> set[str]:
         """Wait until every vehicle and the reference sent a heartbeat; returns who is missing."""
         start = self.clock.monotonic()
-        while not stop.is_set() and not self.expected <= self.alive and self.clock.monotonic() - start < timeout:
+        while not stop.is_set() and not self.ready(wait_for_recorder) and self.clock.monotonic() - start < timeout:
             self.clock.sleep(0.05)
             if self.heart.due():
                 self.heart.beat(0.0, "waiting for " + ", ".join(sorted(self.expected - self.alive)), self.bus.subscriptions)
@@ -128,9 +143,9 @@ class WorldAgent:
             publisher.send(self.t, pose)
         self.heart.rates.tx += 1 + len(self.pose_out)
 
-    def run(self, stop: threading.Event, start_timeout: float = 30.0) -> WorldStats:
+    def run(self, stop: threading.Event, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
         """Wait for the fleet, then run to ``duration`` (or until `stop`)."""
-        self.wait_for_fleet(stop, start_timeout)
+        self.wait_for_fleet(stop, start_timeout, wait_for_recorder)
         run = self.config.run
         steps = int(round(self.duration / run.dt))
         every = run.control_every
@@ -164,6 +179,6 @@ class WorldAgent:
 
 
 def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event, speed: float = 1.0,
-        duration: float | None = None, start_timeout: float = 30.0) -> WorldStats:
+        duration: float | None = None, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
     """Run the world until the duration is reached or `stop` is set."""
-    return WorldAgent(config, bus, clock, speed, duration).run(stop, start_timeout)
+    return WorldAgent(config, bus, clock, speed, duration).run(stop, start_timeout, wait_for_recorder)

@@ -114,6 +114,8 @@ class Heartbeat(Message):
         Messages dropped so far, by reason.
     pid : int
         The sender's OS process id (which process is which, in a log).
+    heard : list of str
+        The recorder: the processes whose heartbeats it has recorded.
     """
 
     kind: ClassVar[str] = "heartbeat"
@@ -125,6 +127,7 @@ class Heartbeat(Message):
     tx_rate: Finite = 0.0
     dropped: dict[str, int] = {}
     pid: int = 0
+    heard: list[str] = []
 
 
 class WorldPose(Message):
@@ -194,7 +197,13 @@ class UsedSample(BaseModel):
 
 
 class DecisionRecord(Message):
-    """The inputs and outcome of one decision: enough to re-execute it from the log."""
+    """The inputs and outcome of one decision: enough to re-execute it from the log.
+
+    ``estimate``, ``estimate_rate`` and ``estimate_t`` are the controller's
+    estimator state before the decision (``estimate_t`` < 0: none yet), so
+    each decision can be re-executed on its own, even when the log misses
+    earlier ones.
+    """
 
     kind: ClassVar[str] = "decision"
     world_seq: int
@@ -202,6 +211,9 @@ class DecisionRecord(Message):
     used: list[UsedSample] = []
     v: Finite
     omega: Finite
+    estimate: tuple[Finite, Finite] = (0.0, 0.0)
+    estimate_rate: tuple[Finite, Finite] = (0.0, 0.0)
+    estimate_t: Finite = -1.0
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {

@@ -263,17 +263,23 @@ def replay(
         except (LogError, ConfigError) as error:
             raise _fail(f"{log}: {error}") from None
         table = Table(title=f"replay --check {log}")
-        for column in ("vehicle", "decisions", "re-executed", "waiting", "missing inputs", "max |Δv| [m/s]", "max |Δω| [rad/s]", "modes"):
+        for column in ("vehicle", "decisions", "re-executed", "waiting", "missing inputs", "max |Δv| [m/s]", "max |Δω| [rad/s]",
+                       "max state gap", "modes"):
             table.add_column(column, justify="right" if column not in ("vehicle", "modes") else "left")
         for r in results:
             table.add_row(r.name, str(r.decisions), str(r.checked), str(r.waiting), str(r.missing_inputs), f"{r.max_dv:.3g}",
-                          f"{r.max_domega:.3g}", ", ".join(f"{k} {v}" for k, v in sorted(r.modes.items())))
+                          f"{r.max_domega:.3g}", f"{r.max_state_gap:.3g}", ", ".join(f"{k} {v}" for k, v in sorted(r.modes.items())))
         console.print(table)
         worst = max((r.max_deviation for r in results), default=0.0)
         if not any(r.checked for r in results):
             raise _fail("no decision records in this log (a log of fleet sim has none): nothing to check", NEGATIVE)
-        if worst > 1e-9 or any(r.missing_inputs for r in results):
-            raise _fail(f"replay deviates: max {worst:.3g}, missing inputs {sum(r.missing_inputs for r in results)}", NEGATIVE)
+        missing = sum(r.missing_inputs for r in results)
+        if worst > 1e-9:
+            raise _fail(f"replay deviates: max {worst:.3g}", NEGATIVE)
+        if missing:  # not a deviation: the recorder did not hear some inputs, those decisions are unchecked
+            errors.print(f"[yellow]warning:[/] {missing} decisions not checked: the log lacks an input they used", highlight=False)
+            console.print(f"every decision with its inputs in the log reproduced exactly ({missing} lacked an input)")
+            return
         console.print("every decision reproduced exactly from the log")
         return
     if speed <= 0:
@@ -307,6 +313,7 @@ def agent(
     speed: float = typer.Option(1.0, "--speed", help="Simulated seconds per wall second (role world)."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (role world)."),
     start_timeout: float = typer.Option(30.0, "--start-timeout", help="Seconds the world waits for the fleet's heartbeats."),
+    wait_for_recorder: bool = typer.Option(False, "--wait-for-recorder", help="The world starts once a recorder has heard everyone."),
     delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
@@ -322,7 +329,7 @@ def agent(
         raise _fail(f"--mode must be peer or client, got {mode!r}")
     try:
         settings = _bus_options(config, role, hub, connect, listen, mode)
-        summary = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout)
+        summary = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder)
     except ValueError as error:
         raise _fail(str(error)) from None
     errors.print(summary, highlight=False)

@@ -31,11 +31,12 @@ class VehicleCheck:
     missing_inputs: int = 0
     max_dv: float = 0.0
     max_domega: float = 0.0
+    max_state_gap: float = 0.0  # re-executed estimator state vs the next record's starting state
     modes: dict[str, int] = field(default_factory=dict)
 
     @property
     def max_deviation(self) -> float:
-        return max(self.max_dv, self.max_domega)
+        return max(self.max_dv, self.max_domega, self.max_state_gap)
 
 
 def check(path: str | Path) -> list[VehicleCheck]:
@@ -61,8 +62,15 @@ def check(path: str | Path) -> list[VehicleCheck]:
     for name in vehicles:
         result = VehicleCheck(name)
         controller = VehicleController(config, name)
+        after: tuple[int, tuple[tuple[float, float], tuple[float, float], float]] | None = None  # (seq, state)
         for rec in sorted(decisions[name], key=lambda d: d.header.seq):
             result.decisions += 1
+            start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t)
+            if after is not None and after[0] == rec.header.seq - 1:
+                # the estimator evolved from the previous decision exactly as re-executed
+                gap = max(abs(a - b) for a, b in zip(_flat(after[1]), _flat(start_state)))  # type: ignore[arg-type]
+                result.max_state_gap = max(result.max_state_gap, gap)
+            after = None
             result.modes[rec.mode] = result.modes.get(rec.mode, 0) + 1
             if rec.mode == "wait":
                 result.waiting += 1
@@ -75,7 +83,9 @@ def check(path: str | Path) -> list[VehicleCheck]:
             for leader, pose, refvel in inputs:
                 controller.on_leader_pose(leader, pose)  # type: ignore[arg-type]
                 controller.on_leader_refvel(leader, refvel)  # type: ignore[arg-type]
+            controller.set_estimator_state(rec.estimate, rec.estimate_rate, rec.estimate_t)
             decision = controller.on_world_pose(measurement)
+            after = (rec.header.seq, controller.estimator_state())
             if decision is None:
                 result.missing_inputs += 1
                 continue
@@ -84,6 +94,10 @@ def check(path: str | Path) -> list[VehicleCheck]:
             result.max_domega = max(result.max_domega, abs(decision.command[1] - rec.omega))
         results.append(result)
     return results
+
+
+def _flat(state: tuple[tuple[float, float], tuple[float, float], float]) -> list[float]:
+    return [*state[0], *state[1], state[2]]
 
 
 def republish(

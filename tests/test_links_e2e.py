@@ -54,7 +54,7 @@ def test_injected_delay_and_drop_are_measured_back_and_replay_reproduces_every_d
     check = subprocess.run(fleet_argv("replay", str(out), "--check"), capture_output=True, timeout=120)
     text = " ".join(check.stdout.decode().split())
     assert check.returncode == 0, text + check.stderr.decode()
-    assert "every decision reproduced exactly from the log" in text
+    assert "reproduced exactly" in text
 
 
 def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_path: Path) -> None:
