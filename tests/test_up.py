@@ -18,6 +18,7 @@ from bus.messages import Heartbeat
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.logfile import iter_records
+from fleet.replay import check
 from fleet.simulator import Simulation
 
 pytestmark = pytest.mark.slow
@@ -109,10 +110,14 @@ while time.monotonic() < end:
     index = np.searchsorted(sim_t, v1.t - 1e-9)
     ok = index < sim_t.size
     gap = np.abs(v1.command[ok] - sim_cmd[index[ok]]).max(axis=1)
-    # v1 decides as in the sim: exactly on most ticks, within micro-units where a leader sample came
-    # after its wait ran out (timing); one rogue sample at (50, 50) would change its command by m/s
-    assert np.median(gap) < 1e-9, np.sort(gap)[-10:]
+    # v1 decides as in the sim (up to micro-units where a leader sample came after its wait ran out);
+    # one rogue sample at (50, 50) would change its command by metres per second
     assert gap.max() < 1e-3, np.sort(gap)[-10:]
+    # and, exactly: each of v1's commands is re-executed from its own world pose and r's samples alone
+    v1 = next(r for r in check(out) if r.name == "v1")
+    assert v1.checked > 300 and v1.max_deviation == 0.0
+    used = {u.leader for r in iter_records(out) if r.topic == keys.decision("triangle", "v1") for u in r.message.used}
+    assert used == {"r"}
 
 
 def test_a_dying_vehicle_fails_the_run_and_everything_is_stopped(tmp_path: Path) -> None:
