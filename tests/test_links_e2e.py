@@ -99,7 +99,10 @@ from bus.messages import encode_fields
 hub = sys.argv[1]
 bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,)))
 key = "fleet/triangle/v1/pose"  # a leader topic of v3
-time.sleep(float(sys.argv[2]))
+import json, threading
+running = threading.Event()
+bus.subscribe("fleet/triangle/world/clock", lambda k, p: json.loads(p)["header"]["t"] > float(sys.argv[2]) and running.set())
+running.wait(timeout=120)  # inject while the fleet runs, however long start-up took
 now = time.time_ns()
 good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 8).decode()
 kinds = {
@@ -129,7 +132,7 @@ def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> N
         process.communicate(timeout=180)
     argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=20.0)
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
-    with launched(argv, hub) as process, launched([sys.executable, "-c", BAD_INPUTS, hub, "8"], hub, env=env) as injector:
+    with launched(argv, hub) as process, launched([sys.executable, "-c", BAD_INPUTS, hub, "4"], hub, env=env) as injector:
         output, _ = process.communicate(timeout=180)
         injector.wait(timeout=60)
     assert process.returncode == 0, output.decode(errors="replace")
