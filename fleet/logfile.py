@@ -288,31 +288,38 @@ def _linear_metadata(stream: IO[bytes]) -> Iterator[Any]:
 
 
 def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
-    """Decoded messages of a log, in log-time order.
+    """Decoded messages of a log, in log-time order (a truncated log: in file order, up to the cut).
 
     Messages on topics that are not fleet keys, or that fail validation, are
     skipped: a log is evidence, and one bad record must not hide the rest.
     """
+    for topic_name, payload, log_time, publish_time in iter_raw(path, topics):
+        try:
+            topic = keys.parse(topic_name)
+            message = decode(topic.kind, payload)
+        except ValueError:
+            continue
+        yield LogRecord(topic_name, topic.kind, topic.vehicle, log_time, publish_time, message)
+
+
+def iter_raw(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, bytes, int, int]]:
+    """``(topic, payload, log_time, publish_time)`` of the messages on `topics` (default: all),
+    undecoded, in log-time order; a truncated log: in file order, up to the cut."""
+    wanted = set(topics) if topics else None
     with open(path, "rb") as stream:
         if not _is_complete(stream):
-            yield from _truncated_records(stream, set(topics) if topics else None)
+            yield from _linear_messages(stream, wanted)
             return
-        reader = _reader(stream)
         try:
-            for _schema, channel, record in reader.iter_messages(topics=list(topics) if topics else None):
-                try:
-                    topic = keys.parse(channel.topic)
-                    message = decode(topic.kind, record.data)
-                except ValueError:
-                    continue
-                yield LogRecord(channel.topic, topic.kind, topic.vehicle, record.log_time, record.publish_time, message)
+            for _schema, channel, record in _reader(stream).iter_messages(topics=sorted(wanted) if wanted else None):
+                yield channel.topic, record.data, record.log_time, record.publish_time
         except LogError:
             raise
         except Exception as error:
             raise LogError(f"{path}: unreadable ({error})") from None
 
 
-def _truncated_records(stream: IO[bytes], topics: set[str] | None) -> Iterator[LogRecord]:
+def _linear_messages(stream: IO[bytes], wanted: set[str] | None) -> Iterator[tuple[str, bytes, int, int]]:
     """Messages of a log whose writer was killed: in file order, up to the cut."""
     from mcap.records import Channel, Message as McapMessage
 
@@ -322,35 +329,8 @@ def _truncated_records(stream: IO[bytes], topics: set[str] | None) -> Iterator[L
             if isinstance(record, Channel):
                 channels[record.id] = record.topic
             elif isinstance(record, McapMessage):
-                topic_name = channels.get(record.channel_id)
-                if topic_name is None or (topics is not None and topic_name not in topics):
-                    continue
-                try:
-                    topic = keys.parse(topic_name)
-                    message = decode(topic.kind, record.data)
-                except ValueError:
-                    continue
-                yield LogRecord(topic_name, topic.kind, topic.vehicle, record.log_time, record.publish_time, message)
+                topic = channels.get(record.channel_id)
+                if topic is not None and (wanted is None or topic in wanted):
+                    yield topic, record.data, record.log_time, record.publish_time
     except Exception:  # the cut: a partial record at the end
         return
-
-
-def iter_raw(path: str | Path) -> Iterator[tuple[str, bytes, int, int]]:
-    """``(topic, payload, log_time, publish_time)`` of every message in log-time order, undecoded
-    (a truncated log: in file order, up to the cut)."""
-    with open(path, "rb") as stream:
-        if not _is_complete(stream):
-            from mcap.records import Channel, Message as McapMessage
-
-            channels: dict[int, str] = {}
-            try:
-                for record in StreamReader(stream, skip_magic=False).records:
-                    if isinstance(record, Channel):
-                        channels[record.id] = record.topic
-                    elif isinstance(record, McapMessage) and record.channel_id in channels:
-                        yield channels[record.channel_id], record.data, record.log_time, record.publish_time
-            except Exception:  # the cut
-                return
-            return
-        for _schema, channel, record in _reader(stream).iter_messages(log_time_order=True):
-            yield channel.topic, record.data, record.log_time, record.publish_time
