@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import Command, Event, Pose, RefVel
+from bus.messages import Command, DecisionRecord, Event, LinkReport, Pose, RefVel
 from fleet.config import FleetConfig
-from fleet.logfile import iter_records, read_config
+from fleet.logfile import LogRecord, iter_records, read_config
 
 Array = NDArray[np.float64]
 
@@ -57,6 +57,7 @@ class RunLog:
     config: FleetConfig
     series: dict[str, Series]
     events: tuple[Event, ...] = ()
+    links: tuple[LinkRow, ...] = ()  # the per-link table (logs of fleet up)
 
     @property
     def vehicles(self) -> tuple[str, ...]:
@@ -105,7 +106,9 @@ def load_run(path: str | Path) -> RunLog:
     cmds: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
     refvels: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
     events: list[Event] = []
+    tally = LinkTally()
     for record in iter_records(path):
+        tally.add(record)
         name, m = record.vehicle, record.message
         if isinstance(m, Event):
             events.append(m)
@@ -128,7 +131,7 @@ def load_run(path: str | Path) -> RunLog:
         refvel = _as_of(p[:, 0], r[:, 0], r[:, 1:])
         command = refvel.copy() if name == config.reference.name else _as_of(p[:, 0], c[:, 0], c[:, 1:])
         series[name] = Series(p[:, 0], p[:, 1:4], p[:, 4:7], command, refvel)
-    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)))
+    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows())
 
 
 @dataclass(frozen=True)
@@ -227,50 +230,54 @@ class FaultWindow:
         return dict(self.__dict__)
 
 
-def link_rows(path: str | Path) -> list[LinkRow]:
-    """The per-link table of a log of `fleet up`."""
-    from bus.messages import DecisionRecord, Event, LinkReport
+class LinkTally:
+    """Gathers, record by record, what the per-link table needs (one pass with :func:`load_run`)."""
 
-    sent_at: dict[tuple[str, str], list[tuple[int, int]]] = {}  # (leader, topic) -> (heard at ns, seq)
-    sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
-    reports: dict[str, tuple[LinkReport, int]] = {}  # follower -> latest report and when it was heard
-    lost_events: dict[tuple[str, str], int] = {}
-    decisions: dict[str, list[tuple[float, list[tuple[str, int]]]]] = {}
-    for record in iter_records(path):
+    def __init__(self) -> None:
+        self._sent_at: dict[tuple[str, str], list[tuple[int, int]]] = {}  # (leader, topic) -> (heard at ns, seq)
+        self._sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
+        self._reports: dict[str, tuple[LinkReport, int]] = {}  # follower -> latest report and when it was heard
+        self._lost_events: dict[tuple[str, str], int] = {}
+        self._decisions: list[tuple[str, float, list[tuple[str, int]]]] = []
+
+    def add(self, record: LogRecord) -> None:
         m = record.message
         if record.kind in ("pose", "refvel", "heartbeat") and record.vehicle is not None:
-            sent_at.setdefault((record.vehicle, record.kind), []).append((record.log_time, m.header.seq))
+            self._sent_at.setdefault((record.vehicle, record.kind), []).append((record.log_time, m.header.seq))
             if isinstance(m, Pose):
-                sample_t[(record.vehicle, m.header.seq)] = m.header.t
+                self._sample_t[(record.vehicle, m.header.seq)] = m.header.t
         elif isinstance(m, LinkReport) and record.vehicle is not None:
-            reports[record.vehicle] = (m, record.log_time)
+            self._reports[record.vehicle] = (m, record.log_time)
         elif isinstance(m, Event) and m.what == "link_lost":
-            lost_events[(m.leader, m.vehicle)] = lost_events.get((m.leader, m.vehicle), 0) + 1
+            key = (m.leader, m.vehicle)
+            self._lost_events[key] = self._lost_events.get(key, 0) + 1
         elif isinstance(m, DecisionRecord) and record.vehicle is not None and m.used:
-            decisions.setdefault(record.vehicle, []).append((m.header.t, [(u.leader, u.pose_seq) for u in m.used]))
-    gaps: dict[tuple[str, str], float] = {}
-    for follower, items in decisions.items():
-        for t, used in items:
+            self._decisions.append((record.vehicle, m.header.t, [(u.leader, u.pose_seq) for u in m.used]))
+
+    def rows(self) -> tuple[LinkRow, ...]:
+        gaps: dict[tuple[str, str], float] = {}
+        for follower, t, used in self._decisions:  # after the pass: a sample may be logged after its use
             for leader, seq in used:
-                if (leader, seq) in sample_t:
-                    key = (leader, follower)
-                    gaps[key] = max(gaps.get(key, 0.0), t - sample_t[(leader, seq)])
-    rows = []
-    for follower, (report_msg, reported_at) in sorted(reports.items()):
-        for entry in report_msg.links:
-            # what the leader sent up to the follower's last report, from its sequence numbers
-            # (not the recorder's count, which misses what came before its routes were up)
-            total = _sent(sent_at.get((entry.leader, entry.topic), []), reported_at)
-            rows.append(LinkRow(
-                leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=entry.accepted,
-                # clamped: a message can reach the follower a hair before the recorder
-                lost_pct=max(0.0, 100.0 * (1.0 - entry.accepted / total)) if total else 0.0,
-                latency_p50_ms=entry.latency_p50_ms, latency_p95_ms=entry.latency_p95_ms, latency_max_ms=entry.latency_max_ms,
-                longest_gap_s=gaps.get((entry.leader, follower), 0.0) if entry.topic == "pose" else 0.0,
-                link_lost_events=lost_events.get((entry.leader, follower), 0) if entry.topic == "pose" else 0,
-                dropped={**entry.dropped, **({"injected": entry.injected_drops} if entry.injected_drops else {})},
-            ))
-    return rows
+                sent = self._sample_t.get((leader, seq))
+                if sent is not None:
+                    gaps[(leader, follower)] = max(gaps.get((leader, follower), 0.0), t - sent)
+        rows = []
+        for follower, (report_msg, reported_at) in sorted(self._reports.items()):
+            for entry in report_msg.links:
+                # what the leader sent up to the follower's last report, from its sequence numbers
+                # (not the recorder's count, which misses what came before its routes were up)
+                total = _sent(self._sent_at.get((entry.leader, entry.topic), []), reported_at)
+                pose = entry.topic == "pose"
+                rows.append(LinkRow(
+                    leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=entry.accepted,
+                    # clamped: a message can reach the follower a hair before the recorder
+                    lost_pct=max(0.0, 100.0 * (1.0 - entry.accepted / total)) if total else 0.0,
+                    latency_p50_ms=entry.latency_p50_ms, latency_p95_ms=entry.latency_p95_ms, latency_max_ms=entry.latency_max_ms,
+                    longest_gap_s=gaps.get((entry.leader, follower), 0.0) if pose else 0.0,
+                    link_lost_events=self._lost_events.get((entry.leader, follower), 0) if pose else 0,
+                    dropped={**entry.dropped, **({"injected": entry.injected_drops} if entry.injected_drops else {})},
+                ))
+        return tuple(rows)
 
 
 def _sent(heard: list[tuple[int, int]], until: int) -> int:

@@ -148,7 +148,7 @@ def _load(path: Path):  # -> RunLog
 
 
 def _print_report(path: Path) -> None:
-    from fleet.analysis import fault_windows, link_rows
+    from fleet.analysis import fault_windows
     from fleet.analysis import report as run_report
 
     run = _load(path)
@@ -159,7 +159,7 @@ def _print_report(path: Path) -> None:
         table.add_row(row.name, f"{row.final_formation_error:.4g}", f"{row.max_formation_error_last_10pct:.4g}",
                       f"{row.final_tracking_error:.4g}", f"{row.final_heading_error:.4g}")
     console.print(table)
-    links = link_rows(path)
+    links = run.links
     if links:
         table = Table(title="links (leader -> follower, as heard by the follower; latency in simulated ms)")
         for column in ("link", "topic", "sent", "received", "lost %", "p50", "p95", "max", "longest gap [s]", "lost events", "dropped"):
@@ -185,13 +185,13 @@ def report(
     from fleet.analysis import report as run_report
 
     if as_json:
-        from fleet.analysis import fault_windows, link_rows
+        from fleet.analysis import fault_windows
 
         run = _load(log)
         rows = run_report(run)
         typer.echo(json.dumps({
             "run": run.config.run.name, "log": str(log), "vehicles": [r.as_dict() for r in rows],
-            "links": [r.as_dict() for r in link_rows(log)], "faults": [w.as_dict() for w in fault_windows(run)],
+            "links": [r.as_dict() for r in run.links], "faults": [w.as_dict() for w in fault_windows(run)],
         }, indent=2))
         return
     _print_report(log)
