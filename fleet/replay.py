@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.controller import VehicleController
-from bus import keys
 from bus.base import Bus, key_matches
 from bus.messages import DecisionRecord, Message, Pose, RefVel, WorldPose
 from fleet.logfile import iter_raw, iter_records, read_config
@@ -42,7 +41,6 @@ class VehicleCheck:
 def check(path: str | Path) -> list[VehicleCheck]:
     """Re-execute every vehicle's decisions from the log at `path`."""
     config = read_config(path)
-    run = config.run.name
     vehicles = config.graph.vehicles
     decisions: dict[str, list[DecisionRecord]] = {v: [] for v in vehicles}
     world: dict[str, dict[int, WorldPose]] = {v: {} for v in vehicles}
@@ -54,7 +52,7 @@ def check(path: str | Path) -> list[VehicleCheck]:
             decisions[record.vehicle].append(message)
         elif isinstance(message, WorldPose) and record.vehicle in world:
             world[record.vehicle][message.header.seq] = message
-        elif isinstance(message, Pose) and record.topic == keys.pose(run, record.vehicle or ""):
+        elif isinstance(message, Pose):  # (world measurements are WorldPose, not Pose)
             poses.setdefault(record.vehicle or "", {})[message.header.seq] = message
         elif isinstance(message, RefVel):
             refvels.setdefault(record.vehicle or "", {})[message.header.seq] = message

@@ -34,15 +34,10 @@ def _set(path: str, value: Any) -> Callable[[dict[str, Any]], None]:
         keys = [int(k) if k.isdigit() else k for k in path.split(".")]
         for key in keys[:-1]:
             node = node[key]
-        if value is _DELETE:
-            del node[keys[-1]]
-        else:
-            node[keys[-1]] = value
+        node[keys[-1]] = value
 
     return apply
 
-
-_DELETE = object()
 
 CASES = [
     ("unknown leader", _set("edges.0.leader", "ghost"), "edges[0].leader: unknown vehicle 'ghost'"),
