@@ -8,7 +8,7 @@ channel schema, so Foxglove can open the logs.
 from __future__ import annotations
 
 import json
-from typing import Annotated, ClassVar
+from typing import Annotated, ClassVar, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
 from pydantic_core import to_json
@@ -211,9 +211,10 @@ class DecisionRecord(Message):
     used: list[UsedSample] = []
     v: Finite
     omega: Finite
-    estimate: tuple[Finite, Finite] = (0.0, 0.0)
-    estimate_rate: tuple[Finite, Finite] = (0.0, 0.0)
-    estimate_t: Finite = -1.0
+    # None in records written before the state was recorded: replay then carries it over
+    estimate: Optional[tuple[Finite, Finite]] = None
+    estimate_rate: Optional[tuple[Finite, Finite]] = None
+    estimate_t: Optional[Finite] = None
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {

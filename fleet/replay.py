@@ -63,8 +63,9 @@ def check(path: str | Path) -> list[VehicleCheck]:
         after: tuple[int, tuple[tuple[float, float], tuple[float, float], float]] | None = None  # (seq, state)
         for rec in sorted(decisions[name], key=lambda d: d.header.seq):
             result.decisions += 1
-            start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t)
-            if after is not None and after[0] == rec.header.seq - 1:
+            recorded = rec.estimate is not None and rec.estimate_rate is not None and rec.estimate_t is not None
+            start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t) if recorded else None
+            if start_state is not None and after is not None and after[0] == rec.header.seq - 1:
                 # the estimator evolved from the previous decision exactly as re-executed
                 gap = max(abs(a - b) for a, b in zip(_flat(after[1]), _flat(start_state)))  # type: ignore[arg-type]
                 result.max_state_gap = max(result.max_state_gap, gap)
@@ -81,7 +82,8 @@ def check(path: str | Path) -> list[VehicleCheck]:
             for leader, pose, refvel in inputs:
                 controller.on_leader_pose(leader, pose)  # type: ignore[arg-type]
                 controller.on_leader_refvel(leader, refvel)  # type: ignore[arg-type]
-            controller.set_estimator_state(rec.estimate, rec.estimate_rate, rec.estimate_t)
+            if start_state is not None:  # else (older logs) the state carries over from the last decision
+                controller.set_estimator_state(*start_state)  # type: ignore[arg-type]
             decision = controller.on_world_pose(measurement)
             after = (rec.header.seq, controller.estimator_state())
             if decision is None:
