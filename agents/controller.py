@@ -37,8 +37,8 @@ class Decision:
         ``(v, omega)``.
     refvel_hat, refvel_rate : tuple of float
         Its estimate of ``(v_r, omega_r)`` and that estimate's rate.
-    used : tuple of (str, int, int)
-        ``(leader, pose seq, refvel seq)`` of the samples it used.
+    used : tuple of (str, int, int, int)
+        ``(leader, pose seq, refvel seq, leader boot)`` of the samples it used.
     """
 
     t: float
@@ -47,7 +47,7 @@ class Decision:
     command: tuple[float, float]
     refvel_hat: tuple[float, float]
     refvel_rate: tuple[float, float]
-    used: tuple[tuple[str, int, int], ...]
+    used: tuple[tuple[str, int, int, int], ...]
     leader_age: tuple[float, ...] = ()
     mode: str = "track"  # track | predict (a leader dead-reckoned) | stop (failsafe)
 
@@ -154,7 +154,7 @@ class VehicleController:
         mode = "track"
         if np.any(age > self._max_age):
             mode = "predict" if self._predict and np.all(age <= self._hold) else "stop"
-        used = tuple((lead, p.header.seq, r.header.seq) for lead, p, r in zip(self.leaders, poses, refvels))
+        used = tuple((lead, p.header.seq, r.header.seq, p.header.boot) for lead, p, r in zip(self.leaders, poses, refvels))
         if mode == "stop":
             # failsafe: stand still, estimator frozen, until the leaders are back
             if on_command is not None:

@@ -3,15 +3,25 @@
 Order: the recorder (so that nothing is missed), then the reference and the
 vehicles, then the world, which starts its clock once everyone sent a
 heartbeat. Each process is ``python -m fleet agent ROLE CONFIG ...`` so that
-``ps`` shows which is which; each dies with the launcher (PR_SET_PDEATHSIG).
-The run ends when the world reaches the duration: the others get SIGTERM and
-the recorder finalizes the log. If any process dies first, everything is
-stopped and the launcher says which process failed and why.
+``ps`` shows which is which. All share one run ``--instance``, so that another
+run of the same name on the same network never mixes with this one.
+
+Each child dies with the launcher: it inherits the read end of a pipe whose
+write end only the launcher holds (EOF at the launcher's death, however it
+dies), and sets its own parent-death signal (no ``preexec_fn``: forking a
+multi-threaded launcher with one can deadlock the child).
+
+The run ends when the world reaches the duration and says so; every process
+then ends by itself (the launcher SIGTERMs what is left after
+:data:`END_GRACE`). If any process dies first, everything is stopped and the
+launcher says which process failed and why; so it does when a process ends
+saying it never heard its leaders or the world.
 """
 
 from __future__ import annotations
 
-import ctypes
+import fcntl
+import os
 import signal
 import subprocess
 import sys
@@ -20,11 +30,56 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agents.common import PARENT_FD_ENV, PARENT_PID_ENV
 from fleet.config import FleetConfig
 
 STOP_GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
+END_GRACE = 5.0  # s the processes get to end by themselves once the run is over
 RESTART_DELAY = 2.0  # s before a crashed vehicle is started again (no restart storms)
 ROLE_ORDER = ("router", "recorder", "reference", "vehicle", "world")
+
+
+class LaunchRefused(RuntimeError):
+    """This run cannot start without harming another (its log or port is taken): one line, nothing started."""
+
+
+class RunDirLock:
+    """An exclusive lock on a run's process-log folder for the launcher's lifetime.
+
+    Two launchers writing the same log (and so the same ``run.logs/``) are
+    refused at once; the kernel drops the lock when the launcher dies.
+    """
+
+    def __init__(self, log_dir: Path) -> None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(log_dir, os.O_RDONLY)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._fd)
+            raise LaunchRefused(f"another fleet up is using {log_dir}/ (the same --out): choose another --out") from None
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class ParentPipe:
+    """The pipe whose read end every child inherits; EOF there means the launcher is gone."""
+
+    def __init__(self) -> None:
+        self.read_fd, self._write_fd = os.pipe()  # both close-on-exec: children get the read end explicitly
+
+    def env(self) -> dict[str, str]:
+        return {**os.environ, PARENT_FD_ENV: str(self.read_fd), PARENT_PID_ENV: str(os.getpid())}
+
+    def close(self) -> None:
+        for fd in (self.read_fd, self._write_fd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
 
 @dataclass
@@ -65,10 +120,17 @@ def plan(
     only: set[str] | None,
     connect: tuple[str, ...] = (),
     extra: tuple[str, ...] = (),
+    instance: int | None = None,
 ) -> list[Child]:
-    """The processes to start, in start order. `only` holds roles and/or vehicle names."""
+    """The processes to start, in start order. `only` holds roles and/or vehicle names.
+
+    `instance` is the run instance every process gets (None: the world makes
+    one and the others take it, for a subset of a run started elsewhere).
+    """
     base = [sys.executable, "-m", "fleet", "agent"]
     common = ["--speed", repr(speed)] + (["--duration", repr(duration)] if duration is not None else [])
+    if instance is not None:
+        common += ["--instance", str(instance)]
     if hub:
         common += ["--hub", hub]
     for endpoint in connect:
@@ -82,6 +144,8 @@ def plan(
 
     if config.bus.mode == "client":
         router = [sys.executable, "-m", "fleet", "router", str(config_path)] + (["--hub", hub] if hub else [])
+        if instance is not None:
+            router += ["--instance", str(instance)]
         if only is None or "router" in only:
             children.append(Child("router", "router", router, log_dir / "router.log"))
     add("recorder", "recorder", ["--out", str(out)])
@@ -89,25 +153,22 @@ def plan(
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])
     # the world waits for everyone's heartbeat; dozens of processes take a while to import on 2 cores
+    start_timeout = ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles))]
+    for child in children:
+        if child.role != "router":
+            child.argv += start_timeout
     recording = any(c.role == "recorder" for c in children)
-    add("world", "world", ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles))] + (["--wait-for-recorder"] if recording else []))
+    add("world", "world", start_timeout + (["--wait-for-recorder"] if recording else []))
     return children
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def start(child: Child) -> None:
+def start(child: Child, parent: ParentPipe | None = None) -> None:
     child.log_path.parent.mkdir(parents=True, exist_ok=True)
-    log = open(child.log_path, "wb")
-    child.process = subprocess.Popen(
-        child.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent
-    )
-    log.close()  # the child holds its own descriptor
+    with open(child.log_path, "wb") as log:  # the child holds its own descriptor
+        child.process = subprocess.Popen(
+            child.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            pass_fds=(parent.read_fd,) if parent is not None else (), env=parent.env() if parent is not None else None,
+        )
 
 
 def stop_all(children: list[Child], grace: float = STOP_GRACE) -> None:
@@ -124,6 +185,31 @@ def stop_all(children: list[Child], grace: float = STOP_GRACE) -> None:
             child.process.wait()  # type: ignore[union-attr]
 
 
+def _how(code: int) -> str:
+    return f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
+
+
+def _ending(children: list[Child], grace: float = END_GRACE) -> UpResult:
+    """The run is over: let every process end by itself, stop the rest, and judge how they ended."""
+    deadline = time.monotonic() + grace
+    for child in children:
+        if child.process is None:
+            continue
+        try:
+            child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    lingering = [c.name for c in children if c.process is not None and c.process.poll() is None and c.role != "router"]
+    stop_all(children)
+    failed = [c for c in children if c.process is not None and c.process.returncode not in (0, None) and c.name not in lingering
+              and c.role != "router"]
+    if failed:
+        lines = [f"process '{c.name}' ({c.role}) {_how(c.process.returncode)}: {c.tail(1)}" for c in failed]  # type: ignore[union-attr]
+        return UpResult(1, "\n".join(lines), children)
+    note = f" ({', '.join(lingering)} did not end by themselves within {grace:g} s: stopped)" if lingering else ""
+    return UpResult(0, "finished" + note, children)
+
+
 def supervise(
     children: list[Child],
     has_world: bool,
@@ -132,16 +218,17 @@ def supervise(
     poll: float = 0.2,
     restarts: int = 0,
     say: Callable[[str], None] | None = None,
+    parent: ParentPipe | None = None,
 ) -> UpResult:
-    """Wait for the world to finish; stop everything on any failure.
+    """Wait for the run to end; stop everything on any failure.
 
-    A vehicle that dies is restarted (``restart = "on-failure"``) up to
-    `restarts` times; it rejoins from the pose the world still holds. Any
-    other death, or one restart too many, stops everything. Without a world
-    among `children` (it runs elsewhere), `world_done` tells when the remote
-    world has finished; Ctrl-C ends the run in any case.
+    A vehicle that dies before the end is restarted up to `restarts` times,
+    :data:`RESTART_DELAY` s later; it rejoins from the pose the world still
+    holds. Any other death, or one restart too many, stops everything. The run
+    is over when the world ends (here) or says so (`world_done`, when it runs
+    elsewhere), or when every process here has ended by itself; then
+    :func:`_ending` judges it. Ctrl-C ends the run in any case.
     """
-    finished: set[str] = set()
     restarted: dict[str, int] = {}
     due: dict[str, float] = {}  # vehicles waiting to be restarted, and when
     try:
@@ -149,36 +236,33 @@ def supervise(
             for child in children:
                 if child.name in due and time.monotonic() >= due[child.name]:
                     del due[child.name]
-                    start(child)
+                    start(child, parent)
             if not has_world and world_done is not None and world_done():
-                stop_all(children)
-                return UpResult(0, "the world finished", children)
+                return _ending(children)
+            ended = 0
             for child in children:
                 code = child.process.poll() if child.process is not None else None
-                if code is None or child.name in finished or child.name in due:
+                if child.name in due:
                     continue
-                if code == 0 and not has_world:  # a subset run here: the world runs elsewhere
-                    finished.add(child.name)
-                    if len(finished) == len(children):
-                        return UpResult(0, "every process here finished", children)
+                if code is None:
                     continue
-                if child.role == "world" and code == 0:
-                    stop_all(children)
-                    recorder = next((c for c in children if c.role == "recorder"), None)
-                    if recorder is not None and recorder.process is not None and recorder.process.returncode not in (0, None):
-                        return UpResult(1, f"the recorder exited with {recorder.process.returncode}:\n{recorder.tail()}", children)
-                    return UpResult(0, "finished", children)
-                how = f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
-                if child.role == "vehicle" and restarted.get(child.name, 0) < restarts:
+                ended += 1
+                if code == 0 or (child.role == "world"):
+                    if child.role == "world":
+                        return _ending(children)
+                    continue  # ended by itself: the run is over for it
+                if child.role == "vehicle" and code < 0 and restarted.get(child.name, 0) < restarts:
                     restarted[child.name] = restarted.get(child.name, 0) + 1
                     child.log_path = child.log_path.with_name(f"{child.name}.restart{restarted[child.name]}.log")
                     due[child.name] = time.monotonic() + RESTART_DELAY
                     if say is not None:
-                        say(f"process '{child.name}' {how}: restarting in {RESTART_DELAY:g} s "
+                        say(f"process '{child.name}' {_how(code)}: restarting in {RESTART_DELAY:g} s "
                             f"({restarted[child.name]} of {restarts}), log {child.log_path}")
                     continue
                 stop_all(children)
-                return UpResult(1, f"process '{child.name}' ({child.role}) {how} before the end of the run:\n{child.tail()}", children)
+                return UpResult(1, f"process '{child.name}' ({child.role}) {_how(code)} before the end of the run:\n{child.tail()}", children)
+            if ended == len(children) and not due:
+                return _ending(children)
             if tick is not None:
                 tick()
             time.sleep(poll)
@@ -201,22 +285,25 @@ def up(
     `after_router` runs once the router (if any) is up, before the agents
     start: the place to open the launcher's own session.
     """
+    parent = ParentPipe()
     try:
         routers = [c for c in children if c.role == "router"]
         for child in routers:
-            start(child)
+            start(child, parent)
             time.sleep(3 * settle)  # clients cannot connect before it listens
         if after_router is not None:
             after_router()
         for child in children:
             if child.role == "router":
                 continue
-            start(child)
+            start(child, parent)
             if child.role == "recorder":
                 time.sleep(settle)  # let it subscribe before the traffic starts
-        return supervise(children, any(c.role == "world" for c in children), tick, world_done, restarts=restarts, say=say)
+        return supervise(children, any(c.role == "world" for c in children), tick, world_done, restarts=restarts, say=say,
+                         parent=parent)
     finally:
         stop_all(children, grace=2.0)
+        parent.close()
 
 
 def default_log_dir(out: Path) -> Path:

@@ -1,16 +1,62 @@
-"""``fleet agent ROLE``: one process of the distributed runtime on a real Zenoh bus."""
+"""``fleet agent ROLE``: one process of the distributed runtime on a real Zenoh bus.
+
+Every process ends by itself: when the world announces the end of the run,
+on SIGINT/SIGTERM (within :data:`agents.common.STOP_DEADLINE` s), and, when
+``fleet up`` started it, when the launcher is gone.
+
+Run instance: ``fleet up`` gives all its processes one ``--instance``. A
+process started by hand without one takes the instance of the first world it
+hears (the world makes one up), so two runs of the same name never mix.
+"""
 
 from __future__ import annotations
 
+import secrets
+from dataclasses import dataclass
 from pathlib import Path
 
 from agents import recorder, reference, vehicle, world
-from agents.common import stop_on_signals
-from bus.clock import SystemClock
+from agents.common import FINISHED, Stop, die_with_launcher, stop_on_signals
+from bus import keys
+from bus.base import Bus
+from bus.clock import Clock, SystemClock
+from bus.messages import WORLD_SYSID, Heartbeat, decode
 from bus.settings import BusSettings
 from fleet.config import FleetConfig
 
 ROLES = ("world", "reference", "vehicle", "recorder")
+
+
+@dataclass(frozen=True)
+class RoleResult:
+    """How a process ended: exit code (0 fine, 1 it never did its job) and a summary line."""
+
+    code: int
+    summary: str
+
+
+def new_instance() -> int:
+    """A fresh run instance id (non-zero; 0 is the simulator's)."""
+    return secrets.randbits(62) + 1
+
+
+def adopt_instance(bus: Bus, run: str, clock: Clock, stop: Stop, timeout: float) -> int | None:
+    """The instance of the first running world heard on `bus` within `timeout` s, else None."""
+    found: list[int] = []
+
+    def on_heartbeat(key: str, payload: bytes) -> None:
+        try:
+            message = decode("heartbeat", payload)
+        except ValueError:
+            return
+        if isinstance(message, Heartbeat) and message.header.sysid == WORLD_SYSID and message.status != FINISHED:
+            found.append(message.header.instance)
+
+    bus.subscribe(keys.heartbeat(run, keys.WORLD), on_heartbeat)
+    deadline = clock.monotonic() + timeout
+    while not found and not stop.is_set() and clock.monotonic() < deadline:
+        stop.wait(0.05)
+    return found[0] if found else None
 
 
 def run_role(
@@ -23,26 +69,54 @@ def run_role(
     duration: float | None = None,
     start_timeout: float = 30.0,
     wait_for_recorder: bool = False,
-) -> str:
-    """Open the bus, run `role` until it ends or a signal stops it; returns a summary line."""
+    instance: int | None = None,
+) -> RoleResult:
+    """Open the bus, run `role` until the run ends or a signal stops it.
+
+    Raises ValueError for a bad role or vehicle, :class:`bus.base.BusError`
+    when the bus cannot be opened.
+    """
     if role not in ROLES:
         raise ValueError(f"unknown role '{role}' (roles: {', '.join(ROLES)})")
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
-        raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}), got {vehicle_name!r}")
+        given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
+        raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
+    stop = stop_on_signals()
+    die_with_launcher()
     from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
 
-    stop = stop_on_signals()
     clock = SystemClock()
+    run = config.run.name
     with ZenohBus(settings) as bus:
         if role == "world":
             stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
-                              wait_for_recorder=wait_for_recorder)
-            return f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
+                              wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)
+            summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
+            if stats.never_heard and not stop.is_set():
+                return RoleResult(1, f"{summary}; never heard a command from {', '.join(stats.never_heard)}")
+            return RoleResult(0, summary)
+        if instance is None:
+            instance = adopt_instance(bus, run, clock, stop, start_timeout)
+            if instance is None:
+                code = 0 if stop.is_set() else 1
+                return RoleResult(code, f"{role}: never heard a world of run '{run}' within {start_timeout:g} s")
         if role == "reference":
-            ticks = reference.run(config, bus, clock, stop)
-            return f"reference: {ticks} ticks"
+            agent = reference.ReferenceAgent(config, bus, clock, instance)
+            ticks = agent.run(stop)
+            if ticks == 0 and not stop.is_set():
+                return RoleResult(1, f"reference: never heard the world's clock ({agent.ended or 'stopped'})")
+            return RoleResult(0, f"reference: {ticks} ticks ({agent.ended or 'stopped'})")
         if role == "recorder":
-            rec = recorder.run(config, bus, clock, stop, out)
-            return f"recorder: {rec.written} messages to {out}"
-        result = vehicle.run(config, str(vehicle_name), bus, clock, stop, speed=speed)
-        return f"vehicle {vehicle_name}: {result.decisions} decisions"
+            rec = recorder.RecorderAgent(config, bus, clock, out, instance=instance)
+            stats = rec.run(stop)
+            return RoleResult(0, f"recorder: {stats.written} messages to {out} ({rec.ended or 'stopped'})")
+        car = vehicle.VehicleAgent(config, str(vehicle_name), bus, clock, speed, instance)
+        result = car.run(stop, start_timeout)
+        ended = car.ended or "stopped"
+        if result.decisions == 0 and not stop.is_set():
+            missing = car.controller.missing()
+            why = f"never heard its leaders {', '.join(missing)}" if missing else "never decided"
+            if car.receivers[keys.world_pose(run, str(vehicle_name))][0].accepted == 0:
+                why = "never heard the world"
+            return RoleResult(1, f"vehicle {vehicle_name}: {why} ({ended})")
+        return RoleResult(0, f"vehicle {vehicle_name}: {result.decisions} decisions ({ended})")

@@ -3,40 +3,46 @@
 Subscribes to ``fleet/{run}/**`` and writes each payload unchanged, with
 ``log_time`` = its arrival (wall ns) and ``publish_time`` = the sender's
 header stamp. The log is unchunked and flushed every ``flush_period`` seconds,
-so a SIGKILL loses at most about that much; SIGINT/SIGTERM finalize it.
+so a SIGKILL loses at most about that much; SIGINT/SIGTERM finalize it, and so
+does the end of the run (the world's ``finished``), after :data:`LINGER` s for
+the last messages. Only messages of its own run instance are written.
 """
 
 from __future__ import annotations
 
-import re
-import threading
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.common import Heartbeater, heartbeater
+from pydantic import ValidationError
+
+from agents.common import Heartbeater, RunWatch, Stop, heartbeater
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.messages import COMPID_RECORDER, RECORDER_SYSID
+from bus.link import Sender
+from bus.messages import COMPID_RECORDER, RECORDER_SYSID, decode_header
 from fleet.config import FleetConfig
 from fleet.logfile import LogWriter
 
-_STAMP = re.compile(rb'"stamp":(\d+)')
-_SEQ = re.compile(rb'"seq":(\d+)')
+LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
 
 
 @dataclass
 class RecorderStats:
     written: int = 0
     skipped: int = 0  # keys that are not fleet keys (no schema to file them under)
+    foreign: int = 0  # another run instance's messages, or no readable header
 
 
 class RecorderAgent:
     """Writes what it hears to `out` over an injected bus and clock."""
 
-    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, out: str | Path, flush_period: float = 0.5) -> None:
+    def __init__(
+        self, config: FleetConfig, bus: Bus, clock: Clock, out: str | Path, flush_period: float = 0.5, instance: int = 0
+    ) -> None:
         self.config = config
+        self.instance = instance
         self.bus = bus
         self.clock = clock
         self.flush_period = flush_period
@@ -46,7 +52,10 @@ class RecorderAgent:
         self._pending: deque[tuple[str, bytes, int]] = deque()
         self.heard: set[str] = set()  # processes whose heartbeats are in the log
         self.stats = RecorderStats()
-        self.heart: Heartbeater = heartbeater(bus, config.run.name, keys.RECORDER, "recorder", RECORDER_SYSID, COMPID_RECORDER, clock)
+        sender = Sender(RECORDER_SYSID, COMPID_RECORDER, clock.wall_ns(), instance)
+        self.heart: Heartbeater = heartbeater(bus, config.run.name, keys.RECORDER, "recorder", sender, clock)
+        self.watch = RunWatch(config.run.name, clock, instance)
+        self.ended = ""
         bus.subscribe(keys.everything(config.run.name), self._on_message)
 
     def _on_message(self, key: str, payload: bytes) -> None:
@@ -64,21 +73,35 @@ class RecorderAgent:
             except ValueError:
                 self.stats.skipped += 1
                 continue
+            try:
+                header = decode_header(payload)
+            except ValidationError:
+                header = None
+            if header is None or header.instance != self.instance:
+                self.stats.foreign += 1
+                continue
             if topic.kind == "heartbeat" and topic.vehicle is not None:
                 self.heard.add(topic.vehicle)
-            stamp = _STAMP.search(payload)
-            seq = _SEQ.search(payload)
-            self.writer.write_raw(key, payload, arrival, int(stamp.group(1)) if stamp else 0, int(seq.group(1)) if seq else 0)
+                if topic.vehicle == keys.WORLD:
+                    self.watch.on_payload(key, payload)
+            self.writer.write_raw(key, payload, arrival, header.stamp, header.seq)
             written += 1
         self.stats.written += written
         self.heart.rates.rx += written
         return written
 
-    def run(self, stop: threading.Event) -> RecorderStats:
+    def run(self, stop: Stop) -> RecorderStats:
+        """Record until `stop` is set or :data:`LINGER` s after the run ended; then finalize."""
         next_flush = self.clock.monotonic() + self.flush_period
+        linger_until: float | None = None
         try:
             self.heart.beat(0.0, "recording", self.bus.subscriptions)
             while not stop.is_set():
+                if linger_until is None and self.watch.ended():
+                    self.ended = self.watch.ended()
+                    linger_until = self.clock.monotonic() + LINGER
+                if linger_until is not None and self.clock.monotonic() >= linger_until:
+                    break
                 self.clock.sleep(0.02)
                 self.drain()
                 now = self.clock.monotonic()
@@ -93,6 +116,6 @@ class RecorderAgent:
         return self.stats
 
 
-def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event, out: str | Path) -> RecorderStats:
-    """Record until `stop` is set, then finalize the log."""
-    return RecorderAgent(config, bus, clock, out).run(stop)
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, out: str | Path, instance: int = 0) -> RecorderStats:
+    """Record until `stop` is set or the run ends, then finalize the log."""
+    return RecorderAgent(config, bus, clock, out, instance=instance).run(stop)

@@ -1,18 +1,17 @@
 """The reference process: the virtual leader, on the world's clock.
 
 On each world clock tick it publishes the reference vehicle's pose (errors
-zero) and its true ``(v_r, omega_r)`` with their true derivatives.
+zero) and its true ``(v_r, omega_r)`` with their true derivatives. It ends
+when the world announces the end of the run.
 """
 
 from __future__ import annotations
 
-import threading
-
-from agents.common import Heartbeater, Inbox, heartbeater
+from agents.common import Heartbeater, Inbox, RunWatch, Stop, heartbeater
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.link import LinkPublisher, LinkReceiver
+from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Clock as ClockMessage
 from fleet.config import FleetConfig
 
@@ -20,27 +19,33 @@ from fleet.config import FleetConfig
 class ReferenceAgent:
     """Publishes the reference vehicle's state whenever the world clock ticks."""
 
-    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock) -> None:
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, instance: int = 0) -> None:
         run = config.run.name
         name = config.reference.name
-        sysid = config.sysids[name]
+        sender = Sender(config.sysids[name], COMPID_CONTROLLER, clock.wall_ns(), instance)
         self.bus = bus
         self.clock = clock
         self.model = config.reference_model
-        self.receiver = LinkReceiver(keys.world_clock(run), "clock", WORLD_SYSID)
-        self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sysid, COMPID_CONTROLLER, clock)
-        self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sysid, COMPID_CONTROLLER, clock)
-        self.heart: Heartbeater = heartbeater(bus, run, name, "reference", sysid, COMPID_CONTROLLER, clock)
+        self.receiver = LinkReceiver(keys.world_clock(run), "clock", WORLD_SYSID, instance=instance)
+        self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sender, clock)
+        self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sender, clock)
+        self.heart: Heartbeater = heartbeater(bus, run, name, "reference", sender, clock)
+        self.watch = RunWatch(run, clock, instance)
         self.inbox = Inbox(clock)
         self.t = 0.0
         self.ticks = 0
+        self.ended = ""
         bus.subscribe(self.receiver.key, self.inbox.callback)
+        bus.subscribe(self.watch.key, self.watch.on_payload)
 
     def handle(self, payload: bytes) -> bool:
         """Process one clock payload; True when it published."""
         self.heart.rates.rx += 1
         message = self.receiver.accept(payload)
         if not isinstance(message, ClockMessage):
+            return False
+        if not message.running:
+            self.watch.finished = True  # the world's last clock message: the run is over
             return False
         self.t = message.header.t
         state = self.model.state(self.t)
@@ -51,9 +56,13 @@ class ReferenceAgent:
         self.ticks += 1
         return True
 
-    def run(self, stop: threading.Event) -> int:
+    def run(self, stop: Stop) -> int:
+        """Publish on every tick until `stop` is set or the run is over (:attr:`ended` says why)."""
         self.heart.beat(0.0, "ok", self.bus.subscriptions, dropped=self.receiver.dropped)
         while not stop.is_set():
+            self.ended = self.watch.ended()
+            if self.ended:
+                break
             item = self.inbox.get(timeout=min(0.2, max(0.0, self.heart.next_due - self.clock.monotonic())))
             if item is not None:
                 self.handle(item[1])
@@ -62,6 +71,6 @@ class ReferenceAgent:
         return self.ticks
 
 
-def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event) -> int:
-    """Run the reference until `stop` is set; returns how many ticks it published."""
-    return ReferenceAgent(config, bus, clock).run(stop)
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, instance: int = 0) -> int:
+    """Run the reference until `stop` is set or the run ends; returns how many ticks it published."""
+    return ReferenceAgent(config, bus, clock, instance).run(stop)

@@ -33,8 +33,9 @@ class VehicleStatus:
 class StatusBoard:
     """Collects status from bus callbacks (any thread) and renders a table."""
 
-    def __init__(self, config: FleetConfig) -> None:
+    def __init__(self, config: FleetConfig, instance: int | None = None) -> None:
         self.config = config
+        self.instance = instance  # None: any (a subset of a run started elsewhere)
         self.run = config.run.name
         graph = config.graph
         self._offsets = dict(zip(graph.vehicles, graph.formation_offsets().tolist()))
@@ -44,7 +45,7 @@ class StatusBoard:
         self._lock = threading.Lock()
 
     def subscriptions(self) -> tuple[str, ...]:
-        return (f"fleet/{self.run}/*/pose", f"fleet/{self.run}/*/cmd", keys.heartbeats(self.run), keys.world_clock(self.run))
+        return (keys.of_kind(self.run, "pose"), keys.of_kind(self.run, "cmd"), keys.heartbeats(self.run), keys.world_clock(self.run))
 
     def on_message(self, key: str, payload: bytes) -> None:
         try:
@@ -52,6 +53,8 @@ class StatusBoard:
             message = decode(topic.kind, payload)
         except ValueError:
             return
+        if self.instance is not None and message.header.instance != self.instance:
+            return  # another run of the same name
         with self._lock:
             if isinstance(message, ClockMessage):
                 self.world_t = message.header.t

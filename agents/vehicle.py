@@ -15,7 +15,11 @@ have been silent for ``links.link_timeout`` is *lost* (an event); samples
 older than ``links.max_age`` are dead-reckoned for up to ``links.hold_s``
 (``on_leader_lost = "predict"``) or the vehicle stops. Once a second it
 publishes a link report: received, lost, reordered, duplicated, drops by
-reason, latency percentiles and the age of each leader topic.
+reason, latency percentiles and the age of each leader topic. A leader that
+restarted (a new ``boot``) is heard again at once (``sender_restarted``).
+
+It also hears the world's heartbeat, and ends when the world announces the
+end of the run (or falls silent for good).
 """
 
 from __future__ import annotations
@@ -27,13 +31,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.common import Heartbeater, heartbeater, total_dropped
+from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
 from agents.controller import Decision, VehicleController
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.faults import LinkFaults
-from bus.link import LinkPublisher, LinkReceiver
+from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Heartbeat, Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
 
@@ -63,7 +67,9 @@ class VehicleAgent:
     messages, decision deadlines, link timeouts, heartbeats).
     """
 
-    def __init__(self, config: FleetConfig, name: str, bus: Bus, clock: Clock, speed: float = 1.0) -> None:
+    def __init__(
+        self, config: FleetConfig, name: str, bus: Bus, clock: Clock, speed: float = 1.0, instance: int = 0
+    ) -> None:
         self.config = config
         self.name = name
         self.bus = bus
@@ -80,7 +86,7 @@ class VehicleAgent:
         self.receivers: dict[str, tuple[LinkReceiver, str | None]] = {}
         self.faults: dict[str, LinkFaults] = {}
         own = keys.world_pose(run, name)
-        self.receivers[own] = (LinkReceiver(own, "world_pose", WORLD_SYSID), None)
+        self.receivers[own] = (LinkReceiver(own, "world_pose", WORLD_SYSID, instance=instance), None)
         self.links: dict[str, LeaderLink] = {}
         for leader in self.controller.leaders:
             link = LeaderLink(leader, {})
@@ -89,20 +95,23 @@ class VehicleAgent:
                 (keys.refvel(run, leader), "refvel"),
                 (keys.heartbeat(run, leader), "heartbeat"),
             ):
-                receiver = LinkReceiver(key, kind, sysids[leader], future_tolerance_ns=future)
+                receiver = LinkReceiver(key, kind, sysids[leader], future_tolerance_ns=future, instance=instance)
                 self.receivers[key] = (receiver, leader)
                 link.receivers[kind] = receiver
                 faults = LinkFaults(config.faults, leader, name, kind)
                 if faults:
                     self.faults[key] = faults
             self.links[leader] = link
-        self.cmd = LinkPublisher(bus, keys.cmd(run, name), "cmd", sysid, COMPID_CONTROLLER, clock)
-        self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sysid, COMPID_CONTROLLER, clock)
-        self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sysid, COMPID_CONTROLLER, clock)
-        self.decision_out = LinkPublisher(bus, keys.decision(run, name), "decision", sysid, COMPID_CONTROLLER, clock)
-        self.link_out = LinkPublisher(bus, keys.link(run, name), "link", sysid, COMPID_CONTROLLER, clock)
-        self.event_out = LinkPublisher(bus, keys.event(run, name), "event", sysid, COMPID_CONTROLLER, clock)
-        self.heart: Heartbeater = heartbeater(bus, run, name, "vehicle", sysid, COMPID_CONTROLLER, clock)
+        sender = Sender(sysid, COMPID_CONTROLLER, clock.wall_ns(), instance)
+        self.cmd = LinkPublisher(bus, keys.cmd(run, name), "cmd", sender, clock)
+        self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sender, clock)
+        self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sender, clock)
+        self.decision_out = LinkPublisher(bus, keys.decision(run, name), "decision", sender, clock)
+        self.link_out = LinkPublisher(bus, keys.link(run, name), "link", sender, clock)
+        self.event_out = LinkPublisher(bus, keys.event(run, name), "event", sender, clock)
+        self.heart: Heartbeater = heartbeater(bus, run, name, "vehicle", sender, clock)
+        self.watch = RunWatch(run, clock, instance)
+        self.ended = ""
         self.stats = VehicleStats()
         self._last_t = 0.0
         self._mode = "track"
@@ -114,6 +123,7 @@ class VehicleAgent:
         self._lock = threading.Lock()
         for key in self.receivers:
             bus.subscribe(key, self.deliver)
+        bus.subscribe(self.watch.key, self.watch.on_payload)
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -151,6 +161,8 @@ class VehicleAgent:
             return None
         receiver, leader = entry
         message = receiver.accept(payload, arrival_ns if arrival_ns is not None else self.clock.wall_ns())
+        if receiver.change and leader is not None:
+            self._stream_event(leader, receiver)
         if message is None:
             return None
         if leader is not None:
@@ -194,6 +206,12 @@ class VehicleAgent:
                 policy = self.config.links.on_leader_lost
                 self._event("link_lost", leader, f"no heartbeat and no data for {silent * self.speed:.2f} s: {policy}")
 
+    def _stream_event(self, leader: str, receiver: LinkReceiver) -> None:
+        if receiver.change == "restarted":
+            self._event("sender_restarted", leader, f"{receiver.kind}: new incarnation (boot {receiver.boot}), heard again at once")
+        elif receiver.change == "outlier":
+            self._event("outlier_rejected", leader, f"{receiver.kind}: back to the leader's own stream at seq {receiver.last_seq}")
+
     def _event(self, what: str, leader: str, detail: str) -> None:
         self.event_out.send_message({"vehicle": self.name, "leader": leader, "what": what, "detail": detail}, self._last_t)
         self.heart.rates.tx += 1
@@ -209,6 +227,7 @@ class VehicleAgent:
                 entries.append({
                     "leader": leader, "topic": kind, "received": r.received, "accepted": r.accepted, "lost": r.lost,
                     "reordered": r.reordered, "duplicated": r.duplicated, "dropped": dict(r.dropped),
+                    "restarts": r.restarts, "outliers": r.outliers,
                     "injected_drops": link.injected_drops.get(kind, 0),
                     "latency_p50_ms": float(np.percentile(latency, 50)), "latency_p95_ms": float(np.percentile(latency, 95)),
                     "latency_max_ms": float(latency.max()),
@@ -241,7 +260,7 @@ class VehicleAgent:
         self.refvel.send(t, decision.refvel_hat + decision.refvel_rate)
         self.decision_out.send_message(
             {"world_seq": message.header.seq, "mode": decision.mode,
-             "used": [{"leader": lead, "pose_seq": p, "refvel_seq": r} for lead, p, r in decision.used],
+             "used": [{"leader": lead, "pose_seq": p, "refvel_seq": r, "boot": b} for lead, p, r, b in decision.used],
              "v": decision.command[0], "omega": decision.command[1], **state},
             t,
         )
@@ -274,11 +293,21 @@ class VehicleAgent:
             wake = min(wake, self._delayed[0][0])
         return wake
 
-    def run(self, stop: threading.Event) -> VehicleStats:
-        """Messages are handled as they arrive; this loop keeps time."""
+    def run(self, stop: Stop, start_timeout: float | None = None) -> VehicleStats:
+        """Messages are handled as they arrive; this loop keeps time.
+
+        Ends when `stop` is set, when the run is over, or when nothing of the
+        world was heard within `start_timeout` s; :attr:`ended` says why.
+        """
+        started = self.clock.monotonic()
         with self._lock:
             self.beat()
         while not stop.is_set():
+            self.ended = self.watch.ended()
+            if not self.ended and start_timeout is not None and self.watch.heard_at is None and self._world_silent(started, start_timeout):
+                self.ended = f"never heard the world within {start_timeout:g} s"
+            if self.ended:
+                break
             with self._lock:
                 wake = self.next_wake()
             stop.wait(timeout=min(0.2, max(0.0005, wake - self.clock.monotonic())))
@@ -291,7 +320,12 @@ class VehicleAgent:
                     self.beat()
         return self.stats
 
+    def _world_silent(self, started: float, timeout: float) -> bool:
+        own = self.receivers[keys.world_pose(self.config.run.name, self.name)][0]
+        return own.accepted == 0 and self.clock.monotonic() - started > timeout
 
-def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: threading.Event, speed: float = 1.0) -> VehicleStats:
-    """Run vehicle `name` until `stop` is set."""
-    return VehicleAgent(config, name, bus, clock, speed).run(stop)
+
+def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: Stop, speed: float = 1.0, instance: int = 0,
+        start_timeout: float | None = None) -> VehicleStats:
+    """Run vehicle `name` until `stop` is set or the run ends."""
+    return VehicleAgent(config, name, bus, clock, speed, instance).run(stop, start_timeout)

@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.common import Heartbeater, Inbox, heartbeater, total_dropped
+from agents.common import FINISHED, Heartbeater, Inbox, heartbeater, total_dropped
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.link import LinkPublisher, LinkReceiver
-from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, decode
+from bus.link import LinkPublisher, LinkReceiver, Sender
+from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat, decode
 from fleet.config import FleetConfig
 from fleet.core.kinematics import integrate_unicycle
 
@@ -35,12 +35,15 @@ class WorldStats:
     stopped_events: int = 0
     waited_for_start: float = 0.0
     commands: dict[str, int] = field(default_factory=dict)
+    never_heard: list[str] = field(default_factory=list)  # vehicles that sent no command all run
 
 
 class WorldAgent:
     """The world over an injected bus and clock."""
 
-    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, speed: float = 1.0, duration: float | None = None) -> None:
+    def __init__(
+        self, config: FleetConfig, bus: Bus, clock: Clock, speed: float = 1.0, duration: float | None = None, instance: int = 0
+    ) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
         self.config = config
@@ -55,8 +58,9 @@ class WorldAgent:
         self.command_time = np.full(len(self.names), -np.inf)  # world t when each latest command arrived
         self.stopped = np.ones(len(self.names), dtype=bool)  # no command yet: standing still
         self.t = 0.0
+        self.instance = instance
         self.receivers = {
-            keys.cmd(run, name): (i, LinkReceiver(keys.cmd(run, name), "cmd", config.sysids[name]))
+            keys.cmd(run, name): (i, LinkReceiver(keys.cmd(run, name), "cmd", config.sysids[name], instance=instance))
             for i, name in enumerate(self.names)
         }
         self.inbox = Inbox(clock)
@@ -66,12 +70,11 @@ class WorldAgent:
         self.alive: set[str] = set()
         self.recorder_heard: set[str] | None = None  # what a recorder says it has recorded, once it speaks
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
-        self.pose_out = [
-            LinkPublisher(bus, keys.world_pose(run, name), "world_pose", WORLD_SYSID, COMPID_WORLD, clock) for name in self.names
-        ]
-        self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", WORLD_SYSID, COMPID_WORLD, clock)
-        self.event_out = LinkPublisher(bus, keys.world_event(run), "event", WORLD_SYSID, COMPID_WORLD, clock)
-        self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", WORLD_SYSID, COMPID_WORLD, clock)
+        sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
+        self.pose_out = [LinkPublisher(bus, keys.world_pose(run, name), "world_pose", sender, clock) for name in self.names]
+        self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
+        self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
+        self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", sender, clock)
         self.stats = WorldStats(commands={name: 0 for name in self.names})
 
     def _on_heartbeat(self, key: str, payload: bytes) -> None:
@@ -79,12 +82,14 @@ class WorldAgent:
             name = keys.parse(key).vehicle
         except ValueError:
             return
+        try:
+            message = decode("heartbeat", payload)
+        except ValueError:
+            return
+        if not isinstance(message, Heartbeat) or message.header.instance != self.instance:
+            return  # another run's process
         if name == keys.RECORDER:
-            try:
-                heard = decode("heartbeat", payload).heard  # type: ignore[attr-defined]
-            except ValueError:
-                return
-            self.recorder_heard = set(heard)  # one assignment: safe from a transport thread
+            self.recorder_heard = set(message.heard)  # one assignment: safe from a transport thread
         if name is not None:
             self.alive.add(name)  # set.add is atomic under the GIL: safe from a transport thread
 
@@ -112,6 +117,8 @@ class WorldAgent:
             self.heart.rates.rx += 1
             index, receiver = self.receivers[key]
             message = receiver.accept(payload)
+            if receiver.change:
+                self._stream_event(self.names[index], receiver)
             if isinstance(message, Command):
                 self.command[index] = (message.v, message.omega)
                 self.command_time[index] = self.t
@@ -120,6 +127,12 @@ class WorldAgent:
                     self.stopped[index] = False
                     if self.stats.commands[self.names[index]] > 1:
                         self._event(self.names[index], "command_resumed", "commands are back")
+
+    def _stream_event(self, vehicle: str, receiver: LinkReceiver) -> None:
+        if receiver.change == "restarted":
+            self._event(vehicle, "sender_restarted", f"new incarnation (boot {receiver.boot}): heard again at once")
+        elif receiver.change == "outlier":
+            self._event(vehicle, "outlier_rejected", f"back to the sender's own stream at seq {receiver.last_seq}")
 
     def _event(self, vehicle: str, what: str, detail: str) -> None:
         self.event_out.send_message({"vehicle": vehicle, "what": what, "detail": detail}, self.t)
@@ -173,12 +186,23 @@ class WorldAgent:
             self.clock.sleep(start + (k + 1) * run.dt / self.speed - self.clock.monotonic())
             self.take_commands()
             self.step()
+        self.finish()
+        return self.stats
+
+    def finish(self) -> None:
+        """Announce the end of the run: everyone else ends on hearing it."""
         self._event("", "finished", f"t = {self.t:g} s, late ticks {self.stats.late_ticks} of {self.stats.ticks}")
         self.clock_out.send_message({"speed": self.speed, "running": False}, self.t)
-        return self.stats
+        silent = sorted(name for name, count in self.stats.commands.items() if count == 0)
+        status = FINISHED
+        self.heart.beat(self.t, status, self.bus.subscriptions, dropped=total_dropped([r for _, r in self.receivers.values()]))
+        self.clock.sleep(0.25)  # a second time, for a subscriber that was busy with the first
+        self.heart.beat(self.t, status, self.bus.subscriptions)
+        self.stats.never_heard = silent
 
 
 def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event, speed: float = 1.0,
-        duration: float | None = None, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
+        duration: float | None = None, start_timeout: float = 30.0, wait_for_recorder: bool = False,
+        instance: int = 0) -> WorldStats:
     """Run the world until the duration is reached or `stop` is set."""
-    return WorldAgent(config, bus, clock, speed, duration).run(stop, start_timeout, wait_for_recorder)
+    return WorldAgent(config, bus, clock, speed, duration, instance).run(stop, start_timeout, wait_for_recorder)

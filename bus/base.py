@@ -13,6 +13,10 @@ from typing import Protocol
 Callback = Callable[[str, bytes], None]  # (key, payload)
 
 
+class BusError(RuntimeError):
+    """The bus could not be opened (a port in use, a router out of reach): a one-line reason."""
+
+
 class Bus(Protocol):
     """A publish/subscribe transport of byte payloads on key expressions."""
 

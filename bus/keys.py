@@ -91,6 +91,13 @@ def heartbeats(run: str) -> str:
     return f"fleet/{run}/*/heartbeat"
 
 
+def of_kind(run: str, kind: str) -> str:
+    """Wildcard over one kind of every vehicle's topic, e.g. every ``pose``."""
+    if kind not in VEHICLE_KINDS:
+        raise ValueError(f"not a vehicle topic kind: {kind!r}")
+    return f"fleet/{run}/*/{kind}"
+
+
 def everything(run: str) -> str:
     """Wildcard over a whole run (the recorder's subscription)."""
     return f"fleet/{run}/**"

@@ -1,16 +1,25 @@
 """MAVLink-style link layer: headers on the way out, checks on the way in.
 
-A :class:`LinkPublisher` stamps every message with the sender's sysid,
-compid, a per-topic sequence number, the wall clock and simulated time. A
+A :class:`LinkPublisher` stamps every message with the sender's identity
+(:class:`Sender`: sysid, compid, incarnation ``boot`` and run ``instance``), a
+per-topic sequence number, the wall clock and simulated time. A
 :class:`LinkReceiver` (one per subscribed topic) accepts a message only if it
-parses, carries the topic owner's sysid and a sequence number above the last
-one; anything else is counted by reason and dropped, never raised.
+parses, carries the topic owner's sysid and the receiver's run instance, and
+continues the sender's sequence; anything else is counted by reason and
+dropped, never raised.
+
+Sequence numbers serve loss and duplicate accounting; they never lock a
+sender out. A message that starts a new stream (another ``boot``: the sender
+restarted; or a jump far past the window) is accepted at once, and if the
+old stream then goes on, the new one was an outlier (a forgery, a stray
+replay): the receiver returns to the old stream and counts it.
 """
 
 from __future__ import annotations
 
 from collections import Counter, deque
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
@@ -21,21 +30,41 @@ from bus.messages import MESSAGE_TYPES, Header, Message, decode, encode_fields
 MAX_PAYLOAD = 64 * 1024  # bytes; larger payloads are dropped unparsed
 
 
+@dataclass(frozen=True)
+class Sender:
+    """Who a process is on the wire: the header fields it stamps on everything it sends.
+
+    Attributes
+    ----------
+    sysid, compid : int
+        MAVLink-style system and component ids.
+    boot : int
+        This incarnation (the process's start, wall ns): new after a restart.
+    instance : int
+        The run instance the process belongs to (0: unspecified).
+    """
+
+    sysid: int
+    compid: int
+    boot: int = 0
+    instance: int = 0
+
+
 class LinkPublisher:
     """Publishes one kind of message on one key with a MAVLink-style header."""
 
-    def __init__(self, bus: Bus, key: str, kind: str, sysid: int, compid: int, clock: Clock) -> None:
+    def __init__(self, bus: Bus, key: str, kind: str, sender: Sender, clock: Clock) -> None:
         self._bus = bus
         self.key = key
         self.kind = kind
-        self.sysid = sysid
-        self.compid = compid
+        self.sender = sender
         self._clock = clock
         self.seq = 0
 
     def send(self, t: float, values: Sequence[object]) -> bytes:
         """Publish the body `values` (model field order) at simulated time `t`."""
-        payload = encode_fields(self.kind, self.sysid, self.compid, self.seq, self._clock.wall_ns(), t, list(values))
+        s = self.sender
+        payload = encode_fields(self.kind, s.sysid, s.compid, self.seq, self._clock.wall_ns(), t, list(values), s.boot, s.instance)
         self._bus.publish(self.key, payload)
         self.seq += 1
         return payload
@@ -43,7 +72,8 @@ class LinkPublisher:
     def send_message(self, message_body: dict[str, object], t: float) -> bytes:
         """Publish a message given as a dict of body fields (for rarer kinds)."""
         cls = MESSAGE_TYPES[self.kind]
-        header = Header(sysid=self.sysid, compid=self.compid, seq=self.seq, stamp=self._clock.wall_ns(), t=t)
+        s = self.sender
+        header = Header(sysid=s.sysid, compid=s.compid, seq=self.seq, stamp=self._clock.wall_ns(), t=t, boot=s.boot, instance=s.instance)
         payload = cls(header=header, **message_body).model_dump_json().encode()
         self._bus.publish(self.key, payload)
         self.seq += 1
@@ -59,6 +89,27 @@ def _reason(error: ValidationError) -> str:
     return "schema"
 
 
+@dataclass
+class _Stream:
+    """One incarnation's run of sequence numbers, as far as a receiver has followed it."""
+
+    boot: int
+    last_seq: int
+    seen: deque[int] = field(default_factory=lambda: deque(maxlen=LinkReceiver.WINDOW))
+    seen_set: set[int] = field(default_factory=set)
+    missing: set[int] = field(default_factory=set)
+
+    def continues(self, boot: int, seq: int) -> bool:
+        """Whether (boot, seq) is the next message of this stream, gaps within the window allowed."""
+        return boot == self.boot and self.last_seq < seq <= self.last_seq + LinkReceiver.WINDOW
+
+    def remember(self, seq: int) -> None:
+        if len(self.seen) == self.seen.maxlen:
+            self.seen_set.discard(self.seen[0])
+        self.seen.append(seq)
+        self.seen_set.add(seq)
+
+
 class LinkReceiver:
     """Checks and counts the messages of one subscribed topic.
 
@@ -70,47 +121,65 @@ class LinkReceiver:
         Messages that passed every check.
     dropped : Counter
         Drops by reason: ``oversized``, ``malformed``, ``non_finite``,
-        ``schema``, ``sysid``, ``future`` (stamp too far ahead of the
-        receiver's clock), ``duplicate``, ``reordered`` (arrived after a newer
-        one), ``old`` (a sequence number from before the window: a replay).
+        ``schema``, ``sysid``, ``instance`` (another run's message),
+        ``future`` (stamp too far ahead of the receiver's clock),
+        ``duplicate``, ``reordered`` (arrived after a newer one), ``old`` (a
+        sequence number from before the window: a replay).
     lost : int
         Messages still missing from gaps in the sequence numbers.
     reordered, duplicated : int
         Late arrivals that filled a gap, and repeats of a seen message.
+    restarts : int
+        New incarnations of the sender accepted (another ``boot``).
+    outliers : int
+        Messages that started a stream which the sender's real stream then
+        contradicted (accepted once, then the receiver went back).
+    change : str
+        What the latest accepted message did to the stream: ``""``,
+        ``"restarted"`` (a new incarnation), ``"jumped"`` (a sequence jump
+        past the window), or ``"outlier"`` (back to the real stream).
     latencies_ms : deque of float
         Stamp-to-arrival times of accepted messages (most recent 100 000).
     """
 
     WINDOW = 4096  # recent sequence numbers remembered for reorder/duplicate accounting
 
-    def __init__(self, key: str, kind: str, sysid: int, future_tolerance_ns: int | None = None) -> None:
+    def __init__(
+        self, key: str, kind: str, sysid: int, future_tolerance_ns: int | None = None, instance: int | None = None
+    ) -> None:
         self.key = key
         self.kind = kind
         self.sysid = sysid
         self.future_tolerance_ns = future_tolerance_ns
+        self.instance = instance  # None: accept any run instance
         self.received = 0
         self.accepted = 0
         self.dropped: Counter[str] = Counter()
         self.lost = 0
         self.reordered = 0
         self.duplicated = 0
-        self.last_seq: int | None = None
+        self.restarts = 0
+        self.outliers = 0
+        self.change = ""
         self.latest: Message | None = None
         self.last_arrival_ns: int | None = None
         self.latencies_ms: deque[float] = deque(maxlen=100_000)
-        self._seen: deque[int] = deque(maxlen=self.WINDOW)
-        self._seen_set: set[int] = set()
-        self._missing: set[int] = set()
+        self._stream: _Stream | None = None
+        self._previous: _Stream | None = None  # the stream before an unconfirmed switch
+        self._retired: deque[_Stream] = deque(maxlen=8)  # superseded incarnations and outlier streams
 
-    def _remember(self, seq: int) -> None:
-        if len(self._seen) == self._seen.maxlen:
-            self._seen_set.discard(self._seen[0])
-        self._seen.append(seq)
-        self._seen_set.add(seq)
+    @property
+    def last_seq(self) -> int | None:
+        return None if self._stream is None else self._stream.last_seq
+
+    @property
+    def boot(self) -> int | None:
+        return None if self._stream is None else self._stream.boot
 
     def accept(self, payload: bytes, arrival_ns: int | None = None) -> Message | None:
         """The message if it passes the checks, else None (and counted)."""
         self.received += 1
+        self.change = ""
         if len(payload) > MAX_PAYLOAD:
             self.dropped["oversized"] += 1
             return None
@@ -123,34 +192,83 @@ class LinkReceiver:
         if header.sysid != self.sysid:
             self.dropped["sysid"] += 1
             return None
+        if self.instance is not None and header.instance != self.instance:
+            self.dropped["instance"] += 1
+            return None
         if arrival_ns is not None and self.future_tolerance_ns is not None and header.stamp - arrival_ns > self.future_tolerance_ns:
             self.dropped["future"] += 1
             return None
-        seq = header.seq
-        if self.last_seq is not None and seq <= self.last_seq:
-            if seq in self._missing:
-                self._missing.discard(seq)
-                self.lost -= 1
-                self.reordered += 1
-                self.dropped["reordered"] += 1
-            elif seq in self._seen_set:
-                self.duplicated += 1
-                self.dropped["duplicate"] += 1
-            else:
-                self.dropped["old"] += 1
-            self._remember(seq)
+        if not self._follow(header.boot, header.seq):
             return None
-        if self.last_seq is not None and seq > self.last_seq + 1:
-            gap = range(max(self.last_seq + 1, seq - self.WINDOW), seq)
-            self._missing.update(gap)
-            self.lost += seq - self.last_seq - 1
-            if len(self._missing) > self.WINDOW:  # forget the oldest gaps
-                self._missing = {s for s in self._missing if s > seq - self.WINDOW}
-        self._remember(seq)
-        self.last_seq = seq
         self.latest = message
         self.accepted += 1
         if arrival_ns is not None:
             self.last_arrival_ns = arrival_ns
             self.latencies_ms.append((arrival_ns - header.stamp) / 1e6)
         return message
+
+    def _follow(self, boot: int, seq: int) -> bool:
+        """Sequence bookkeeping; False when the message is dropped."""
+        stream = self._stream
+        if stream is None:
+            self._start(boot, seq)
+            return True
+        if stream.continues(boot, seq):
+            if self._previous is not None:  # the new stream goes on: it is the real one
+                self._retired.append(self._previous)
+                self._previous = None
+            self._advance(stream, seq)
+            return True
+        previous = self._previous
+        if previous is not None and previous.continues(boot, seq):
+            # the stream from before the switch goes on: the switch was an outlier
+            self.outliers += 1
+            if stream.boot != previous.boot:
+                self.restarts -= 1
+            self._retired.append(stream)
+            self._stream, self._previous = previous, None
+            self._advance(previous, seq)
+            self.change = "outlier"
+            return True
+        for known in (stream, previous):
+            if known is not None and boot == known.boot and seq <= known.last_seq:
+                self._late(known, seq)
+                return False
+        for retired in self._retired:
+            if retired.continues(boot, seq) or (boot == retired.boot != stream.boot):
+                self.dropped["old"] += 1  # a superseded incarnation, or a stream found to be an outlier
+                return False
+        # a new stream: another incarnation, or a jump past the window; accepted at once
+        if previous is None:
+            self._previous = stream
+        self.change = "restarted" if boot != stream.boot else "jumped"
+        if boot != stream.boot:
+            self.restarts += 1
+        self._start(boot, seq)
+        return True
+
+    def _start(self, boot: int, seq: int) -> None:
+        self._stream = _Stream(boot, seq)
+        self._stream.remember(seq)
+
+    def _advance(self, stream: _Stream, seq: int) -> None:
+        if seq > stream.last_seq + 1:
+            stream.missing.update(range(max(stream.last_seq + 1, seq - self.WINDOW), seq))
+            self.lost += seq - stream.last_seq - 1
+            if len(stream.missing) > self.WINDOW:  # forget the oldest gaps
+                stream.missing = {s for s in stream.missing if s > seq - self.WINDOW}
+        stream.remember(seq)
+        stream.last_seq = seq
+
+    def _late(self, stream: _Stream, seq: int) -> None:
+        if seq in stream.missing:
+            stream.missing.discard(seq)
+            self.lost -= 1
+            self.reordered += 1
+            self.dropped["reordered"] += 1
+        elif seq in stream.seen_set:
+            self.duplicated += 1
+            self.dropped["duplicate"] += 1
+        else:
+            self.dropped["old"] += 1
+        stream.remember(seq)

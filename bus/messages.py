@@ -38,6 +38,14 @@ class Header(BaseModel):
         in-process simulator, which has no wall clock, writes ``t`` in ns).
     t : float
         Simulated time, s.
+    boot : int
+        Incarnation of the sender: its start time (wall ns), new at every
+        restart, as a MAVLink system's boot time. Receivers take a new
+        ``boot`` as a restarted sender whose ``seq`` begins again at 0.
+    instance : int
+        Which run this is (one id per ``fleet up``, shared by all its
+        processes): two runs of the same name on one network never mix.
+        0 in the in-process simulator's logs.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -47,6 +55,15 @@ class Header(BaseModel):
     seq: int = Field(ge=0)
     stamp: int = Field(ge=0)
     t: Finite
+    boot: int = Field(0, ge=0)
+    instance: int = Field(0, ge=0)
+
+
+class Envelope(BaseModel):
+    """Any fleet message read for its header only (the body is skipped, not validated)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    header: Header
 
 
 class Message(BaseModel):
@@ -174,6 +191,8 @@ class LinkEntry(BaseModel):
     reordered: int
     duplicated: int
     dropped: dict[str, int] = {}
+    restarts: int = 0
+    outliers: int = 0
     injected_drops: int = 0
     latency_p50_ms: Finite = 0.0
     latency_p95_ms: Finite = 0.0
@@ -190,10 +209,13 @@ class LinkReport(Message):
 
 
 class UsedSample(BaseModel):
+    """A leader's samples a decision used, by the leader's incarnation and sequence numbers."""
+
     model_config = ConfigDict(extra="forbid", frozen=True)
     leader: str
     pose_seq: int
     refvel_seq: int
+    boot: int = 0
 
 
 class DecisionRecord(Message):
@@ -247,13 +269,27 @@ _BODY_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def encode_fields(kind: str, sysid: int, compid: int, seq: int, stamp: int, t: float, values: tuple | list) -> bytes:
+def encode_fields(
+    kind: str, sysid: int, compid: int, seq: int, stamp: int, t: float, values: tuple | list, boot: int = 0, instance: int = 0
+) -> bytes:
     """JSON bytes of a `kind` message from plain values, without building a model.
 
     The fast path for bulk writers (the simulator's log): the field order and
     names come from the model, and tests decode every such payload with
-    :func:`decode`, so the two cannot drift apart.
+    :func:`decode`, so the two cannot drift apart. `values` must hold every
+    body field, in order: a short or long list raises ValueError.
     """
-    body: dict[str, object] = {"header": {"sysid": sysid, "compid": compid, "seq": seq, "stamp": stamp, "t": t}}
-    body.update(zip(_BODY_FIELDS[kind], values))
+    fields = _BODY_FIELDS[kind]
+    if len(values) != len(fields):
+        raise ValueError(f"{kind}: {len(values)} values for {len(fields)} fields ({', '.join(fields)})")
+    body: dict[str, object] = {
+        "header": {"sysid": sysid, "compid": compid, "seq": seq, "stamp": stamp, "t": t, "boot": boot, "instance": instance}
+    }
+    body.update(zip(fields, values, strict=True))
     return to_json(body)
+
+
+def decode_header(payload: bytes) -> Header:
+    """The header of any fleet message (for the recorder and fault injection: no regexes
+    over the JSON text); raises pydantic's ValidationError."""
+    return Envelope.model_validate_json(payload).header

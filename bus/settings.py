@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import errno
+import re
+import socket
 from dataclasses import dataclass
 
 from fleet.config import BusConfig
@@ -55,3 +58,27 @@ def settings_for(
     if role == "world":
         return BusSettings("peer", (hub,) + extra_listen, extra_connect, bus.multicast)
     return BusSettings("peer", extra_listen or (EPHEMERAL_LOOPBACK,), (hub,) + extra_connect, bus.multicast)
+
+
+def listen_conflict(endpoint: str) -> str:
+    """Why this host cannot listen on `endpoint` (a ``tcp/HOST:PORT`` locator), or "".
+
+    Checked by binding the port and letting it go at once, before a launcher
+    starts anything; other protocols are not checked.
+    """
+    match = re.match(r"^tcp/(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)", endpoint)
+    if match is None:
+        return ""
+    host, port = match.group("host").strip("[]"), int(match.group("port"))
+    if port == 0:
+        return ""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as zenoh does: TIME_WAIT is no conflict
+        try:
+            probe.bind((host, port))
+        except OSError as error:
+            if error.errno == errno.EADDRINUSE:
+                return f"{endpoint} is in use (another fleet run or router?): choose another port with --hub"
+            return f"cannot listen on {endpoint}: {error.strerror}"
+    return ""

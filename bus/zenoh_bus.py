@@ -3,12 +3,27 @@
 from __future__ import annotations
 
 import json
+import re
 import threading
 
 import zenoh
 
-from bus.base import Callback
+from bus.base import BusError, Callback
 from bus.settings import BusSettings
+
+_IN_USE = re.compile(r"listener bound to (\S+?):.*Address already in use")
+_UNREACHABLE = re.compile(r"Unable to connect to any of")
+
+
+def describe_open_error(error: Exception, settings: BusSettings) -> str:
+    """A one-line reason for a failed ``zenoh.open``, naming the endpoint."""
+    text = str(error)
+    in_use = _IN_USE.search(text)
+    if in_use:
+        return f"cannot listen on {in_use.group(1)}: the address is in use (another fleet run or router?); choose another with --hub"
+    if _UNREACHABLE.search(text):
+        return f"cannot reach {', '.join(settings.connect)}: no router or world answers there"
+    return f"cannot open the Zenoh session: {text.split(' at /')[0]}"
 
 
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
@@ -33,7 +48,10 @@ class ZenohBus:
 
     def __init__(self, settings: BusSettings) -> None:
         self.settings = settings
-        self._session = zenoh.open(zenoh_config(settings))
+        try:
+            self._session = zenoh.open(zenoh_config(settings))
+        except zenoh.ZError as error:
+            raise BusError(describe_open_error(error, settings)) from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._keys: list[str] = []

@@ -234,31 +234,31 @@ class LinkTally:
     """Gathers, record by record, what the per-link table needs (one pass with :func:`load_run`)."""
 
     def __init__(self) -> None:
-        self._sent_at: dict[tuple[str, str], list[tuple[int, int]]] = {}  # (leader, topic) -> (heard at ns, seq)
-        self._sample_t: dict[tuple[str, int], float] = {}  # (leader, pose seq) -> t
+        self._sent_at: dict[tuple[str, str], list[tuple[int, int, int]]] = {}  # (leader, topic) -> (heard at ns, boot, seq)
+        self._sample_t: dict[tuple[str, int, int], float] = {}  # (leader, boot, pose seq) -> t
         self._reports: dict[str, tuple[LinkReport, int]] = {}  # follower -> latest report and when it was heard
         self._lost_events: dict[tuple[str, str], int] = {}
-        self._decisions: list[tuple[str, float, list[tuple[str, int]]]] = []
+        self._decisions: list[tuple[str, float, list[tuple[str, int, int]]]] = []
 
     def add(self, record: LogRecord) -> None:
         m = record.message
         if record.kind in ("pose", "refvel", "heartbeat") and record.vehicle is not None:
-            self._sent_at.setdefault((record.vehicle, record.kind), []).append((record.log_time, m.header.seq))
+            self._sent_at.setdefault((record.vehicle, record.kind), []).append((record.log_time, m.header.boot, m.header.seq))
             if isinstance(m, Pose):
-                self._sample_t[(record.vehicle, m.header.seq)] = m.header.t
+                self._sample_t[(record.vehicle, m.header.boot, m.header.seq)] = m.header.t
         elif isinstance(m, LinkReport) and record.vehicle is not None:
             self._reports[record.vehicle] = (m, record.log_time)
         elif isinstance(m, Event) and m.what == "link_lost":
             key = (m.leader, m.vehicle)
             self._lost_events[key] = self._lost_events.get(key, 0) + 1
         elif isinstance(m, DecisionRecord) and record.vehicle is not None and m.used:
-            self._decisions.append((record.vehicle, m.header.t, [(u.leader, u.pose_seq) for u in m.used]))
+            self._decisions.append((record.vehicle, m.header.t, [(u.leader, u.boot, u.pose_seq) for u in m.used]))
 
     def rows(self) -> tuple[LinkRow, ...]:
         gaps: dict[tuple[str, str], float] = {}
         for follower, t, used in self._decisions:  # after the pass: a sample may be logged after its use
-            for leader, seq in used:
-                sent = self._sample_t.get((leader, seq))
+            for leader, boot, seq in used:
+                sent = self._sample_t.get((leader, boot, seq))
                 if sent is not None:
                     gaps[(leader, follower)] = max(gaps.get((leader, follower), 0.0), t - sent)
         rows = []
@@ -280,17 +280,14 @@ class LinkTally:
         return tuple(rows)
 
 
-def _sent(heard: list[tuple[int, int]], until: int) -> int:
-    """Messages a publisher sent up to `until`: its last seq + 1, summed over restarts (seq back to 0)."""
-    total, top, last = 0, -1, -1
-    for at, seq in heard:
+def _sent(heard: list[tuple[int, int, int]], until: int) -> int:
+    """Messages a publisher sent up to `until`: its highest seq + 1 per incarnation (boot), summed."""
+    top: dict[int, int] = {}
+    for at, boot, seq in heard:
         if at > until:
             break
-        if seq < last:  # a restarted publisher counts from 0 again
-            total += top + 1
-            top = -1
-        top, last = max(top, seq), seq
-    return total + top + 1
+        top[boot] = max(top.get(boot, -1), seq)
+    return sum(seq + 1 for seq in top.values())
 
 
 def fault_windows(run_log: RunLog, settle: float = 5.0) -> list[FaultWindow]:

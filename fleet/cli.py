@@ -132,6 +132,8 @@ def sim(
     except SimulationDiverged as error:
         errors.print(f"[bold red]{error}[/]; the log {out} holds everything up to then", highlight=False)
         raise typer.Exit(NEGATIVE) from None
+    except LogError as error:  # the file is being written by a run
+        raise _fail(str(error)) from None
     console.print(f"wrote {out} ({sim_run.steps} steps of {config.run.dt:g} s, {sim_run.n} vehicles)")
     _print_report(out)
 
@@ -314,6 +316,7 @@ def agent(
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (role world)."),
     start_timeout: float = typer.Option(30.0, "--start-timeout", help="Seconds the world waits for the fleet's heartbeats."),
     wait_for_recorder: bool = typer.Option(False, "--wait-for-recorder", help="The world starts once a recorder has heard everyone."),
+    instance: Optional[int] = typer.Option(None, "--instance", help="Run instance id shared by the run's processes (default: the world makes one, the others take the world's)."),
     delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
@@ -327,12 +330,19 @@ def agent(
         raise _fail(f"--speed must be > 0, got {speed}")
     if mode not in (None, "peer", "client"):
         raise _fail(f"--mode must be peer or client, got {mode!r}")
+    if instance is not None and instance <= 0:
+        raise _fail(f"--instance must be > 0, got {instance}")
+    from bus.base import BusError
+    from fleet.logfile import LogLocked
+
     try:
         settings = _bus_options(config, role, hub, connect, listen, mode)
-        summary = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder)
-    except ValueError as error:
+        result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance)
+    except (ValueError, BusError, LogLocked) as error:
         raise _fail(str(error)) from None
-    errors.print(summary, highlight=False)
+    errors.print(result.summary, highlight=False)
+    if result.code != 0:
+        raise typer.Exit(result.code)
 
 
 @app.command()
@@ -340,19 +350,23 @@ def router(
     config_path: Optional[Path] = typer.Argument(None, metavar="[CONFIG]", help="Fleet config (for bus.hub)."),
     hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint to listen on (default bus.hub or tcp/127.0.0.1:7447)."),
     listen: list[str] = typer.Option([], "--listen", help="More endpoints to listen on, e.g. tcp/0.0.0.0:7447."),
+    until_end: bool = typer.Option(False, "--until-end", help="End once the world of CONFIG's run has finished (docker-compose)."),
+    instance: Optional[int] = typer.Option(None, "--instance", help="With --until-end: the run instance to follow (default: the first world heard)."),
 ) -> None:
     """Run a Zenoh router, for clients and for agents spread over several hosts."""
-    from agents.common import stop_on_signals
+    from agents.routing import run_router
+    from bus.base import BusError
     from bus.settings import settings_for
-    from bus.zenoh_bus import ZenohBus
     from fleet.config import BusConfig
 
-    bus_config = _config(config_path).bus if config_path is not None else BusConfig()
-    settings = settings_for(bus_config, "router", listen=listen, hub=hub)
-    stop = stop_on_signals()
-    with ZenohBus(settings):
-        errors.print(f"zenoh router listening on {', '.join(settings.listen)}", highlight=False)
-        stop.wait()
+    if until_end and config_path is None:
+        raise _fail("--until-end needs CONFIG (whose run to follow)")
+    config = _config(config_path) if config_path is not None else None
+    settings = settings_for(config.bus if config is not None else BusConfig(), "router", listen=listen, hub=hub)
+    try:
+        run_router(settings, config if until_end else None, instance, say=lambda text: errors.print(text, highlight=False))
+    except BusError as error:
+        raise _fail(str(error)) from None
 
 
 @app.command()
@@ -397,8 +411,18 @@ def up(
         if unknown:
             raise _fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
     log_dir = default_log_dir(out)
-    children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args))
-    board = StatusBoard(config)
+    from agents.launcher import LaunchRefused, RunDirLock
+    from agents.process import new_instance
+
+    # a subset of a run started elsewhere takes that run's instance from its world
+    instance = new_instance() if roles is None or "world" in roles else None
+    children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args),
+                    instance)
+    try:
+        run_lock = _refuse_conflicts(config, children, out, log_dir, hub)
+    except LaunchRefused as error:
+        raise _fail(str(error)) from None
+    board = StatusBoard(config, instance)
     watchers: list[ZenohBus] = []
 
     def watch() -> None:  # the launcher's own session, for the live table (after the router is up)
@@ -419,12 +443,35 @@ def up(
     finally:
         for watcher in watchers:
             watcher.close()
+        run_lock.release()
     console.print(board.table())
     if result.code != 0:
         raise _fail(result.message, NEGATIVE if result.code == 1 else result.code)
-    console.print(f"finished: log {out}")
     if "recorder" in {c.role for c in children}:
+        console.print(f"{result.message}: log {out}")
         _print_report(out)
+    else:
+        console.print(f"{result.message}: the log is written where the recorder runs")
+
+
+def _refuse_conflicts(config: FleetConfig, children, out: Path, log_dir: Path, hub: Optional[str]):  # -> RunDirLock
+    """Refuse, before anything starts, a run that would harm another: its log, its folder or its port taken."""
+    from agents.launcher import LaunchRefused, RunDirLock
+    from bus.settings import listen_conflict
+    from fleet.logfile import LogLocked, check_not_locked
+
+    roles = {c.role for c in children}
+    if "recorder" in roles:
+        try:
+            check_not_locked(out)
+        except LogLocked as error:
+            raise LaunchRefused(str(error)) from None
+    listens = ("router" in roles) if config.bus.mode == "client" else ("world" in roles)
+    if listens:
+        conflict = listen_conflict(hub or config.bus.hub)
+        if conflict:
+            raise LaunchRefused(conflict)
+    return RunDirLock(log_dir)
 
 
 @app.command()

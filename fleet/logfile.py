@@ -11,8 +11,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import multiprocessing
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +36,45 @@ class LogError(ValueError):
     """A file that is not a readable fleet log."""
 
 
+class LogLocked(LogError):
+    """The log file is being written by another writer (another run, or ``fleet sim``)."""
+
+
+def _locked_message(path: str | Path) -> str:
+    return f"{path} is being written by another run: choose another file with --out"
+
+
+def open_exclusive(path: str | Path) -> IO[bytes]:
+    """Open `path` for writing, truncated, holding an exclusive lock on it for as long as it is open.
+
+    The lock is taken before truncating, so a file another writer holds is
+    never touched; the kernel releases it when the writer exits, even by
+    SIGKILL. Raises :class:`LogLocked`.
+    """
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise LogLocked(_locked_message(path)) from None
+    os.ftruncate(fd, 0)
+    return os.fdopen(fd, "wb")
+
+
+def check_not_locked(path: str | Path) -> None:
+    """Raise :class:`LogLocked` if a writer holds `path` now (nothing is changed)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise LogLocked(_locked_message(path)) from None
+    finally:
+        os.close(fd)  # releases the probe's lock
+
+
 class LogWriter:
     """Writes fleet messages to an MCAP stream.
 
@@ -42,7 +83,8 @@ class LogWriter:
     Parameters
     ----------
     output : path or binary stream
-        Where to write.
+        Where to write; a path is locked while it is written
+        (:func:`open_exclusive`).
     chunk_size : int
         Bytes per MCAP chunk; a killed writer loses at most the open chunk.
     compression : {"zstd", "lz4", "none"}
@@ -61,7 +103,7 @@ class LogWriter:
         chunked: bool = True,
     ) -> None:
         self._own_stream = isinstance(output, (str, Path))
-        self._stream: IO[bytes] = open(output, "wb") if self._own_stream else output  # type: ignore[assignment]
+        self._stream: IO[bytes] = open_exclusive(output) if self._own_stream else output  # type: ignore[arg-type, assignment]
         self._writer = Writer(
             self._stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()], use_chunking=chunked
         )
@@ -141,6 +183,7 @@ class BackgroundLogWriter:
     """
 
     def __init__(self, path: str | Path, batch: int = 2000, chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
+        check_not_locked(path)  # the writer process takes the lock; refuse here, with a clear error
         # spawn, not fork: the parent may hold threads (zenoh) that a fork would copy half-way
         context = multiprocessing.get_context("spawn")
         self._conn, child = context.Pipe()

@@ -39,33 +39,42 @@ class VehicleCheck:
 
 
 def check(path: str | Path) -> list[VehicleCheck]:
-    """Re-execute every vehicle's decisions from the log at `path`."""
+    """Re-execute every vehicle's decisions from the log at `path`.
+
+    A vehicle that restarted has one run of decisions per incarnation
+    (header ``boot``), each numbered from 0; samples are found by their
+    sender's (boot, seq), so the incarnations never mix.
+    """
     config = read_config(path)
     vehicles = config.graph.vehicles
     decisions: dict[str, list[DecisionRecord]] = {v: [] for v in vehicles}
     world: dict[str, dict[int, WorldPose]] = {v: {} for v in vehicles}
-    poses: dict[str, dict[int, Pose]] = {}
-    refvels: dict[str, dict[int, RefVel]] = {}
+    poses: dict[str, dict[tuple[int, int], Pose]] = {}
+    refvels: dict[str, dict[tuple[int, int], RefVel]] = {}
     for record in iter_records(path):
         message: Message = record.message
+        header = message.header
         if isinstance(message, DecisionRecord) and record.vehicle in decisions:
             decisions[record.vehicle].append(message)
         elif isinstance(message, WorldPose) and record.vehicle in world:
-            world[record.vehicle][message.header.seq] = message
+            world[record.vehicle][header.seq] = message
         elif isinstance(message, Pose):  # (world measurements are WorldPose, not Pose)
-            poses.setdefault(record.vehicle or "", {})[message.header.seq] = message
+            poses.setdefault(record.vehicle or "", {})[(header.boot, header.seq)] = message
         elif isinstance(message, RefVel):
-            refvels.setdefault(record.vehicle or "", {})[message.header.seq] = message
+            refvels.setdefault(record.vehicle or "", {})[(header.boot, header.seq)] = message
     results = []
     for name in vehicles:
         result = VehicleCheck(name)
         controller = VehicleController(config, name)
-        after: tuple[int, tuple[tuple[float, float], tuple[float, float], float]] | None = None  # (seq, state)
-        for rec in sorted(decisions[name], key=lambda d: d.header.seq):
+        after: tuple[tuple[int, int], tuple[tuple[float, float], tuple[float, float], float]] | None = None  # (boot, seq), state
+        for rec in sorted(decisions[name], key=lambda d: (d.header.boot, d.header.seq)):
+            if after is not None and after[0][0] != rec.header.boot:
+                # a new incarnation: a fresh controller, as the restarted process had
+                controller, after = VehicleController(config, name), None
             result.decisions += 1
             recorded = rec.estimate is not None and rec.estimate_rate is not None and rec.estimate_t is not None
             start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t) if recorded else None
-            if start_state is not None and after is not None and after[0] == rec.header.seq - 1:
+            if start_state is not None and after is not None and after[0] == (rec.header.boot, rec.header.seq - 1):
                 # the estimator evolved from the previous decision exactly as re-executed
                 gap = max(abs(a - b) for a, b in zip(_flat(after[1]), _flat(start_state)))  # type: ignore[arg-type]
                 result.max_state_gap = max(result.max_state_gap, gap)
@@ -75,7 +84,8 @@ def check(path: str | Path) -> list[VehicleCheck]:
                 result.waiting += 1
                 continue
             measurement = world[name].get(rec.world_seq)
-            inputs = [(u.leader, poses.get(u.leader, {}).get(u.pose_seq), refvels.get(u.leader, {}).get(u.refvel_seq)) for u in rec.used]
+            inputs = [(u.leader, poses.get(u.leader, {}).get((u.boot, u.pose_seq)), refvels.get(u.leader, {}).get((u.boot, u.refvel_seq)))
+                      for u in rec.used]
             if measurement is None or any(p is None or r is None for _, p, r in inputs):
                 result.missing_inputs += 1
                 continue
@@ -85,7 +95,7 @@ def check(path: str | Path) -> list[VehicleCheck]:
             if start_state is not None:  # else (older logs) the state carries over from the last decision
                 controller.set_estimator_state(*start_state)  # type: ignore[arg-type]
             decision = controller.on_world_pose(measurement)
-            after = (rec.header.seq, controller.estimator_state())
+            after = ((rec.header.boot, rec.header.seq), controller.estimator_state())
             if decision is None:
                 result.missing_inputs += 1
                 continue

@@ -8,24 +8,25 @@ import pytest
 
 from bus.base import key_matches
 from bus.clock import ManualClock
-from bus.link import MAX_PAYLOAD, LinkPublisher, LinkReceiver
+from bus.link import MAX_PAYLOAD, LinkPublisher, LinkReceiver, Sender
 from bus.memory import MemoryBus
 from bus.messages import Pose, encode_fields
 
 
 def _pose(sysid: int, seq: int, x: float = 1.0) -> bytes:
-    return encode_fields("pose", sysid, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0])
+    return encode_fields("pose", sysid, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def test_publisher_numbers_and_stamps_every_message() -> None:
     bus, clock = MemoryBus(), ManualClock()
-    publisher = LinkPublisher(bus, "fleet/x/v1/cmd", "cmd", sysid=7, compid=1, clock=clock)
+    publisher = LinkPublisher(bus, "fleet/x/v1/cmd", "cmd", Sender(sysid=7, compid=1, boot=55, instance=9), clock)
     publisher.send(0.0, (1.0, 0.1))
     clock.advance(0.25)
     publisher.send(0.05, (1.5, 0.2))
     headers = [json.loads(payload)["header"] for _, payload in bus.published]
     assert [h["seq"] for h in headers] == [0, 1]
     assert {h["sysid"] for h in headers} == {7}
+    assert {(h["boot"], h["instance"]) for h in headers} == {(55, 9)}
     assert headers[1]["stamp"] - headers[0]["stamp"] == 250_000_000
     assert [h["t"] for h in headers] == [0.0, 0.05]
 
@@ -43,7 +44,7 @@ def test_receiver_accepts_in_order_and_counts_gaps() -> None:
         (b"\x00\xff garbage", "malformed"),
         (b'{"header": {"sysid": 2', "malformed"),
         (b'{"header":{"sysid":2,"compid":1,"seq":9,"stamp":1,"t":0},"v":1.0,"omega":0.0}', "schema"),
-        (encode_fields("pose", 2, 1, 9, 1, 0.0, [float("inf"), 0, 0, 0, 0, 0]), "non_finite"),
+        (encode_fields("pose", 2, 1, 9, 1, 0.0, [float("inf"), 0, 0, 0, 0, 0, 0.0, 0.0]), "non_finite"),
         (b'{"header":{"sysid":2,"compid":1,"seq":9,"stamp":1,"t":0},"x":NaN,"y":0,"theta":0,"xe":0,"ye":0,"thetae":0}', "non_finite"),
         (_pose(3, 9), "sysid"),
         (_pose(2, 0), "duplicate"),
@@ -92,3 +93,65 @@ def test_stamps_far_in_the_future_are_rejected_and_latency_is_measured() -> None
     fine = encode_fields("pose", 2, 1, 1, now - 3_000_000, 0.0, [0.0] * 8)
     assert receiver.accept(fine, arrival_ns=now) is not None
     assert list(receiver.latencies_ms) == [3.0]
+
+
+def _from(boot: int, seq: int, x: float = 1.0, instance: int = 0) -> bytes:
+    return encode_fields("pose", 2, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0], boot=boot, instance=instance)
+
+
+def test_a_restarted_sender_is_accepted_at_once_and_counted() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2)
+    for seq in range(500):
+        assert receiver.accept(_from(1, seq)) is not None
+    first = receiver.accept(_from(2, 0, x=7.0))  # the new incarnation numbers from 0 again
+    assert first is not None and first.x == 7.0 and receiver.change == "restarted"
+    assert all(receiver.accept(_from(2, seq)) is not None for seq in range(1, 50))
+    assert receiver.restarts == 1 and receiver.outliers == 0 and receiver.boot == 2
+    assert receiver.accept(_from(1, 500)) is None  # the dead incarnation's straggler: the new one is confirmed
+    assert receiver.dropped == {"old": 1} and receiver.boot == 2 and receiver.lost == 0
+
+
+def test_one_forged_sequence_number_never_locks_out_the_real_sender() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2)
+    for seq in range(100):
+        receiver.accept(_from(1, seq))
+    forged = receiver.accept(_from(1, 10**15, x=99.0))  # the same incarnation, seq 10^15
+    assert forged is not None and receiver.change == "jumped"
+    back = receiver.accept(_from(1, 100, x=3.0))  # the real sender goes on: back to its stream
+    assert back is not None and back.x == 3.0 and receiver.change == "outlier"
+    assert receiver.accept(_from(1, 10**15 + 1)) is None  # the outlier's stream stays rejected
+    assert all(receiver.accept(_from(1, seq)) is not None for seq in range(101, 200))
+    assert receiver.outliers == 1 and receiver.last_seq == 199 and receiver.lost == 0
+
+
+def test_one_forged_incarnation_never_locks_out_the_real_sender() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2)
+    for seq in range(100):
+        receiver.accept(_from(1, seq))
+    assert receiver.accept(_from(777, 10**15)) is not None and receiver.change == "restarted"
+    assert receiver.accept(_from(1, 100)) is not None and receiver.change == "outlier"
+    assert receiver.restarts == 0 and receiver.outliers == 1 and receiver.boot == 1
+    assert all(receiver.accept(_from(1, seq)) is not None for seq in range(101, 150))
+
+
+def test_a_long_outage_is_a_jump_the_real_stream_then_confirms() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2)
+    for seq in range(10):
+        receiver.accept(_from(1, seq))
+    assert receiver.accept(_from(1, 10 + 2 * LinkReceiver.WINDOW)) is not None  # past the window: a jump
+    assert receiver.accept(_from(1, 11 + 2 * LinkReceiver.WINDOW)) is not None and receiver.change == ""
+    assert receiver.outliers == 0 and receiver.accept(_from(1, 10)) is None  # the old stream is forgotten now
+
+
+def test_another_run_instance_is_dropped_and_counted() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2, instance=5)
+    assert receiver.accept(_from(1, 0, instance=6)) is None
+    assert receiver.accept(_from(1, 1, instance=5)) is not None
+    assert receiver.dropped == {"instance": 1} and receiver.accepted == 1
+
+
+def test_encode_fields_refuses_a_short_or_long_body() -> None:
+    with pytest.raises(ValueError, match="6 values for 8 fields"):
+        encode_fields("pose", 2, 1, 0, 0, 0.0, [0.0] * 6)
+    with pytest.raises(ValueError, match="3 values for 2 fields"):
+        encode_fields("cmd", 2, 1, 0, 0, 0.0, [0.0] * 3)

@@ -87,7 +87,7 @@ seq = 10**6
 end = time.monotonic() + 25
 while time.monotonic() < end:
     for name, sysid in (("v2", 2), ("v3", 3)):
-        bus.publish(f"fleet/triangle/{{name}}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0]))
+        bus.publish(f"fleet/triangle/{{name}}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0]))
         bus.publish(f"fleet/triangle/{{name}}/refvel", encode_fields("refvel", sysid, 1, seq, 0, 0.0, [9.0, 3.0, 1.0, 1.0]))
     bus.publish("fleet/triangle/v1/pose", b"garbage from an impostor")
     seq += 1
