@@ -2,8 +2,9 @@
 
 :class:`VehicleController` holds what the vehicle knows (its leaders' latest
 samples, its reference-velocity estimate) and turns each measurement of its
-own pose into a :class:`Decision`, using exactly the core functions the
-simulator uses, with the vehicle's own incoming edges and ``n = 1``.
+own pose into a :class:`Decision` through the core's decision pipeline
+(:mod:`fleet.core.decision`), the same function the simulator runs, with the
+vehicle's own incoming edges and ``n = 1``.
 """
 
 from __future__ import annotations
@@ -15,10 +16,7 @@ import numpy as np
 
 from bus.messages import Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
-from fleet.core.control import basic_ftc, consensus_ftc
-from fleet.core.estimators import Estimator, feedforward_rate, first_order_rate
-from fleet.core.formation import tracking_errors
-from fleet.core.kinematics import integrate_unicycle
+from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, decide_commands, estimate_rates, next_last_t
 
 
 @dataclass(frozen=True)
@@ -63,22 +61,17 @@ class VehicleController:
         self.reference = graph.reference
         incoming = graph.incoming(name)
         self.leaders = tuple(edge.leader for edge in incoming)
-        self._offset = np.array([edge.offset for edge in incoming], dtype=float)
-        self._share = np.array([edge.share for edge in incoming], dtype=float)
-        self._weight = np.array([edge.weight for edge in incoming], dtype=float)
-        self._follower = np.zeros(len(incoming), dtype=np.intp)
-        ctrl = config.controller
-        self._law = ctrl.law
-        self._c1, self._c2 = ctrl.c1, ctrl.c2
-        self._coupling = ctrl.coupling
-        self._estimator = ctrl.estimator
-        self._gamma = ctrl.gamma
-        links = config.links
-        self._max_age = links.max_age
-        self._hold = links.hold_s
-        self._predict = links.on_leader_lost == "predict"
-        self._compensate = links.delay_compensation
-        self.refvel_hat = np.array([ctrl.refvel0], dtype=float)
+        reference_edge = self.leaders.index(self.reference) if self.reference in self.leaders else -1
+        self._edges = EdgeSet(
+            follower=np.zeros(len(incoming), dtype=np.intp),
+            offset=np.array([edge.offset for edge in incoming], dtype=float),
+            share=np.array([edge.share for edge in incoming], dtype=float),
+            weight=np.array([edge.weight for edge in incoming], dtype=float),
+            reference_edge=np.array([reference_edge], dtype=np.intp),
+        )
+        self._law = config.law
+        self._failsafe = config.links.failsafe
+        self.refvel_hat = np.array([config.controller.refvel0], dtype=float)
         self.refvel_rate = np.zeros((1, 2))
         self.last_t: float | None = None
         self.leader_pose: dict[str, Pose] = {}
@@ -89,8 +82,11 @@ class VehicleController:
         count = len(self.leaders)
         self._leader_pose = np.zeros((count, 3))
         self._leader_error = np.zeros((count, 3))
+        self._leader_speed = np.zeros((count, 2))
         self._leader_refvel = np.zeros((count, 2))
         self._leader_rate = np.zeros((count, 2))
+        self._pose_t = np.zeros(count)
+        self._refvel_t = np.zeros(count)
 
     def estimator_state(self) -> tuple[tuple[float, float], tuple[float, float], float]:
         """``(estimate, its rate, time of the last decision or -1)``: what a decision starts from."""
@@ -111,12 +107,15 @@ class VehicleController:
         row = self._row[leader]
         self._leader_pose[row] = (message.x, message.y, message.theta)
         self._leader_error[row] = (message.xe, message.ye, message.thetae)
+        self._leader_speed[row] = (message.v, message.omega)
+        self._pose_t[row] = message.header.t
 
     def on_leader_refvel(self, leader: str, message: RefVel) -> None:
         self.leader_refvel[leader] = message
         row = self._row[leader]
         self._leader_refvel[row] = (message.v_hat, message.omega_hat)
         self._leader_rate[row] = (message.v_hat_rate, message.omega_hat_rate)
+        self._refvel_t[row] = message.header.t
 
     @property
     def ready(self) -> bool:
@@ -125,10 +124,7 @@ class VehicleController:
 
     def fresh(self, t: float) -> bool:
         """Whether every leader's latest pose and refvel are from `t` or later."""
-        return self.ready and all(
-            self.leader_pose[lead].header.t >= t - 1e-9 and self.leader_refvel[lead].header.t >= t - 1e-9
-            for lead in self.leaders
-        )
+        return self.ready and bool(np.all(self._pose_t >= t - 1e-9) and np.all(self._refvel_t >= t - 1e-9))
 
     def missing(self) -> tuple[str, ...]:
         return tuple(lead for lead in self.leaders if lead not in self.leader_pose or lead not in self.leader_refvel)
@@ -148,65 +144,35 @@ class VehicleController:
         if not self.ready:
             return None
         t = message.header.t
+        age = np.maximum(t - self._pose_t, 0.0)
+        samples = EdgeSamples(
+            self._leader_pose, self._leader_error, self._leader_speed, self._leader_refvel, self._leader_rate,
+            age, np.maximum(t - self._refvel_t, 0.0), np.ones(len(self.leaders), dtype=bool),
+        )
+        last_t = np.array([np.nan if self.last_t is None else self.last_t])
+        pose = np.array([[message.x, message.y, message.theta]])
+        decided = decide_commands(t, pose, self.refvel_hat, self.refvel_rate, last_t, self._edges, samples, self._law, self._failsafe)
+        command = (float(decided.command[0, 0]), float(decided.command[0, 1]))
+        if on_command is not None:
+            on_command(t, command)
+        rate = estimate_rates(decided, self._edges, samples, self._law)
+        mode = int(decided.mode[0])
+        if mode == WAIT:  # cannot happen once ready; kept for completeness
+            return None
+        self.refvel_hat = decided.refvel_hat
+        self.refvel_rate = rate
+        after = next_last_t(t, decided.mode, last_t)[0]
+        self.last_t = None if np.isnan(after) else float(after)
         poses = [self.leader_pose[lead] for lead in self.leaders]
         refvels = [self.leader_refvel[lead] for lead in self.leaders]
-        age = np.array([max(0.0, t - p.header.t) for p in poses])
-        mode = "track"
-        if np.any(age > self._max_age):
-            mode = "predict" if self._predict and np.all(age <= self._hold) else "stop"
-        used = tuple((lead, p.header.seq, r.header.seq, p.header.boot) for lead, p, r in zip(self.leaders, poses, refvels))
-        if mode == "stop":
-            # failsafe: stand still, estimator frozen, until the leaders are back
-            if on_command is not None:
-                on_command(t, (0.0, 0.0))
-            self.last_t = None
-            return Decision(t, (message.x, message.y, message.theta), (0.0, 0.0, 0.0), (0.0, 0.0),
-                            tuple(self.refvel_hat[0].tolist()), (0.0, 0.0), used, tuple(age.tolist()), mode)  # type: ignore[arg-type]
-        if self.last_t is not None and t > self.last_t:
-            # explicit Euler over the time since the last decision, as the simulator does
-            self.refvel_hat = self.refvel_hat + (t - self.last_t) * self.refvel_rate
-        leader_pose, leader_refvel = self._leader_pose, self._leader_refvel
-        if mode == "predict" or self._compensate:
-            # dead-reckon each sample to now with the leader's own v, omega (the core's exact step)
-            leader_pose, leader_refvel = self.extrapolated(age)
-        own = np.array([[message.x, message.y, message.theta]])
-        error = tracking_errors(own, leader_pose, self._offset, self._share, self._follower)
-        if self._law == "basic":
-            ref = leader_refvel[self._row[self.reference]]
-            command = basic_ftc(error, ref[0], ref[1], self._c1, self._c2)
-            self.refvel_hat = ref[None, :].copy()
-            rate = np.zeros((1, 2))
-        else:
-            command = consensus_ftc(
-                error, self.refvel_hat, self._leader_error, self._weight, self._follower, self._c1, self._c2, self._coupling
-            )
-        command_pair = (float(command[0, 0]), float(command[0, 1]))
-        if on_command is not None:
-            on_command(t, command_pair)
-        if self._law != "basic":
-            if self._estimator is Estimator.FIRST_ORDER:
-                rate = first_order_rate(self.refvel_hat, leader_refvel, self._weight, self._follower)
-            else:
-                rate = feedforward_rate(
-                    self.refvel_hat, leader_refvel, self._leader_rate, self._weight, self._follower, self._gamma
-                )
-        self.refvel_rate = rate
-        self.last_t = t
         return Decision(
             t=t,
             pose=(message.x, message.y, message.theta),
-            error=tuple(error[0].tolist()),  # type: ignore[arg-type]
-            command=command_pair,
-            refvel_hat=tuple(self.refvel_hat[0].tolist()),  # type: ignore[arg-type]
+            error=tuple(decided.error[0].tolist()),  # type: ignore[arg-type]
+            command=command,
+            refvel_hat=tuple(decided.refvel_hat[0].tolist()),  # type: ignore[arg-type]
             refvel_rate=tuple(rate[0].tolist()),  # type: ignore[arg-type]
-            used=used,
+            used=tuple((lead, p.header.seq, r.header.seq, p.header.boot) for lead, p, r in zip(self.leaders, poses, refvels)),
             leader_age=tuple(age.tolist()),
-            mode=mode,
+            mode=MODE_NAMES[mode],
         )
-
-    def extrapolated(self, age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Leader poses moved forward by `age` (s, per leader) with their published v, omega,
-        and their estimates moved forward with their published rates."""
-        speeds = np.array([[p.v, p.omega] for p in (self.leader_pose[lead] for lead in self.leaders)])
-        pose = integrate_unicycle(self._leader_pose, speeds[:, 0] * age, speeds[:, 1] * age, 1.0)
-        return pose, self._leader_refvel + age[:, None] * self._leader_rate

@@ -1,24 +1,25 @@
 """Deterministic fault injection at the receiving end of a link.
 
-A link is one leader topic as heard by one follower. Each
-:class:`~fleet.config.FaultConfig` that matches a link is applied in order:
-a blackout window (simulated time of sending) drops, ``drop`` drops with that
-probability, ``delay_ms`` plus a uniform ``±jitter_ms`` delays (simulated
-milliseconds). The draws are a hash of (seed, link, topic, seq), so the same
-message meets the same fate in every run and in every process.
+A link is one leader topic as heard by one follower. The faults of
+:class:`~fleet.config.FaultConfig` that match a link decide each message's
+fate through :func:`fleet.core.links.fates`, the model the in-process
+simulator applies too: a blackout window (simulated time of sending) drops,
+``drop`` drops with that probability, ``delay_ms`` plus a uniform
+``±jitter_ms`` delays (simulated milliseconds). The draws depend only on
+(seed, link, topic, seq), so the same message meets the same fate in every
+run, in every process and in ``fleet sim``.
 """
 
 from __future__ import annotations
 
-import hashlib
 import re
-import struct
 from dataclasses import dataclass
 
-from fleet.config import FaultConfig
+from pydantic import ValidationError
 
-_SEQ = re.compile(rb'"seq":(\d+)')
-_T = re.compile(rb'"t":(-?[0-9.eE+-]+)')
+from bus.messages import decode_header
+from fleet.config import FaultConfig
+from fleet.core.links import fates, stream_key
 
 
 @dataclass(frozen=True)
@@ -30,19 +31,15 @@ class Fate:
     reason: str = ""
 
 
-def _uniforms(seed: int, link: str, topic: str, seq: int) -> tuple[float, float]:
-    digest = hashlib.blake2b(f"{seed}|{link}|{topic}|{seq}".encode(), digest_size=16).digest()
-    a, b = struct.unpack("<QQ", digest)
-    return a / 2**64, b / 2**64
-
-
 class LinkFaults:
     """The faults of one link (`leader` as heard by `follower`, on `topic`)."""
 
     def __init__(self, faults: list[FaultConfig], leader: str, follower: str, topic: str) -> None:
-        self.faults = [f for f in faults if f.matches(leader, follower)]
+        matching = [f for f in faults if f.matches(leader, follower)]
+        self.faults = tuple(f.params for f in matching)
         self.link = f"{leader}->{follower}"
         self.topic = topic
+        self._keys = tuple(stream_key(f.seed, self.link, topic) for f in self.faults)
 
     def __bool__(self) -> bool:
         return bool(self.faults)
@@ -50,23 +47,17 @@ class LinkFaults:
     def fate(self, payload: bytes) -> Fate:
         """The fate of `payload`; messages without a readable header pass untouched
         (the link layer counts them as bad)."""
-        seq_match, t_match = _SEQ.search(payload), _T.search(payload)
-        if not self.faults or seq_match is None or t_match is None:
+        if not self.faults:
             return Fate(False, 0.0)
-        seq = int(seq_match.group(1))
         try:
-            sent = float(t_match.group(1))
-        except ValueError:
+            header = decode_header(payload)
+        except ValidationError:
             return Fate(False, 0.0)
-        delay = 0.0
-        for fault in self.faults:
-            if any(start <= sent < end for start, end in fault.blackout):
-                return Fate(True, 0.0, "blackout")
-            drop_draw, jitter_draw = _uniforms(fault.seed, self.link, self.topic, seq)
-            if drop_draw < fault.drop:
-                return Fate(True, 0.0, "drop")
-            delay += (fault.delay_ms + fault.jitter_ms * (2.0 * jitter_draw - 1.0)) / 1000.0
-        return Fate(False, max(0.0, delay))
+        dropped, delay = fates(self.faults, self._keys, [header.seq], header.t)
+        if dropped[0]:
+            blackout = any(start <= header.t < end for f in self.faults for start, end in f.blackout)
+            return Fate(True, 0.0, "blackout" if blackout else "drop")
+        return Fate(False, float(delay[0]))
 
 
 _FLAG = re.compile(r"^(?P<link>[^=]+)=(?P<value>.+)$")

@@ -16,8 +16,10 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from bus.keys import NAME_PATTERN, RESERVED_NAMES
 from fleet.core.control import Coupling
+from fleet.core.decision import FailsafeParams, LawParams
 from fleet.core.estimators import Estimator
 from fleet.core.graph import Edge, FormationGraph, GraphError
+from fleet.core.links import FaultParams
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -221,6 +223,11 @@ class LinksConfig(_Strict):
     delay_compensation: bool = False  # extrapolate every sample by its age with the leader's v, omega
     future_tolerance: Positive = 2.0  # s of wall time; stamps further ahead are rejected
 
+    @property
+    def failsafe(self) -> FailsafeParams:
+        """The decision pipeline's failsafe parameters."""
+        return FailsafeParams(self.max_age, self.hold_s, self.on_leader_lost == "predict", self.delay_compensation)
+
 
 LINK_PATTERN = r"^([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)->([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)$"
 
@@ -253,6 +260,11 @@ class FaultConfig(_Strict):
 
     def matches(self, leader: str, follower: str) -> bool:
         return self.leader in ("*", leader) and self.follower in ("*", follower)
+
+    @property
+    def params(self) -> FaultParams:
+        """The link fault model's parameters."""
+        return FaultParams(self.delay_ms, self.jitter_ms, self.drop, tuple(self.blackout), self.seed)
 
 
 class CheckConfig(_Strict):
@@ -306,6 +318,12 @@ class FleetConfig(_Strict):
             Edge(e.leader, e.follower, e.d, e.weight, (e.share.x, e.share.y, e.share.theta)) for e in self.edges
         ]
         return FormationGraph.build(self.reference.name, [v.name for v in self.vehicles], edges)
+
+    @property
+    def law(self) -> LawParams:
+        """The decision pipeline's law parameters."""
+        c = self.controller
+        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma)
 
     @cached_property
     def reference_model(self) -> Reference:

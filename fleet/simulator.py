@@ -1,12 +1,18 @@
 """In-process closed-loop simulator: deterministic, vectorised, no I/O.
 
-It advances all vehicles in lock-step at ``run.dt`` with the core's laws and
-hands a :class:`Snapshot` to a caller-supplied sink every ``1 / log_rate``
-seconds. Writing files, progress bars and pacing are the caller's business.
+It advances all vehicles at ``run.dt`` with the world's exact unicycle step
+and, every control period, lets every vehicle decide through the core's
+decision pipeline (:mod:`fleet.core.decision`), the very function each vehicle
+process runs, called here once per depth level of the graph with all of the
+level's vehicles. Leaders decide before their followers, so a follower uses
+its leaders' samples of the same instant, as a vehicle process does when they
+arrive in time.
 
-Every vehicle uses its leaders' values of the same instant, which is the
-idealised synchronous version of what the distributed agents do with the
-latest samples they heard.
+With ``[[faults]]`` the samples go through :class:`fleet.sim_links.SimulatedLinks`:
+the runtime's delays, jitter, drops and blackouts, in simulated time and with
+the same draws; the failsafes (``[links]``) then act as they do in the
+runtime. It hands a :class:`Snapshot` to a caller-supplied sink every
+``1 / log_rate`` seconds; files, progress bars and pacing are the caller's.
 """
 
 from __future__ import annotations
@@ -18,11 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet.config import FleetConfig
-from fleet.core.control import basic_ftc, consensus_ftc
-from fleet.core.estimators import Estimator, feedforward_rate, first_order_rate
-from fleet.core.formation import tracking_errors
+from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, decide_commands, estimate_rates, next_last_t
 from fleet.core.kinematics import integrate_unicycle
 from fleet.core.reference import ReferenceState
+from fleet.sim_links import LinkEvent, SimulatedLinks
 
 Array = NDArray[np.float64]
 
@@ -47,6 +52,10 @@ class Snapshot:
         Reference-velocity estimates and their rates.
     reference : ndarray, shape (7,)
         ``(x, y, theta, v, omega, v_dot, omega_dot)`` of the reference.
+    mode : ndarray of int8, shape (N,)
+        Each vehicle's mode at its last decision (:data:`fleet.core.decision.MODE_NAMES`).
+    events : tuple of LinkEvent
+        Links lost or heard again since the previous snapshot.
     """
 
     step: int
@@ -57,16 +66,18 @@ class Snapshot:
     refvel_hat: Array
     refvel_rate: Array
     reference: Array
+    mode: NDArray[np.int8]
+    events: tuple[LinkEvent, ...] = ()
 
 
 @dataclass(frozen=True)
 class _Level:
-    """Edges into the followers of one graph depth (feedforward estimator)."""
+    """The vehicles of one graph depth and their incoming edges."""
 
     vehicles: NDArray[np.intp]
-    edges: NDArray[np.intp]
-    leaders: NDArray[np.intp]
-    local_follower: NDArray[np.intp]
+    edge_ids: NDArray[np.intp]  # into the graph's edge arrays
+    leaders: NDArray[np.intp]  # leader vertex of each edge
+    edges: EdgeSet  # followers numbered within the level
 
 
 class SimulationDiverged(RuntimeError):
@@ -80,48 +91,62 @@ class SimulationDiverged(RuntimeError):
 class Simulation:
     """Closed loop of a :class:`~fleet.config.FleetConfig`.
 
-    State: ``pose`` (N, 3) and ``refvel_hat`` (N, 2); the reference is a
-    function of time. Call :meth:`step` to advance one ``dt`` or :meth:`run`.
+    State: the vehicles' postures and, per vehicle, the estimate, its rate and
+    the time of its last running decision; the reference is a function of
+    time. Call :meth:`step` to advance one ``dt`` or :meth:`run`.
     """
 
     def __init__(self, config: FleetConfig) -> None:
         self.config = config
         graph = config.graph
-        ctrl = config.controller
         self.n = graph.n_vehicles
         self.dt = config.run.dt
         self.steps = int(round(config.run.duration / self.dt))
         self.log_every = max(1, int(round(1.0 / (config.run.log_rate * self.dt))))
         self.control_every = config.run.control_every
-        self._held: tuple[Array, Array, Array] | None = None
+        self.period = config.run.control_period
+        self._law = config.law
+        self._failsafe = config.links.failsafe
         edges = graph.arrays
-        self._leader = edges.leader
-        self._follower = edges.follower
-        self._offset = edges.offset
-        self._share = edges.share
-        self._weight = edges.weight
-        self._law = ctrl.law
-        self._c1, self._c2 = ctrl.c1, ctrl.c2
-        self._coupling = ctrl.coupling
-        self._estimator = ctrl.estimator
-        self._gamma = ctrl.gamma
         times = np.arange(self.steps + 1) * self.dt
         ref: ReferenceState = config.reference_model.state(times)
         self._ref_pose = ref.pose
         self._ref_refvel = ref.refvel
         self._ref_rate = ref.refvel_rate
-        # vertex buffers: rows 0..N-1 the vehicles, row N the reference (paper order)
-        self._vertex_pose = np.zeros((self.n + 1, 3))
-        self._vertex_error = np.zeros((self.n + 1, 3))
-        self._vertex_refvel = np.zeros((self.n + 1, 2))
-        self._vertex_rate = np.zeros((self.n + 1, 2))
-        self._vertex_pose[: self.n] = [v.pose for v in config.vehicles]
-        self._vertex_refvel[: self.n] = ctrl.refvel0
-        self._levels = [
-            _Level(vehicles, edge_ids, self._leader[edge_ids], np.searchsorted(vehicles, self._follower[edge_ids]))
-            for vehicles in graph.levels()
-            for edge_ids in [np.flatnonzero(np.isin(self._follower, vehicles))]
-        ]
+        n = self.n
+        self._pose = np.array([v.pose for v in config.vehicles], dtype=float).reshape(n, 3)
+        self._refvel = np.tile(np.asarray(config.controller.refvel0, dtype=float), (n, 1))
+        self._rate = np.zeros((n, 2))
+        self._last_t = np.full(n, np.nan)
+        self._error = np.zeros((n, 3))
+        self._command = np.zeros((n, 2))
+        self._mode = np.full(n, WAIT, dtype=np.int8)
+        self._levels = []
+        for vehicles in graph.levels():
+            edge_ids = np.flatnonzero(np.isin(edges.follower, vehicles))
+            local = np.searchsorted(vehicles, edges.follower[edge_ids])
+            from_reference = np.full(len(vehicles), -1, dtype=np.intp)
+            reference_edges = np.flatnonzero(edges.leader[edge_ids] == n)
+            from_reference[local[reference_edges]] = reference_edges
+            self._levels.append(_Level(vehicles, edge_ids, edges.leader[edge_ids], EdgeSet(
+                local.astype(np.intp), edges.offset[edge_ids], edges.share[edge_ids], edges.weight[edge_ids], from_reference)))
+        # the latest sample of every vertex (rows 0..N-1 the vehicles, row N the reference),
+        # in a ring of recent ticks when faults delay them
+        sources = [np.array([n], dtype=np.intp)] + [level.vehicles for level in self._levels]
+        self._links = SimulatedLinks(config, sources) if config.faults else None
+        # without faults every follower hears its leaders' samples of the instant: the whole fleet
+        # decides in one call, leaders' results resolved within it (decided_here)
+        from_reference = np.full(n, -1, dtype=np.intp)
+        reference_edges = np.flatnonzero(edges.leader == n)
+        from_reference[edges.follower[reference_edges]] = reference_edges
+        self._all = EdgeSet(edges.follower, edges.offset, edges.share, edges.weight, from_reference)
+        self._leader = edges.leader
+        self._decided_here = np.where(edges.leader < n, edges.leader, -1).astype(np.intp)
+        self._depth = len(self._levels)
+        self._edge_zeros = np.zeros(len(edges.leader))
+        self._edge_heard = np.ones(len(edges.leader), dtype=bool)
+        self._events_seen = 0
+        self._decided_at = -1  # step of the latest decision
         self.k = 0
 
     @property
@@ -130,73 +155,108 @@ class Simulation:
 
     @property
     def pose(self) -> Array:
-        return self._vertex_pose[: self.n]
+        return self._pose
 
     @property
     def refvel_hat(self) -> Array:
-        return self._vertex_refvel[: self.n]
+        return self._refvel
 
-    def _control(self) -> tuple[Array, Array, Array]:
-        """Errors, commands and estimator rates at the current step."""
-        k, n = self.k, self.n
-        self._vertex_pose[n] = self._ref_pose[k]
-        self._vertex_refvel[n] = self._ref_refvel[k]
-        self._vertex_rate[n] = self._ref_rate[k]
-        leader = self._leader
-        # np.take is several times faster than fancy indexing for row gathers
-        vertex_cos = np.cos(self._vertex_pose[:, 2])
-        vertex_sin = np.sin(self._vertex_pose[:, 2])
-        error = tracking_errors(
-            self._vertex_pose[:n], self._vertex_pose.take(leader, axis=0), self._offset, self._share, self._follower,
-            pose_trig=(vertex_cos[:n], vertex_sin[:n]), leader_trig=(vertex_cos.take(leader), vertex_sin.take(leader)),
-        )
-        if self._law == "basic":
-            refvel = self._ref_refvel[k]
-            self._vertex_refvel[:n] = refvel
-            return error, basic_ftc(error, refvel[0], refvel[1], self._c1, self._c2), np.zeros((n, 2))
-        self._vertex_error[:n] = error
-        own_refvel = self._vertex_refvel[:n]
-        command = consensus_ftc(
-            error, own_refvel, self._vertex_error.take(leader, axis=0), self._weight, self._follower,
-            self._c1, self._c2, self._coupling,
-        )
-        if self._estimator is Estimator.FIRST_ORDER:
-            rate = first_order_rate(own_refvel, self._vertex_refvel.take(leader, axis=0), self._weight, self._follower)
+    def _decide(self) -> None:
+        """Every vehicle decides at the current step (a control tick), leaders first."""
+        if self._links is None:
+            self._decide_together()
         else:
-            # leaders' rates are needed first: go down the graph level by level
-            for level in self._levels:
-                lead = level.leaders
-                self._vertex_rate[level.vehicles] = feedforward_rate(
-                    self._vertex_refvel.take(level.vehicles, axis=0), self._vertex_refvel.take(lead, axis=0),
-                    self._vertex_rate.take(lead, axis=0),
-                    self._weight[level.edges], level.local_follower, self._gamma,
-                )
-            rate = self._vertex_rate[:n].copy()
-        return error, command, rate
+            self._decide_by_level(self._links)
+        self._decided_at = self.k
+
+    def _reference_row(self) -> tuple[Array, Array, Array, Array]:
+        k = self.k
+        return self._ref_pose[k], self._ref_refvel[k], self._ref_rate[k], self._ref_refvel[k]  # moves with (v_r, omega_r)
+
+    def _store(self, vehicles: NDArray[np.intp] | slice, decided, rate: Array, last_t: Array) -> None:
+        self._error[vehicles] = decided.error
+        self._command[vehicles] = decided.command
+        self._refvel[vehicles] = decided.refvel_hat
+        self._rate[vehicles] = rate
+        self._last_t[vehicles] = next_last_t(self.t, decided.mode, last_t)
+        self._mode[vehicles] = decided.mode
+
+    def _decide_together(self) -> None:
+        """No faults: one pipeline call for the whole fleet."""
+        n, leader = self.n, self._leader
+        ref_pose, ref_refvel, ref_rate, _speed = self._reference_row()
+        vertex_pose = np.concatenate([self._pose, ref_pose[None, :]])
+        vertex_refvel = np.concatenate([self._refvel, ref_refvel[None, :]])  # vehicle rows are resolved in the call
+        vertex_rate = np.concatenate([self._rate, ref_rate[None, :]])
+        # np.take is several times faster than fancy indexing for row gathers
+        vertex_cos = np.cos(vertex_pose[:, 2])
+        vertex_sin = np.sin(vertex_pose[:, 2])
+        leader_refvel = vertex_refvel.take(leader, axis=0)
+        samples = EdgeSamples(
+            vertex_pose.take(leader, axis=0), np.zeros((len(leader), 3)), leader_refvel, leader_refvel,
+            vertex_rate.take(leader, axis=0), self._edge_zeros, self._edge_zeros, self._edge_heard,
+            trig=(vertex_cos.take(leader), vertex_sin.take(leader)), decided_here=self._decided_here, depth=self._depth,
+        )
+        last_t = self._last_t
+        decided = decide_commands(self.t, self._pose, self._refvel, self._rate, last_t, self._all, samples, self._law,
+                                  self._failsafe, pose_trig=(vertex_cos[:n], vertex_sin[:n]))
+        rate = estimate_rates(decided, self._all, samples, self._law)
+        self._store(slice(None), decided, rate, last_t.copy())
+
+    def _decide_by_level(self, links: SimulatedLinks) -> None:
+        """Faults: level by level, each hearing what the link model delivers."""
+        k, n, t = self.k, self.n, self.t
+        tick = k // self.control_every
+        slot = links.begin_tick(tick)
+        vertex_pose, vertex_error, vertex_speed = links.pose[slot], links.error[slot], links.speed[slot]
+        vertex_refvel, vertex_rate = links.refvel[slot], links.rate[slot]
+        vertex_pose[:n] = self._pose
+        vertex_pose[n], vertex_refvel[n], vertex_rate[n], vertex_speed[n] = self._reference_row()
+        vertex_error[n] = 0.0
+        sent = np.ones(n + 1, dtype=bool)
+        links.publish(tick, 0, sent)
+        for source, level in enumerate(self._levels, start=1):
+            vehicles = level.vehicles
+            samples = links.samples(tick, level.edge_ids)
+            last_t = self._last_t.take(vehicles)
+            decided = decide_commands(t, self._pose.take(vehicles, axis=0), self._refvel.take(vehicles, axis=0),
+                                      self._rate.take(vehicles, axis=0), last_t, level.edges, samples, self._law, self._failsafe)
+            rate = estimate_rates(decided, level.edges, samples, self._law)
+            self._store(vehicles, decided, rate, last_t)
+            # this level's samples of the instant, for the levels below and for later ticks
+            vertex_error[vehicles] = decided.error
+            vertex_speed[vehicles] = decided.command
+            vertex_refvel[vehicles] = decided.refvel_hat
+            vertex_rate[vehicles] = rate
+            sent[vehicles] = decided.mode != WAIT  # a waiting vehicle publishes nothing
+            links.publish(tick, source, sent)
 
     def snapshot(self) -> Snapshot:
-        """The current instant (computes, does not advance)."""
-        error, command, rate = self._control()
-        return self._snapshot(error, command, rate)
+        """The current instant (decides first if this is a control tick not yet decided)."""
+        if self._decided_at != self.k and self.k % self.control_every == 0:
+            self._decide()
+        return self._snapshot()
 
-    def _snapshot(self, error: Array, command: Array, rate: Array) -> Snapshot:
+    def _snapshot(self) -> Snapshot:
         k = self.k
         reference = np.concatenate([self._ref_pose[k], self._ref_refvel[k], self._ref_rate[k]])
-        return Snapshot(k, self.t, self.pose.copy(), error, command, self.refvel_hat.copy(), rate, reference)
+        events: tuple[LinkEvent, ...] = ()
+        if self._links is not None and len(self._links.events) > self._events_seen:
+            events = tuple(self._links.events[self._events_seen:])
+            self._events_seen = len(self._links.events)
+        return Snapshot(k, self.t, self._pose.copy(), self._error.copy(), self._command.copy(), self._refvel.copy(),
+                        self._rate.copy(), reference, self._mode.copy(), events)
 
     def step(self) -> Snapshot | None:
         """Advance one ``dt``; returns the pre-step snapshot on logged steps.
 
-        Control runs every ``control_every`` steps; in between the command
-        and the estimator rate are held (zero-order hold), as in the world.
+        Decisions happen every ``control_every`` steps; in between the
+        commands are held (zero-order hold), as in the world.
         """
-        if self._held is None or self.k % self.control_every == 0:
-            self._held = self._control()
-        error, command, rate = self._held
-        snap = self._snapshot(error, command, rate) if self.k % self.log_every == 0 else None
-        n = self.n
-        self._vertex_pose[:n] = integrate_unicycle(self._vertex_pose[:n], command[:, 0], command[:, 1], self.dt)
-        self._vertex_refvel[:n] += self.dt * rate
+        if self.k % self.control_every == 0 and self._decided_at != self.k:
+            self._decide()
+        snap = self._snapshot() if self.k % self.log_every == 0 else None
+        self._pose = integrate_unicycle(self._pose, self._command[:, 0], self._command[:, 1], self.dt)
         self.k += 1
         return snap
 

@@ -8,6 +8,9 @@ in-process simulator, the distributed agents and the replay checker:
 - :mod:`fleet.core.formation` -- setpoints from several leaders (10).
 - :mod:`fleet.core.control` -- basic FTC (13) and consensus FTC (15).
 - :mod:`fleet.core.estimators` -- reference-velocity consensus estimators.
+- :mod:`fleet.core.decision` -- the one decision pipeline (failsafe mode,
+  errors, command, estimate) that the simulator and every vehicle run.
+- :mod:`fleet.core.links` -- the link fault model (drops, delays, blackouts).
 - :mod:`fleet.core.graph` -- formation graph, validation, Laplacian.
 - :mod:`fleet.core.certificate` -- stability certificate (Theorem 4, corrected)
   and the persistence-of-excitation check (8).

@@ -1,0 +1,341 @@
+"""One decision of a set of followers: failsafe mode, errors, command, estimator update.
+
+This is the single decision pipeline of fleet. The in-process simulator calls
+it for each depth level of the graph, vectorised over the level's vehicles;
+a vehicle process calls it with n = 1. Both give it, per incoming edge, the
+latest sample the follower holds of that leader (:class:`EdgeSamples`) with
+its age; what makes a sample late or missing (delays, drops, blackouts, a
+dead leader) is decided before, by the network or by the simulator's link
+model, and enters only through those samples.
+
+Per follower, with the ages of its leaders' pose samples:
+
+- ``WAIT``: some leader was never heard: stand still, estimator untouched.
+- ``TRACK``: every age <= ``max_age``.
+- ``PREDICT``: an age > ``max_age`` but all <= ``hold`` (``on_leader_lost =
+  "predict"``): each late sample is dead-reckoned to now with the leader's own
+  v, omega (the core's exact step), and its estimate with its rate.
+- ``STOP``: otherwise: stand still, estimator frozen (and restarted from the
+  leaders' estimates when tracking resumes).
+
+With ``compensate`` every sample is dead-reckoned by its age, in any mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet.core.control import Coupling, basic_ftc, consensus_ftc
+from fleet.core.estimators import Estimator, feedforward_rate, first_order_rate
+from fleet.core.formation import tracking_errors
+from fleet.core.kinematics import integrate_unicycle
+
+Array = NDArray[np.float64]
+
+WAIT, TRACK, PREDICT, STOP = 0, 1, 2, 3
+MODE_NAMES = ("wait", "track", "predict", "stop")
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """Which law and estimator, and their gains.
+
+    Attributes
+    ----------
+    law : {"basic", "consensus"}
+    c1, c2 : float
+        Heading and along-track gains, 1/s.
+    coupling : Coupling
+    estimator : Estimator
+    gamma : float
+        Feedforward correction gain, 1/s.
+    """
+
+    law: str
+    c1: float
+    c2: float
+    coupling: Coupling
+    estimator: Estimator
+    gamma: float
+
+
+@dataclass(frozen=True)
+class FailsafeParams:
+    """How late samples are used (simulated seconds).
+
+    Attributes
+    ----------
+    max_age : float
+        Older pose samples are not used as they are.
+    hold : float
+        ``predict``: how long a sample may be dead-reckoned before stopping.
+    predict : bool
+        ``on_leader_lost = "predict"`` (else ``"stop"``).
+    compensate : bool
+        Dead-reckon every sample by its age (delay compensation).
+    """
+
+    max_age: float = 1.0
+    hold: float = 2.0
+    predict: bool = True
+    compensate: bool = False
+
+
+@dataclass(frozen=True)
+class EdgeSet:
+    """The incoming edges of the followers being decided (E edges, n followers).
+
+    Attributes
+    ----------
+    follower : ndarray of int, shape (E,)
+        Follower of each edge, in ``[0, n)``.
+    offset : ndarray, shape (E, 2)
+        Formation offsets ``d`` (leader minus follower, world frame), m.
+    share : ndarray, shape (E, 3)
+        Shares in the follower's x, y and heading setpoints.
+    weight : ndarray, shape (E,)
+        Edge weights ``a_ij``.
+    reference_edge : ndarray of int, shape (n,)
+        For the basic law: each follower's edge from the reference (-1: none).
+    """
+
+    follower: NDArray[np.intp]
+    offset: Array
+    share: Array
+    weight: Array
+    reference_edge: NDArray[np.intp]
+
+    @property
+    def n(self) -> int:
+        return int(self.reference_edge.shape[0])
+
+
+@dataclass(frozen=True)
+class EdgeSamples:
+    """The latest sample of each edge's leader that its follower holds.
+
+    Attributes
+    ----------
+    pose : ndarray, shape (E, 3)
+        Leader posture at its sample, m, m, rad.
+    error : ndarray, shape (E, 3)
+        The errors it published (zeros for the reference vehicle).
+    speed : ndarray, shape (E, 2)
+        The ``(v, omega)`` it was moving with (the reference: ``v_r, omega_r``).
+    refvel, refvel_rate : ndarray, shape (E, 2)
+        Its estimate of ``(v_r, omega_r)`` and that estimate's rate (the
+        reference: true values and derivatives).
+    age : ndarray, shape (E,)
+        Seconds from the pose sample to the decision, >= 0.
+    refvel_age : ndarray, shape (E,)
+        The same for the refvel sample (it travels on its own topic).
+    heard : ndarray of bool, shape (E,)
+        Whether anything was ever heard of this leader (else the row is unused).
+    trig : tuple of ndarray, shape (E,) each, optional
+        ``(cos, sin)`` of ``pose[:, 2]``, if the caller has them.
+    decided_here : ndarray of int, shape (E,), optional
+        For an edge whose leader decides in this same call, with a sample of
+        this very instant: that leader's row among the call's followers (-1
+        for the others). Its error, estimate and rate are then taken from this
+        call's own results (``error``, ``refvel``, ``refvel_rate`` and ``speed``
+        of those rows are ignored; ``pose`` must be its current posture).
+        The simulator decides a whole fleet in one call this way; ``None``:
+        no such edge (a vehicle process).
+    depth : int
+        With `decided_here`: the longest chain of such edges (the graph's depth).
+    """
+
+    pose: Array
+    error: Array
+    speed: Array
+    refvel: Array
+    refvel_rate: Array
+    age: Array
+    refvel_age: Array
+    heard: NDArray[np.bool_]
+    trig: tuple[Array, Array] | None = None
+    decided_here: NDArray[np.intp] | None = None
+    depth: int = 1
+
+
+@dataclass(frozen=True)
+class Commands:
+    """First half of a decision: what the followers do now.
+
+    Attributes
+    ----------
+    mode : ndarray of int, shape (n,)
+        ``WAIT``, ``TRACK``, ``PREDICT`` or ``STOP``.
+    error : ndarray, shape (n, 3)
+        Error coordinates ``(x_e, y_e, theta_e)`` (zeros where not tracking).
+    command : ndarray, shape (n, 2)
+        ``(v, omega)``, m/s, rad/s (zeros in WAIT and STOP).
+    refvel_hat : ndarray, shape (n, 2)
+        The estimates the commands used (advanced to now).
+    leader_refvel : ndarray, shape (E, 2)
+        Leaders' estimates as used (dead-reckoned where the mode asks).
+    """
+
+    mode: NDArray[np.int8]
+    error: Array
+    command: Array
+    refvel_hat: Array
+    leader_refvel: Array
+
+
+def _here(samples: EdgeSamples) -> tuple[NDArray[np.intp], NDArray[np.bool_]] | None:
+    """Edges whose leader decides in the same call: (leader rows, mask), or None."""
+    if samples.decided_here is None:
+        return None
+    mask = samples.decided_here >= 0
+    return (samples.decided_here[mask], mask) if mask.any() else None
+
+
+def _per_follower_max(values: Array, follower: NDArray[np.intp], n: int) -> Array:
+    out = np.full(n, -np.inf)
+    np.maximum.at(out, follower, values)
+    return out
+
+
+def decide_commands(
+    t: float,
+    pose: Array,
+    refvel_hat: Array,
+    refvel_rate: Array,
+    last_t: Array,
+    edges: EdgeSet,
+    samples: EdgeSamples,
+    law: LawParams,
+    failsafe: FailsafeParams,
+    pose_trig: tuple[Array, Array] | None = None,
+) -> Commands:
+    """Modes, errors and commands of n followers at time `t`.
+
+    Parameters
+    ----------
+    t : float
+        Time of the decision (of the measurement `pose`), s.
+    pose : ndarray, shape (n, 3)
+        Measured postures, m, m, rad.
+    refvel_hat, refvel_rate : ndarray, shape (n, 2)
+        Each follower's estimate and its rate as of its last decision.
+    last_t : ndarray, shape (n,)
+        Time of each follower's last decision that ran the estimator, s;
+        NaN: none (first decision, or after a stop).
+    edges, samples
+        The followers' incoming edges and what they hold of their leaders.
+    law, failsafe
+        Law and failsafe parameters.
+    pose_trig : tuple of ndarray, shape (n,) each, optional
+        ``(cos, sin)`` of the followers' headings, if the caller has them.
+
+    Returns
+    -------
+    Commands
+    """
+    n = edges.n
+    follower = edges.follower
+    mode = np.full(n, TRACK, dtype=np.int8)
+    all_heard = bool(samples.heard.all())
+    # the common case (every leader heard, nothing late) skips the failsafe's bookkeeping
+    if not (all_heard and float(samples.age.max(initial=0.0)) <= failsafe.max_age):
+        oldest = _per_follower_max(np.where(samples.heard, samples.age, 0.0), follower, n)
+        late = oldest > failsafe.max_age
+        mode[late] = PREDICT if failsafe.predict else STOP
+        mode[late & (oldest > failsafe.hold)] = STOP
+        if not all_heard:
+            mode[np.bincount(follower, samples.heard, minlength=n) < np.bincount(follower, minlength=n)] = WAIT
+    leader_pose, leader_refvel, leader_trig = samples.pose, samples.refvel, samples.trig
+    predicting = mode == PREDICT
+    if failsafe.compensate or predicting.any():
+        # dead-reckon samples to now with the leader's own v, omega (the core's exact step)
+        reckon = np.full(follower.shape, failsafe.compensate) | predicting.take(follower)
+        age = np.where(reckon, samples.age, 0.0)
+        refvel_age = np.where(reckon, samples.refvel_age, 0.0)
+        leader_pose = integrate_unicycle(leader_pose, samples.speed[:, 0] * age, samples.speed[:, 1] * age, 1.0)
+        leader_refvel = leader_refvel + refvel_age[:, None] * samples.refvel_rate
+        leader_trig = None
+    acting = (mode == TRACK) | predicting
+    all_acting = bool(acting.all())
+    no_estimate = np.isnan(last_t)
+    if all_acting and not no_estimate.any():
+        # explicit Euler over the time since the last decision
+        estimate = refvel_hat + np.maximum(t - last_t, 0.0)[:, None] * refvel_rate
+    else:
+        estimate = refvel_hat.copy()
+        running = acting & ~no_estimate
+        step = np.where(running, np.maximum(t - np.where(running, last_t, t), 0.0), 0.0)
+        estimate += step[:, None] * refvel_rate
+        fresh = acting & no_estimate & (t > 0.0)
+        if fresh.any():
+            # no running estimate (joined a run under way, or back from a stop): start from the leaders'
+            weight = np.where(samples.heard, edges.weight, 0.0)
+            total = np.bincount(follower, weight, minlength=n)
+            mean = np.stack([np.bincount(follower, weight * leader_refvel[:, j], minlength=n) for j in (0, 1)], axis=1)
+            estimate[fresh] = mean[fresh] / total[fresh, None]
+    here = _here(samples)
+    if here is not None:  # leaders deciding in this call: their estimates of this instant
+        rows, mask = here
+        leader_refvel = leader_refvel.copy()
+        leader_refvel[mask] = estimate.take(rows, axis=0)
+    error = tracking_errors(pose, leader_pose, edges.offset, edges.share, follower, pose_trig=pose_trig, leader_trig=leader_trig)
+    leader_error = samples.error
+    if here is not None:
+        rows, mask = here
+        leader_error = leader_error.copy()
+        leader_error[mask] = np.where(acting.take(rows)[:, None], error.take(rows, axis=0), 0.0)
+    if law.law == "basic":
+        reference = leader_refvel.take(edges.reference_edge, axis=0)
+        command = basic_ftc(error, reference[:, 0], reference[:, 1], law.c1, law.c2)
+        estimate = np.where(acting[:, None], reference, estimate)
+    else:
+        command = consensus_ftc(error, estimate, leader_error, edges.weight, follower, law.c1, law.c2, law.coupling)
+    if not all_acting:
+        idle = ~acting
+        command[idle] = 0.0
+        error[idle] = 0.0
+        estimate[idle] = refvel_hat[idle]
+    return Commands(mode, error, command, estimate, leader_refvel)
+
+
+def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law: LawParams) -> Array:
+    """Second half of a decision: the rate of each follower's estimate, shape (n, 2).
+
+    Zero in WAIT and STOP, and under the basic law (which uses the reference's
+    values themselves).
+    """
+    n = edges.n
+    if law.law == "basic":
+        return np.zeros((n, 2))
+    idle = (commands.mode == WAIT) | (commands.mode == STOP)
+    if law.estimator is Estimator.FIRST_ORDER:
+        rate = first_order_rate(commands.refvel_hat, commands.leader_refvel, edges.weight, edges.follower)
+        if idle.any():
+            rate[idle] = 0.0
+        return rate
+    here = _here(samples)
+    leader_rate = samples.refvel_rate
+    sweeps = 1
+    if here is not None:
+        # leaders' rates of this instant come from this call: a DAG makes the sweep exact after `depth` passes
+        leader_rate = leader_rate.copy()
+        rows, mask = here
+        sweeps = samples.depth
+    for sweep in range(sweeps):
+        rate = feedforward_rate(commands.refvel_hat, commands.leader_refvel, leader_rate, edges.weight, edges.follower, law.gamma)
+        if idle.any():
+            rate[idle] = 0.0
+        if here is not None and sweep + 1 < sweeps:
+            leader_rate[mask] = rate.take(rows, axis=0)
+    return rate
+
+
+def next_last_t(t: float, mode: NDArray[np.int8], last_t: Array) -> Array:
+    """Each follower's `last_t` after a decision at `t`: `t` if it ran the estimator,
+    NaN after a stop (the estimate restarts from the leaders'), unchanged while waiting."""
+    if (mode == TRACK).all():
+        return np.full(mode.shape, t)
+    return np.where((mode == TRACK) | (mode == PREDICT), t, np.where(mode == STOP, np.nan, last_t))
