@@ -1,12 +1,14 @@
 """Delay-injection study: formation error vs delay and drop on one link, with and
-without delay compensation, on configs/triangle.toml run by `fleet up`.
+without delay compensation, on configs/triangle.toml, run both by `fleet up`
+(real processes) and by the in-process simulator (`fleet sim`, same faults,
+same draws), and the simulator's sweep again on a generated 1000-vehicle tree.
 
 The faults sit on v1->v3 and v2->v3 (both of v3's leaders). For each setting
 the run's formation error is reported as the max over the last 10 % (v3, the
 affected vehicle, and the worst of all). Prints a table, saves a plot, and
-ends with one JSON line.
+ends with one JSON line (the sim/up ratio per setting among it).
 
-    python benchmarks/bench_study.py [--duration 30] [--speed 3] [--out study.png]
+    python benchmarks/bench_study.py [--duration 30] [--speed 3] [--out study.png] [--engine both|sim|up]
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import matplotlib
@@ -25,8 +28,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from fleet.analysis import load_run, report  # noqa: E402
-from fleet.generate import dump_toml  # noqa: E402
+from fleet.config import parse_config  # noqa: E402
+from fleet.generate import dump_toml, tree_config_data  # noqa: E402
+from fleet.simulator import Simulation  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DELAYS_MS = (0, 50, 100, 200, 500)
@@ -39,12 +46,30 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def one_run(tmp: Path, compensation: bool, delay_ms: float, drop: float, duration: float, speed: float) -> dict[str, float]:
+def study_config(compensation: bool, delay_ms: float, drop: float, duration: float, base: dict | None = None,
+                 link: str = "*->v3") -> dict:
     import tomllib
 
-    data = tomllib.loads((ROOT / "configs" / "triangle.toml").read_text())
+    data = base if base is not None else tomllib.loads((ROOT / "configs" / "triangle.toml").read_text())
+    data["run"]["duration"] = duration
     data["links"] = {"delay_compensation": compensation}
-    data["faults"] = [{"link": "*->v3", "delay_ms": delay_ms, "drop": drop, "seed": 1}] if (delay_ms or drop) else []
+    data["faults"] = [{"link": link, "delay_ms": delay_ms, "drop": drop, "seed": 1}] if (delay_ms or drop) else []
+    return data
+
+
+def sim_run(data: dict) -> dict[str, float]:
+    """The same study point in-process: max formation error over the last 10 %, per vehicle."""
+    config = parse_config(data)
+    offsets = config.graph.formation_offsets()
+    errors: list[np.ndarray] = []
+    Simulation(config).run(lambda s: errors.append(np.hypot(*(s.reference[None, :2] + offsets - s.pose[:, :2]).T)))
+    last = np.array(errors)[int(len(errors) * 0.9):].max(axis=0)
+    names = config.graph.vehicles
+    return {"v3": float(last[names.index("v3")]) if "v3" in names else float("nan"), "worst": float(last.max())}
+
+
+def one_run(tmp: Path, compensation: bool, delay_ms: float, drop: float, duration: float, speed: float) -> dict[str, float]:
+    data = study_config(compensation, delay_ms, drop, duration)
     name = f"study_{int(compensation)}_{int(delay_ms)}_{int(drop * 100)}"
     config = tmp / f"{name}.toml"
     config.write_text(dump_toml(data))
@@ -63,36 +88,60 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--speed", type=float, default=3.0)
     parser.add_argument("--out", type=Path, default=Path("study.png"))
+    parser.add_argument("--engine", choices=("both", "sim", "up"), default="both")
+    parser.add_argument("--tree", type=int, default=1000, help="vehicles of the generated tree for the in-process sweep (0: skip)")
     args = parser.parse_args()
+    engines = ("up", "sim") if args.engine == "both" else (args.engine,)
     results: dict[str, float] = {}
-    table: dict[tuple[str, bool, float], float] = {}
+    table: dict[tuple[str, str, bool, float], float] = {}
+    points = [("delay", d, d, 0.0) for d in DELAYS_MS] + [("drop", p, 0.0, p) for p in DROPS[1:]]
     with tempfile.TemporaryDirectory() as tmp:
-        for compensation in (False, True):
-            for delay in DELAYS_MS:
-                err = one_run(Path(tmp), compensation, delay, 0.0, args.duration, args.speed)
-                table[("delay", compensation, delay)] = err["v3"]
-                results[f"delay{delay}ms_comp{int(compensation)}_v3_m"] = err["v3"]
-                print(f"delay {delay:4d} ms, compensation {'on ' if compensation else 'off'}: v3 {err['v3']:.4f} m, worst {err['worst']:.4f} m", flush=True)
-            for drop in DROPS[1:]:
-                err = one_run(Path(tmp), compensation, 0.0, drop, args.duration, args.speed)
-                table[("drop", compensation, drop)] = err["v3"]
-                results[f"drop{int(drop * 100)}pct_comp{int(compensation)}_v3_m"] = err["v3"]
-                print(f"drop  {int(drop * 100):3d} %, compensation {'on ' if compensation else 'off'}: v3 {err['v3']:.4f} m, worst {err['worst']:.4f} m", flush=True)
+        for engine in engines:
+            started = time.perf_counter()
+            for compensation in (False, True):
+                for kind, value, delay, drop in points:
+                    if engine == "up":
+                        err = one_run(Path(tmp), compensation, delay, drop, args.duration, args.speed)
+                    else:
+                        err = sim_run(study_config(compensation, delay, drop, args.duration))
+                    table[(engine, kind, compensation, value)] = err["v3"]
+                    label = f"delay{int(value)}ms" if kind == "delay" else f"drop{int(value * 100)}pct"
+                    results[f"{engine}_{label}_comp{int(compensation)}_v3_m"] = err["v3"]
+                    setting = f"delay {int(value):4d} ms" if kind == "delay" else f"drop  {int(value * 100):3d} %"
+                    print(f"{engine:3s} {setting}, compensation {'on ' if compensation else 'off'}: v3 {err['v3']:.4f} m, "
+                          f"worst {err['worst']:.4f} m", flush=True)
+            results[f"{engine}_sweep_wall_s"] = time.perf_counter() - started
+    if len(engines) == 2:
+        ratios = [table[("sim",) + key[1:]] / table[("up",) + key[1:]] for key in table if key[0] == "up"]
+        results["sim_to_up_ratio_min"], results["sim_to_up_ratio_max"] = min(ratios), max(ratios)
+        print(f"sim / up, over every point: {min(ratios):.2f} .. {max(ratios):.2f}")
+    if args.tree:
+        # the same sweep in-process on a big tree, faults on every link
+        started = time.perf_counter()
+        for delay in DELAYS_MS:
+            base = tree_config_data(args.tree, duration=args.duration, dt=0.01, log_rate=1.0)
+            base["run"]["control_rate"] = 20.0
+            err = sim_run(study_config(False, delay, 0.0, args.duration, base, link="*->*"))
+            results[f"tree{args.tree}_delay{delay}ms_worst_m"] = err["worst"]
+            print(f"tree of {args.tree}, delay {delay:4d} ms on every link: worst {err['worst']:.3f} m", flush=True)
+        results[f"tree{args.tree}_sweep_wall_s"] = time.perf_counter() - started
+        print(f"tree sweep: {results[f'tree{args.tree}_sweep_wall_s']:.1f} s for {len(DELAYS_MS)} runs of {args.duration:g} s")
     fig, (ax_delay, ax_drop) = plt.subplots(1, 2, figsize=(11, 4.2))
-    for compensation, style in ((False, "o-"), (True, "s--")):
-        label = "delay compensation" if compensation else "no compensation"
-        ax_delay.plot(DELAYS_MS, [table[("delay", compensation, d)] for d in DELAYS_MS], style, label=label)
-        drops = DROPS
-        values = [table[("delay", compensation, 0)]] + [table[("drop", compensation, p)] for p in DROPS[1:]]
-        ax_drop.plot([100 * p for p in drops], values, style, label=label)
+    for engine in engines:
+        for compensation, style in ((False, "o-"), (True, "s--")):
+            label = f"{'fleet up' if engine == 'up' else 'fleet sim'}, {'delay compensation' if compensation else 'no compensation'}"
+            style = style if engine == "up" else style[0] + ":"
+            ax_delay.plot(DELAYS_MS, [table[(engine, "delay", compensation, d)] for d in DELAYS_MS], style, label=label)
+            values = [table[(engine, "delay", compensation, 0)]] + [table[(engine, "drop", compensation, p)] for p in DROPS[1:]]
+            ax_drop.plot([100 * p for p in DROPS], values, style, label=label)
     ax_delay.set_xlabel("delay on v3's leader links [ms, simulated]")
     ax_drop.set_xlabel("drop probability on v3's leader links [%]")
     for ax in (ax_delay, ax_drop):
         ax.set_ylabel("v3 formation error, max over last 10 % [m]")
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
-    fig.suptitle(f"triangle.toml under fleet up, {args.duration:g} s at speed {args.speed:g}")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"triangle.toml, {args.duration:g} s (fleet up at speed {args.speed:g})")
     fig.tight_layout()
     fig.savefig(args.out, dpi=110)
     results["plot"] = str(args.out)

@@ -10,7 +10,8 @@ The runtime's link semantics, in simulated time and vectorised over edges:
   ``t_s + d <= t + leader_wait`` (a vehicle whose leaders are late waits
   ``leader_wait`` before it decides, as in the runtime);
 - the follower keeps the newest sample heard (a late older one is dropped, as
-  a reordered message is), and its age is ``t - t_s``;
+  a reordered message is), and its age is ``t - t_s``: a copy per edge, taken
+  when it is heard, since after drops it can be older than the ring;
 - a link is *lost* once nothing was heard on it for ``links.link_timeout``.
 
 Samples live in a ring of the last ``depth`` ticks, enough for the longest
@@ -102,6 +103,12 @@ class SimulatedLinks:
         # when each edge's sample of a slot is heard, per topic (inf: dropped or never sent)
         self.arrival = np.full((len(TOPICS), m, self.n_edges), np.inf)
         self.latest = np.full((len(TOPICS), self.n_edges), -1, dtype=np.int64)  # newest tick heard per edge, topic
+        # what each edge's follower holds: pose, error, speed from the pose topic; refvel, rate from refvel
+        self.held_pose = np.zeros((self.n_edges, 3))
+        self.held_error = np.zeros((self.n_edges, 3))
+        self.held_speed = np.zeros((self.n_edges, 2))
+        self.held_refvel = np.zeros((self.n_edges, 2))
+        self.held_rate = np.zeros((self.n_edges, 2))
         self.lost = np.zeros(self.n_edges, dtype=bool)
         self.events: list[LinkEvent] = []
         # per source: its outgoing edges, and per fault group the members among them with their keys
@@ -145,25 +152,33 @@ class SimulatedLinks:
         t = tick * self.period
         horizon = t + self.wait + 1e-9
         ticks = self.slot_tick[:, None]
+        leaders = self.leader[edges]
         for topic_index in range(len(TOPICS)):
             heard_now = (self.arrival[topic_index][:, edges] <= horizon) & (ticks >= 0)
             newest = np.where(heard_now, ticks, -1).max(axis=0)
-            self.latest[topic_index, edges] = np.maximum(self.latest[topic_index, edges], newest)
+            advanced = newest > self.latest[topic_index, edges]
+            if advanced.any():  # copy the newly heard samples out of the ring while their slots hold them
+                moved, slot = edges[advanced], newest[advanced] % self.depth
+                lead = leaders[advanced]
+                if topic_index == 0:
+                    self.held_pose[moved] = self.pose[slot, lead]
+                    self.held_error[moved] = self.error[slot, lead]
+                    self.held_speed[moved] = self.speed[slot, lead]
+                else:
+                    self.held_refvel[moved] = self.refvel[slot, lead]
+                    self.held_rate[moved] = self.rate[slot, lead]
+                self.latest[topic_index, moved] = newest[advanced]
         pose_tick, refvel_tick = self.latest[0, edges], self.latest[1, edges]
-        heard = (pose_tick >= 0) & (refvel_tick >= 0)
-        pose_slot = np.where(pose_tick >= 0, pose_tick, 0) % self.depth
-        refvel_slot = np.where(refvel_tick >= 0, refvel_tick, 0) % self.depth
-        leaders = self.leader[edges]
         self._watch(t, edges, np.maximum(pose_tick, refvel_tick))
         return EdgeSamples(
-            pose=self.pose[pose_slot, leaders],
-            error=self.error[pose_slot, leaders],
-            speed=self.speed[pose_slot, leaders],
-            refvel=self.refvel[refvel_slot, leaders],
-            refvel_rate=self.rate[refvel_slot, leaders],
+            pose=self.held_pose[edges],
+            error=self.held_error[edges],
+            speed=self.held_speed[edges],
+            refvel=self.held_refvel[edges],
+            refvel_rate=self.held_rate[edges],
             age=np.where(pose_tick >= 0, t - pose_tick * self.period, 0.0),
             refvel_age=np.where(refvel_tick >= 0, t - refvel_tick * self.period, 0.0),
-            heard=heard,
+            heard=(pose_tick >= 0) & (refvel_tick >= 0),
         )
 
     def _watch(self, t: float, edges: NDArray[np.intp], newest: NDArray[np.int64]) -> None:

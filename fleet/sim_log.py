@@ -4,6 +4,8 @@ The in-process simulator publishes nothing; this turns each logged
 :class:`~fleet.simulator.Snapshot` into exactly the messages the distributed
 agents would put on the bus (pose, refvel, cmd per vehicle; pose and refvel
 of the reference), so ``fleet report/export/plot`` read both kinds of run.
+Under faults it also writes the events a vehicle would: ``link_lost``,
+``link_restored`` and its mode changes (``mode_predict``, ``mode_stop``, ...).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from bus import keys
 from bus.messages import COMPID_CONTROLLER, encode_fields
 from fleet.config import FleetConfig
+from fleet.core.decision import MODE_NAMES, TRACK
 from fleet.logfile import BackgroundLogWriter, LogWriter
 from fleet.simulator import Simulation, Snapshot
 
@@ -30,9 +33,26 @@ class SnapshotLogger:
         ]
         ref = config.reference.name
         self._reference = (config.sysids[ref], keys.pose(run, ref), keys.refvel(run, ref))
+        self._names = config.graph.vehicles
+        self._event_keys = {name: (config.sysids[name], keys.event(run, name)) for name in self._names}
+        self._event_seq = {name: 0 for name in self._names}
+        self._mode = [TRACK] * len(self._names)
         self._seq = 0
 
+    def _event(self, vehicle: str, t: float, leader: str, what: str, detail: str) -> None:
+        sysid, key = self._event_keys[vehicle]
+        seq, stamp = self._event_seq[vehicle], int(round(t * 1e9))
+        self._writer.write_raw(key, encode_fields("event", sysid, COMPID_CONTROLLER, seq, stamp, t, [vehicle, leader, what, detail]),
+                               stamp, stamp, seq)
+        self._event_seq[vehicle] = seq + 1
+
     def __call__(self, snap: Snapshot) -> None:
+        for event in snap.events:
+            self._event(event.vehicle, event.t, event.leader, event.what, "simulated link model")
+        for i, mode in enumerate(snap.mode.tolist()):
+            if mode != self._mode[i]:
+                self._event(self._names[i], snap.t, "", f"mode_{MODE_NAMES[mode]}", "")
+                self._mode[i] = mode
         write = self._writer.write_raw
         seq, t = self._seq, snap.t
         stamp = int(round(t * 1e9))  # no wall clock in a simulation: stamps are simulated time
