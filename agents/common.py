@@ -147,11 +147,14 @@ class RunWatch:
         self._silence = silence
         self.heard_at: float | None = None
         self.finished = False
+        self.ran = False  # the world's clock ran (it said "running"): a process that did nothing then failed
 
     def on_payload(self, key: str, payload: bytes) -> None:
         message = self.receiver.accept(payload)
         if isinstance(message, Heartbeat):
             self.heard_at = self._clock.monotonic()
+            if message.status.startswith("running"):
+                self.ran = True
             if message.status == FINISHED:
                 self.finished = True
 

@@ -121,6 +121,7 @@ def plan(
     connect: tuple[str, ...] = (),
     extra: tuple[str, ...] = (),
     instance: int | None = None,
+    start_timeout: float | None = None,
 ) -> list[Child]:
     """The processes to start, in start order. `only` holds roles and/or vehicle names.
 
@@ -153,12 +154,12 @@ def plan(
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])
     # the world waits for everyone's heartbeat; dozens of processes take a while to import on 2 cores
-    start_timeout = ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles))]
+    start_timeout_arg = ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles) if start_timeout is None else start_timeout)]
     for child in children:
         if child.role != "router":
-            child.argv += start_timeout
+            child.argv += start_timeout_arg
     recording = any(c.role == "recorder" for c in children)
-    add("world", "world", start_timeout + (["--wait-for-recorder"] if recording else []))
+    add("world", "world", start_timeout_arg + (["--wait-for-recorder"] if recording else []))
     return children
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents import recorder, reference, vehicle, world
-from agents.common import FINISHED, Stop, die_with_launcher, stop_on_signals
+from agents.common import FINISHED, RunWatch, Stop, die_with_launcher, stop_on_signals
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock, SystemClock
@@ -103,7 +103,7 @@ def run_role(
         if role == "reference":
             agent = reference.ReferenceAgent(config, bus, clock, instance)
             ticks = agent.run(stop)
-            if ticks == 0 and not stop.is_set():
+            if ticks == 0 and not stop.is_set() and _failed(agent.watch):
                 return RoleResult(1, f"reference: never heard the world's clock ({agent.ended or 'stopped'})")
             return RoleResult(0, f"reference: {ticks} ticks ({agent.ended or 'stopped'})")
         if role == "recorder":
@@ -113,10 +113,16 @@ def run_role(
         car = vehicle.VehicleAgent(config, str(vehicle_name), bus, clock, speed, instance)
         result = car.run(stop, start_timeout)
         ended = car.ended or "stopped"
-        if result.decisions == 0 and not stop.is_set():
+        if result.decisions == 0 and not stop.is_set() and _failed(car.watch):
             missing = car.controller.missing()
             why = f"never heard its leaders {', '.join(missing)}" if missing else "never decided"
             if car.receivers[keys.world_pose(run, str(vehicle_name))][0].accepted == 0:
                 why = "never heard the world"
             return RoleResult(1, f"vehicle {vehicle_name}: {why} ({ended})")
         return RoleResult(0, f"vehicle {vehicle_name}: {result.decisions} decisions ({ended})")
+
+
+def _failed(watch: RunWatch) -> bool:
+    """A process that did nothing failed if the world ran without it or was never heard;
+    not when the run ended before it started."""
+    return watch.ran or watch.heard_at is None

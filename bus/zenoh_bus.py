@@ -11,7 +11,7 @@ import zenoh
 from bus.base import BusError, Callback
 from bus.settings import BusSettings
 
-_IN_USE = re.compile(r"listener bound to (\S+?):.*Address already in use")
+_IN_USE = re.compile(r"listener bound to (\S+?):\s.*Address already in use")
 _UNREACHABLE = re.compile(r"Unable to connect to any of")
 
 

@@ -384,6 +384,7 @@ def up(
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
     restart: int = typer.Option(3, "--restarts", help="How often a crashed vehicle is restarted (0: never)."),
+    start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
 ) -> None:
     """Start the fleet as separate OS processes over Zenoh, with a live status table."""
     from rich.live import Live
@@ -416,8 +417,10 @@ def up(
 
     # a subset of a run started elsewhere takes that run's instance from its world
     instance = new_instance() if roles is None or "world" in roles else None
+    if start_timeout is not None and not start_timeout > 0:
+        raise _fail(f"--start-timeout must be > 0, got {start_timeout}")
     children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args),
-                    instance)
+                    instance, start_timeout)
     try:
         run_lock = _refuse_conflicts(config, children, out, log_dir, hub)
     except LaunchRefused as error:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.controller import VehicleController
+from bus import keys
 from bus.base import Bus, key_matches
 from bus.messages import DecisionRecord, Message, Pose, RefVel, WorldPose
 from fleet.logfile import iter_raw, iter_records, read_config
@@ -119,10 +120,16 @@ def republish(
     clock: Callable[[], float] = time.monotonic,
 ) -> int:
     """Publish the log's messages on `bus` with their recorded timing (log time), like
-    ``ros2 bag play``; `topics` are key expressions (``*``, ``**``) to keep. Returns the count."""
+    ``ros2 bag play``; `topics` are key expressions (``*``, ``**``) to keep. Returns the count.
+
+    The world's heartbeats always go along: agents started against the replay
+    take the run's instance from them, and end with the replayed run.
+    """
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
     patterns = list(topics)
+    if patterns:
+        patterns.append(keys.heartbeat(read_config(path).run.name, keys.WORLD))
     start_log: int | None = None
     start_wall = clock()
     count = 0

@@ -69,3 +69,28 @@ def wait_for(predicate, timeout: float, poll: float = 0.1) -> bool:
             return True
         time.sleep(poll)
     return False
+
+
+def join_run_code(hub: str, after_t: float = 0.0) -> str:
+    """Python source that opens a Zenoh peer on `hub`, waits until the run's world clock passes
+    `after_t`, and leaves ``bus``, ``instance`` (the run's) and ``boots`` (sysid -> incarnation,
+    from every pose heard) defined: what a rogue process on the network could learn."""
+    return f"""
+import json, sys, threading, time
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+from bus.messages import encode_fields
+bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({hub!r},)))
+_seen, boots, _running = {{}}, {{}}, threading.Event()
+def _on_clock(key, payload):
+    _seen.update(json.loads(payload)["header"])
+    if _seen["t"] > {after_t!r}:
+        _running.set()
+def _on_pose(key, payload):
+    header = json.loads(payload)["header"]
+    boots[header["sysid"]] = header["boot"]
+bus.subscribe("fleet/triangle/world/clock", _on_clock)
+bus.subscribe("fleet/triangle/*/pose", _on_pose)
+_running.wait(timeout=120)
+instance = _seen["instance"]
+"""

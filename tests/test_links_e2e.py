@@ -83,8 +83,16 @@ def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_p
     assert any(e.what == "link_restored" and e.leader == "v1" for e in events)
     pids = {r.message.pid for r in records if isinstance(r.message, Heartbeat) and r.vehicle == "v1"}
     assert len(pids) == 2  # the restarted process
-    world_events = [r.message.what for r in records if isinstance(r.message, Event) and r.message.vehicle == "v1"]
-    assert "command_timeout" in world_events and "command_resumed" in world_events
+    world_events = [r.message for r in records if isinstance(r.message, Event) and r.message.vehicle == "v1"
+                    and r.topic == keys.world_event("triangle")]
+    whats = [e.what for e in world_events]
+    assert "command_timeout" in whats and "command_resumed" in whats and "sender_restarted" in whats
+    # heard again at once: it stands still no longer than the restart delay + 3 s, and v3 tracks again within 5 s
+    stopped = next(e.header.t for e in world_events if e.what == "command_timeout")
+    resumed = next(e.header.t for e in world_events if e.what == "command_resumed")
+    assert resumed - killed_at <= 2.0 + 3.0, (killed_at, stopped, resumed)
+    back = [e.header.t for e in events if e.what == "mode_track" and e.header.t > killed_at]
+    assert back and back[0] - killed_at <= 5.0, (killed_at, back)
     final = {row.name: row.final_formation_error for row in report(load_run(out))}
     assert max(final.values()) < 0.1  # re-converged
     doc = _report_json(out)
@@ -101,19 +109,30 @@ bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,)))
 key = "fleet/triangle/v1/pose"  # a leader topic of v3
 import json, threading
 running = threading.Event()
-bus.subscribe("fleet/triangle/world/clock", lambda k, p: json.loads(p)["header"]["t"] > float(sys.argv[2]) and running.set())
+seen = {}
+def on_clock(k, p):
+    header = json.loads(p)["header"]
+    seen.update(header)
+    if header["t"] > float(sys.argv[2]):
+        running.set()
+bus.subscribe("fleet/triangle/world/clock", on_clock)
+boots = []
+bus.subscribe("fleet/triangle/v1/pose", lambda k, p: boots.append(json.loads(p)["header"]["boot"]))
 running.wait(timeout=120)  # inject while the fleet runs, however long start-up took
 now = time.time_ns()
-good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 8).decode()
+run = dict(instance=seen["instance"])  # the run's own instance: else every message is dropped as another run's
+real = dict(run, boot=boots[-1])  # v1's own incarnation, read off its pose
+good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 8, **run).decode()
 kinds = {
     "malformed": [b"\\x00\\x01garbage", good[: len(good) // 2].encode()],
     "oversized": [b'{"pad": "' + b"x" * 70000 + b'"}'],
-    "schema": [encode_fields("cmd", 1, 1, 10**9, now, 0.0, [1.0, 2.0])],
+    "schema": [encode_fields("cmd", 1, 1, 10**9, now, 0.0, [1.0, 2.0], **run)],
     "non_finite": [good.replace('"x":0.0', '"x":NaN').replace('"seq":5', '"seq":999999999').encode(),
                    good.replace('"y":0.0', '"y":Infinity').replace('"seq":5', '"seq":999999998').encode()],
-    "sysid": [encode_fields("pose", 7, 1, 10**9, now, 0.0, [9.0] * 8)],
-    "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 8)],
-    "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 8)],
+    "sysid": [encode_fields("pose", 7, 1, 10**9, now, 0.0, [9.0] * 8, **run)],
+    "instance": [encode_fields("pose", 1, 1, 10**9, now, 0.0, [9.0] * 8, instance=seen["instance"] + 1)],
+    "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 8, **real)],
+    "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 8, **run)],
 }
 for _ in range(3):
     for payloads in kinds.values():
@@ -138,9 +157,9 @@ def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> N
     assert process.returncode == 0, output.decode(errors="replace")
     reports = [r.message for r in iter_records(out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
     entry = next(e for e in reports[-1].links if e.leader == "v1" and e.topic == "pose")
-    for reason in ("malformed", "oversized", "schema", "non_finite", "sysid", "future"):
+    for reason in ("malformed", "oversized", "schema", "non_finite", "sysid", "instance", "future"):
         assert entry.dropped.get(reason, 0) >= 3, (reason, entry.dropped)
-    # a replayed old seq is a "duplicate" while it is in the receiver's window, "old" after
+    # a replayed old seq of v1's own incarnation is a "duplicate" while in the receiver's window, "old" after
     assert entry.dropped.get("duplicate", 0) + entry.dropped.get("old", 0) >= 3, entry.dropped
     dirty = {r.name: r.final_formation_error for r in report(load_run(out))}
     clean = {r.name: r.final_formation_error for r in report(load_run(clean_out))}
@@ -185,3 +204,46 @@ bus.close()
     # once both have converged onto the same formation their commands agree closely
     late = [(a, b) for a, b in matched[-20:]]
     assert max(abs(a[0] - b[0]) for a, b in late) < 0.2
+
+
+FORGER = """
+import sys, json, threading, time
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+from bus.messages import encode_fields
+bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), (sys.argv[1],)))
+seen, boots, running = {}, [], threading.Event()
+def on_clock(k, p):
+    seen.update(json.loads(p)["header"])
+    if seen["t"] > float(sys.argv[2]):
+        running.set()
+bus.subscribe("fleet/triangle/world/clock", on_clock)
+bus.subscribe("fleet/triangle/v1/pose", lambda k, p: boots.append(json.loads(p)["header"]["boot"]))
+running.wait(timeout=120)
+now, same = time.time_ns(), dict(instance=seen["instance"], boot=boots[-1])  # as v1 itself: only the seq is forged
+bus.publish("fleet/triangle/v1/pose", encode_fields("pose", 1, 1, 10**15, now, seen["t"], [50.0, 50.0, 1.0, 0, 0, 0, 2.0, 0.0], **same))
+bus.publish("fleet/triangle/v1/refvel", encode_fields("refvel", 1, 1, 10**15, now, seen["t"], [9.0, 3.0, 0.0, 0.0], **same))
+bus.publish("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 10**15, now, seen["t"], [0.0, 0.0], **same))
+time.sleep(1.0)
+bus.close()
+"""
+
+
+def test_one_message_with_a_huge_sequence_number_never_locks_out_the_real_sender(tmp_path: Path) -> None:
+    """The issue's attack: one well-formed pose, refvel and cmd as v1 with seq 10^15, at t = 4 s."""
+    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=20.0)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
+    with launched(argv, hub) as process, launched([sys.executable, "-c", FORGER, hub, "4"], hub, env=env) as forger:
+        output, _ = process.communicate(timeout=180)
+        forger.wait(timeout=60)
+    assert process.returncode == 0, output.decode(errors="replace")
+    records = list(iter_records(out))
+    world = keys.world_event("triangle")
+    events = [("world" if r.topic == world else r.vehicle, r.message.vehicle, r.message.leader, r.message.what, r.message.header.t)
+              for r in records if isinstance(r.message, Event)]
+    # the world and v3 each took the forged message once, then went back to v1's own stream
+    assert any(who == "world" and vehicle == "v1" and what == "outlier_rejected" for who, vehicle, _l, what, _t in events), events
+    assert any(who == "v3" and leader == "v1" and what == "outlier_rejected" for who, _v, leader, what, _t in events), events
+    assert not any(what in ("command_timeout", "link_lost", "mode_predict", "mode_stop") for _w, _v, _l, what, t in events if t > 1.0), events
+    final = {row.name: row.final_formation_error for row in report(load_run(out))}
+    assert max(final.values()) < 0.1, final

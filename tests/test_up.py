@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
+from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentioning, wait_for
 
 from bus import keys
 from bus.messages import Heartbeat
@@ -65,66 +65,51 @@ def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path)
     assert all(len(p) == 1 for p in pids.values())
     assert len({next(iter(p)) for p in pids.values()}) == 6
     assert process.pid not in {next(iter(p)) for p in pids.values()}
-    # leader-only subscription, declared by the processes themselves
-    assert subscriptions["v3"] == {keys.world_pose("triangle", "v3")} | {
+    # leader-only subscription, declared by the processes themselves (and the world's heartbeat: the end of the run)
+    world_beat = keys.heartbeat("triangle", keys.WORLD)
+    assert subscriptions["v3"] == {keys.world_pose("triangle", "v3"), world_beat} | {
         f(name) for name in ("v1", "v2") for f in (lambda n: keys.pose("triangle", n), lambda n: keys.refvel("triangle", n), lambda n: keys.heartbeat("triangle", n))
     }
-    assert subscriptions["v1"] == {keys.world_pose("triangle", "v1"), keys.pose("triangle", "r"), keys.refvel("triangle", "r"), keys.heartbeat("triangle", "r")}
+    assert subscriptions["v1"] == {keys.world_pose("triangle", "v1"), keys.pose("triangle", "r"), keys.refvel("triangle", "r"),
+                                   keys.heartbeat("triangle", "r"), world_beat}
     assert not processes_mentioning(hub)  # everything it started is gone
 
 
 def test_traffic_on_non_leader_keys_changes_nothing(tmp_path: Path) -> None:
-    """While the fleet runs, a rogue process floods v2's and v3's keys: v1 (led by r only) is unaffected."""
+    """While the fleet runs, a rogue process floods v2's and v3's keys with well-formed messages of the
+    run's own instance: v1 (led by r only) never uses them, proven by exact re-execution of every v1
+    decision from its own world pose and r's samples alone (not by agreement with the simulator)."""
     argv, hub, out = _up(tmp_path, duration=20.0)
-    rogue_code = f"""
-import time, sys
-sys.path.insert(0, {str(Path(__file__).parent)!r})
-from bus.settings import BusSettings
-from bus.zenoh_bus import ZenohBus
-from bus.messages import encode_fields
-bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({hub!r},)))
+    rogue_code = join_run_code(hub) + """
 seq = 10**6
 end = time.monotonic() + 25
 while time.monotonic() < end:
     for name, sysid in (("v2", 2), ("v3", 3)):
-        bus.publish(f"fleet/triangle/{{name}}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0]))
-        bus.publish(f"fleet/triangle/{{name}}/refvel", encode_fields("refvel", sysid, 1, seq, 0, 0.0, [9.0, 3.0, 1.0, 1.0]))
+        same = dict(instance=instance, boot=boots.get(sysid, 1))
+        bus.publish(f"fleet/triangle/{name}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0], **same))
+        bus.publish(f"fleet/triangle/{name}/refvel", encode_fields("refvel", sysid, 1, seq, 0, 0.0, [9.0, 3.0, 1.0, 1.0], **same))
     bus.publish("fleet/triangle/v1/pose", b"garbage from an impostor")
     seq += 1
     time.sleep(0.01)
 """
-    with launched(argv, hub) as process, launched([os.sys.executable, "-c", rogue_code, hub], hub):
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
+    with launched(argv, hub) as process, launched([os.sys.executable, "-c", rogue_code], hub, env=env):
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
-    run = load_run(out)
     rogue = [r for r in iter_records(out) if r.topic == keys.pose("triangle", "v2") and r.message.header.seq >= 10**6]
-    assert len(rogue) > 100  # the flood really happened
-    data = config_dict("triangle")
-    data["run"].update(duration=20.0, log_rate=20.0)
-    config = parse_config(data)
-    snaps = []
-    Simulation(config).run(snaps.append)
-    sim_t = np.array([s.t for s in snaps])
-    sim_cmd = np.array([s.command[0] for s in snaps])
-    v1 = run.series["v1"]
-    index = np.searchsorted(sim_t, v1.t - 1e-9)
-    ok = index < sim_t.size
-    gap = np.abs(v1.command[ok] - sim_cmd[index[ok]]).max(axis=1)
-    # v1 decides as in the sim (up to micro-units where a leader sample came after its wait ran out);
-    # one rogue sample at (50, 50) would change its command by metres per second
-    assert gap.max() < 1e-3, np.sort(gap)[-10:]
-    # and, exactly: each of v1's commands is re-executed from its own world pose and r's samples alone
+    assert len(rogue) > 100  # the flood really happened, in the run's own instance
     v1 = next(r for r in check(out) if r.name == "v1")
-    assert v1.checked > 300 and v1.max_deviation == 0.0
+    assert v1.checked > 300 and v1.missing_inputs == 0 and v1.max_deviation == 0.0
     used = {u.leader for r in iter_records(out) if r.topic == keys.decision("triangle", "v1") for u in r.message.used}
     assert used == {"r"}
+    assert {r.name: r for r in report(load_run(out))}["v1"].final_formation_error < 0.1
 
 
 def test_a_dying_vehicle_fails_the_run_and_everything_is_stopped(tmp_path: Path) -> None:
     argv, hub, out = _up(tmp_path, "--restarts", "0", duration=60.0)
     with launched(argv, hub) as process:
-        assert wait_for(lambda: any("--vehicle v2" in _cmdline(p) for p in processes_mentioning(hub)), timeout=30)
-        time.sleep(4.0)
+        # the fleet runs (the log holds poses of v1): a condition, not a sleep
+        assert wait_for(lambda: out.exists() and out.stat().st_size > 100_000, timeout=90)
         victim = next(p for p in processes_mentioning(hub) if "--vehicle v2" in _cmdline(p))
         os.kill(victim, signal.SIGKILL)
         output, _ = process.communicate(timeout=60)
