@@ -22,7 +22,11 @@ from fleet.config import ConfigError, FleetConfig, load_config
 from fleet.core.control import Coupling
 from fleet.logfile import LogError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="Decentralized formation tracking of unicycle fleets.")
+# plain click help: typer's rich panels label every flag "<bool>", as if it took a value
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                  help="Decentralized formation tracking of unicycle fleets (Fang & Antsaklis). Exit codes: 0 success; "
+                       "1 a valid input whose result is negative (not certified, diverged, a process failed); "
+                       "2 invalid input (the message names what); 130 stopped by Ctrl-C.")
 console = Console()
 if not console.is_terminal:  # files and pipes: wide tables instead of 80 columns
     console = Console(width=200)
@@ -30,6 +34,21 @@ errors = Console(stderr=True)
 
 INVALID = 2
 NEGATIVE = 1
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"fleet {version('fleet')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    show_version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Options of every command."""
 
 
 def _fail(message: str, code: int = INVALID) -> typer.Exit:
@@ -146,7 +165,8 @@ def _load(path: Path):  # -> RunLog
     except FileNotFoundError:
         raise _fail(f"{path}: no such file") from None
     except (LogError, ConfigError) as error:
-        raise _fail(f"{path}: {error}") from None
+        text = str(error)
+        raise _fail(text if text.startswith(str(path)) else f"{path}: {text}") from None
 
 
 def _print_report(path: Path) -> None:
@@ -224,8 +244,11 @@ def plot(
     out: Path = typer.Option(Path("run.png"), "--out", "-o", help="Figure to write (.png, .svg, .pdf)."),
 ) -> None:
     """The paper's figures: trajectories and formation, v and ω, formation error."""
-    from fleet.plotting import plot_run
+    from fleet.plotting import plot_formats, plot_run
 
+    formats = plot_formats()
+    if out.suffix.lstrip(".").lower() not in formats:
+        raise _fail(f"--out {out}: unknown figure format '{out.suffix}' (use one of {', '.join('.' + f for f in formats)})")
     run = _load(log)
     plot_run(run, out)
     console.print(f"wrote {out}")
@@ -273,8 +296,8 @@ def replay(
                           f"{r.max_domega:.3g}", f"{r.max_state_gap:.3g}", ", ".join(f"{k} {v}" for k, v in sorted(r.modes.items())))
         console.print(table)
         worst = max((r.max_deviation for r in results), default=0.0)
-        if not any(r.checked for r in results):
-            raise _fail("no decision records in this log (a log of fleet sim has none): nothing to check", NEGATIVE)
+        if not any(r.decisions for r in results):
+            raise _fail("no decision records in this log (a log of fleet sim has none): nothing to check")
         missing = sum(r.missing_inputs for r in results)
         if worst > 1e-9:
             raise _fail(f"replay deviates: max {worst:.3g}", NEGATIVE)

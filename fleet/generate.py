@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import tomli_w
+
 import numpy as np
 
 from fleet.config import FleetConfig, parse_config
@@ -58,32 +60,15 @@ def tree_config(n: int, **options: Any) -> FleetConfig:
     return parse_config(tree_config_data(n, **options))
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+def _without_none(value: Any) -> Any:
+    """TOML has no null: an unset (None) field is left out, as a user would leave it out."""
     if isinstance(value, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_without_none(v) for v in value]
+    return value
 
 
 def dump_toml(data: dict[str, Any]) -> str:
-    """TOML text of a config-shaped dict (tables and arrays of tables), for generated configs."""
-    def is_table_array(value: Any) -> bool:
-        return isinstance(value, list) and bool(value) and all(isinstance(item, dict) for item in value)
-
-    lines: list[str] = [
-        f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict) and not is_table_array(v)
-    ]
-    for key, value in data.items():
-        if isinstance(value, dict):
-            lines += ["", f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in value.items()]
-        elif is_table_array(value):
-            for item in value:
-                lines += ["", f"[[{key}]]"] + [f"{k} = {_toml_value(v)}" for k, v in item.items()]
-    return "\n".join(lines).lstrip("\n") + "\n"
+    """TOML text of a config-shaped dict, for generated configs (None values are left out)."""
+    return tomli_w.dumps(_without_none(data))

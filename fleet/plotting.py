@@ -102,3 +102,11 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_formats() -> tuple[str, ...]:
+    """File formats a figure can be written in (file suffixes without the dot)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    return tuple(sorted(FigureCanvasAgg(Figure()).get_supported_filetypes()))

@@ -146,3 +146,43 @@ def test_plot_marks_blackouts_and_lost_links(tmp_path: Path) -> None:
     figure = tmp_path / "f.png"
     assert runner.invoke(app, ["plot", str(log), "--out", str(figure)]).exit_code == 0
     assert figure.stat().st_size > 50_000
+
+
+def test_what_a_new_user_hits_first(tmp_path: Path) -> None:
+    """The small things of a first session: clean help, --version, one clear line per mistake."""
+    assert "<bool>" not in runner.invoke(app, ["report", "--help"]).output  # flags take no value
+    version = runner.invoke(app, ["--version"])
+    assert version.exit_code == 0 and version.output.startswith("fleet 0.")
+    assert "130" in runner.invoke(app, ["--help"]).output  # Ctrl-C's exit code is documented
+    log = tmp_path / "run.mcap"
+    data = config_dict("triangle")
+    data["run"]["duration"] = 2.0
+    assert runner.invoke(app, ["sim", str(write_toml(data, tmp_path / "t.toml")), "--out", str(log), "-q"]).exit_code == 0
+    bad_format = runner.invoke(app, ["plot", str(log), "--out", str(tmp_path / "x.jpgg")])
+    assert bad_format.exit_code == 2 and "unknown figure format '.jpgg'" in _flat(bad_format.output)
+    assert bad_format.exception is None or isinstance(bad_format.exception, SystemExit)
+    assert not (tmp_path / "x.jpgg").exists()
+    # replay --check of a sim log: nothing to check is invalid input, not a deviation
+    replayed = runner.invoke(app, ["replay", str(log), "--check"])
+    assert replayed.exit_code == 2 and "no decision records" in _flat(replayed.output)
+    junk = tmp_path / "junk.txt"
+    junk.write_text("hello")
+    result = runner.invoke(app, ["report", str(junk)])
+    assert result.exit_code == 2 and _flat(result.output).count("junk.txt") == 1
+    result = runner.invoke(app, ["agent", "vehicle", str(CONFIGS / "triangle.toml")])
+    assert result.exit_code == 2 and "none was given" in _flat(result.output) and "None" not in result.output
+
+
+def test_a_log_being_written_is_never_opened_for_writing_again(tmp_path: Path) -> None:
+    from fleet.logfile import LogLocked, LogWriter
+
+    log = tmp_path / "run.mcap"
+    with LogWriter(log) as writer:
+        writer.flush()
+        size = log.stat().st_size
+        with pytest.raises(LogLocked, match="being written by another run"):
+            LogWriter(log)
+        result = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(log), "--duration", "1", "-q"])
+        assert result.exit_code == 2 and "being written by another run" in _flat(result.output)
+        assert log.stat().st_size == size  # untouched
+    LogWriter(log).close()  # free again once the writer is done

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import re
-
-from conftest import CONFIGS, ROOT
+import yaml
+from conftest import CONFIGS, ROOT, config_dict
 from typer.testing import CliRunner
 
 from fleet.cli import app
-from fleet.config import load_config
+from fleet.compose import compose_services
+from fleet.config import load_config, parse_config
 
 runner = CliRunner()
 
@@ -19,12 +19,29 @@ def test_checked_in_compose_file_is_up_to_date() -> None:
     assert (ROOT / "docker-compose.yml").read_text() == result.output, "run: fleet compose configs/triangle.toml > docker-compose.yml"
 
 
-def test_compose_has_a_router_and_one_service_per_process() -> None:
-    text = (ROOT / "docker-compose.yml").read_text()
-    services = re.findall(r"^  ([a-z0-9_-]+):$", text, flags=re.M)
+def test_compose_has_a_router_and_one_service_per_process_each_ending_with_the_run() -> None:
+    services = yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"]
     vehicles = load_config(CONFIGS / "triangle.toml").graph.vehicles
-    assert services == ["router", "recorder", "reference"] + [f"vehicle-{v}" for v in vehicles] + ["world"]
+    assert list(services) == ["router", "recorder", "reference"] + [f"vehicle-{v}" for v in vehicles] + ["world"]
     for vehicle in vehicles:
-        assert f'"--vehicle", "{vehicle}"' in text
-    assert text.count('"--mode", "client", "--hub", "tcp/router:7447"') == len(services) - 1
+        assert services[f"vehicle-{vehicle}"]["command"][4:6] == ["--vehicle", vehicle]
+    for name, service in services.items():
+        command = service["command"]
+        if name != "router":
+            assert command[-4:] == ["--mode", "client", "--hub", "tcp/router:7447"] and service["depends_on"] == ["router"]
+    assert "--until-end" in services["router"]["command"]  # the router ends with the run too: `up` returns
     assert (ROOT / "Dockerfile").exists()
+
+
+def test_vehicle_names_that_differ_only_in_punctuation_get_their_own_services() -> None:
+    data = config_dict("triangle")
+    renames = {"v1": "v.1", "v2": "v-1"}
+    for vehicle in data["vehicles"]:
+        vehicle["name"] = renames.get(vehicle["name"], vehicle["name"])
+    for edge in data["edges"]:
+        edge["leader"] = renames.get(edge["leader"], edge["leader"])
+        edge["follower"] = renames.get(edge["follower"], edge["follower"])
+    services = compose_services(parse_config(data), CONFIGS / "triangle.toml")
+    assert {"vehicle-v.1", "vehicle-v-1", "vehicle-v3"} <= set(services)
+    text = yaml.safe_dump({"services": services})
+    assert yaml.safe_load(text)["services"]["vehicle-v.1"]["command"][5] == "v.1"

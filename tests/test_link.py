@@ -155,3 +155,24 @@ def test_encode_fields_refuses_a_short_or_long_body() -> None:
         encode_fields("pose", 2, 1, 0, 0, 0.0, [0.0] * 6)
     with pytest.raises(ValueError, match="3 values for 2 fields"):
         encode_fields("cmd", 2, 1, 0, 0, 0.0, [0.0] * 3)
+
+
+def test_zenoh_open_errors_become_one_line_reasons_naming_the_endpoint() -> None:
+    from bus.settings import BusSettings, listen_conflict
+    from bus.zenoh_bus import describe_open_error
+
+    settings = BusSettings("client", (), ("tcp/10.9.9.9:7447",))
+    in_use = ("Can not create a new TCP listener bound to tcp/127.0.0.1:7991: [127.0.0.1:7991: Address already in use "
+              "(os error 98) at /root/.cargo/git/checkouts/zenoh/io/tcp.rs:61.] at /root/x.rs:338.")
+    assert describe_open_error(RuntimeError(in_use), settings).startswith("cannot listen on tcp/127.0.0.1:7991: the address is in use")
+    unreachable = "Unable to connect to any of [Single(tcp/10.9.9.9:7447)]. Timeout! at /root/orchestrator.rs:388."
+    assert describe_open_error(RuntimeError(unreachable), settings) == "cannot reach tcp/10.9.9.9:7447: no router or world answers there"
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert "is in use" in listen_conflict(f"tcp/127.0.0.1:{port}")
+    assert listen_conflict(f"tcp/127.0.0.1:{port}") == ""  # free again
+    assert listen_conflict("udp/127.0.0.1:1") == ""  # only tcp is checked

@@ -247,3 +247,28 @@ def test_one_message_with_a_huge_sequence_number_never_locks_out_the_real_sender
     assert not any(what in ("command_timeout", "link_lost", "mode_predict", "mode_stop") for _w, _v, _l, what, t in events if t > 1.0), events
     final = {row.name: row.final_formation_error for row in report(load_run(out))}
     assert max(final.values()) < 0.1, final
+
+
+def test_fleet_sim_meets_the_same_faults_as_fleet_up(tmp_path: Path) -> None:
+    """The issue's case: 200 ms delay and 10 % drop on both of v3's leader links. The in-process simulator's
+    steady error comes within 35 % of the real processes' (both about v_r * tau = 0.48 m), and delay
+    compensation brings both down to the clean level."""
+    data = config_dict("triangle")
+    data["faults"] = [{"link": "*->v3", "delay_ms": 200.0, "drop": 0.1, "seed": 4}]
+    config = tmp_path / "faulted.toml"
+    config.write_text(dump_toml(data))
+    argv, hub, out = _run(tmp_path, str(config), duration=30.0, speed=3.0)
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=180)
+    assert process.returncode == 0, output.decode(errors="replace")
+    up = {r.name: r.max_formation_error_last_10pct for r in report(load_run(out))}
+    data["run"]["duration"] = 30.0
+    from simhelp import run as simulate
+
+    t, err, _ = simulate(data)
+    sim = err[int(len(err) * 0.9):].max(axis=0)
+    assert sim[2] == pytest.approx(up["v3"], rel=0.35), (sim, up)
+    assert up["v3"] > 0.3  # the fault really bit
+    data["links"] = {"delay_compensation": True}
+    _t, compensated, _ = simulate(data)
+    assert compensated[int(len(err) * 0.9):, 2].max() < 0.03
