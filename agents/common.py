@@ -7,6 +7,7 @@ import queue
 import select
 import signal
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -257,7 +258,7 @@ def die_with_launcher() -> None:
         except OSError:
             pass
         os.kill(os.getpid(), signal.SIGTERM)  # the handler stops the process cleanly
-        threading.Event().wait(STOP_DEADLINE + 1.0)
+        time.sleep(STOP_DEADLINE + 1.0)
         os._exit(1)  # nothing ran the handler: end regardless
 
     threading.Thread(target=watch, name="launcher-watch", daemon=True).start()

@@ -10,12 +10,11 @@ clock it waits until every vehicle and the reference have sent a heartbeat.
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.common import FINISHED, Heartbeater, Inbox, heartbeater, total_dropped
+from agents.common import FINISHED, Heartbeater, Inbox, Stop, heartbeater, total_dropped
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -101,7 +100,7 @@ class WorldAgent:
             return True
         return self.recorder_heard is not None and (self.expected | {keys.WORLD}) <= self.recorder_heard
 
-    def wait_for_fleet(self, stop: threading.Event, timeout: float, wait_for_recorder: bool = False) -> set[str]:
+    def wait_for_fleet(self, stop: Stop, timeout: float, wait_for_recorder: bool = False) -> set[str]:
         """Wait until every vehicle and the reference sent a heartbeat; returns who is missing."""
         start = self.clock.monotonic()
         while not stop.is_set() and not self.ready(wait_for_recorder) and self.clock.monotonic() - start < timeout:
@@ -156,7 +155,7 @@ class WorldAgent:
             publisher.send(self.t, pose)
         self.heart.rates.tx += 1 + len(self.pose_out)
 
-    def run(self, stop: threading.Event, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
+    def run(self, stop: Stop, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
         """Wait for the fleet, then run to ``duration`` (or until `stop`)."""
         self.wait_for_fleet(stop, start_timeout, wait_for_recorder)
         run = self.config.run
@@ -201,7 +200,7 @@ class WorldAgent:
         self.stats.never_heard = silent
 
 
-def run(config: FleetConfig, bus: Bus, clock: Clock, stop: threading.Event, speed: float = 1.0,
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, speed: float = 1.0,
         duration: float | None = None, start_timeout: float = 30.0, wait_for_recorder: bool = False,
         instance: int = 0) -> WorldStats:
     """Run the world until the duration is reached or `stop` is set."""

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
+from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentioning, wait_for
 
 from bus import keys
 from bus.messages import Event, Heartbeat, LinkReport
@@ -100,28 +100,10 @@ def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_p
 
 
 BAD_INPUTS = """
-import sys, time
-from bus.settings import BusSettings
-from bus.zenoh_bus import ZenohBus
-from bus.messages import encode_fields
-hub = sys.argv[1]
-bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,)))
 key = "fleet/triangle/v1/pose"  # a leader topic of v3
-import json, threading
-running = threading.Event()
-seen = {}
-def on_clock(k, p):
-    header = json.loads(p)["header"]
-    seen.update(header)
-    if header["t"] > float(sys.argv[2]):
-        running.set()
-bus.subscribe("fleet/triangle/world/clock", on_clock)
-boots = []
-bus.subscribe("fleet/triangle/v1/pose", lambda k, p: boots.append(json.loads(p)["header"]["boot"]))
-running.wait(timeout=120)  # inject while the fleet runs, however long start-up took
 now = time.time_ns()
-run = dict(instance=seen["instance"])  # the run's own instance: else every message is dropped as another run's
-real = dict(run, boot=boots[-1])  # v1's own incarnation, read off its pose
+run = dict(instance=instance)  # the run's own instance: else every message is dropped as another run's
+real = dict(run, boot=boots[1])  # v1's own incarnation, read off its pose
 good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 8, **run).decode()
 kinds = {
     "malformed": [b"\\x00\\x01garbage", good[: len(good) // 2].encode()],
@@ -130,7 +112,7 @@ kinds = {
     "non_finite": [good.replace('"x":0.0', '"x":NaN').replace('"seq":5', '"seq":999999999').encode(),
                    good.replace('"y":0.0', '"y":Infinity').replace('"seq":5', '"seq":999999998').encode()],
     "sysid": [encode_fields("pose", 7, 1, 10**9, now, 0.0, [9.0] * 8, **run)],
-    "instance": [encode_fields("pose", 1, 1, 10**9, now, 0.0, [9.0] * 8, instance=seen["instance"] + 1)],
+    "instance": [encode_fields("pose", 1, 1, 10**9, now, 0.0, [9.0] * 8, instance=instance + 1)],
     "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 8, **real)],
     "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 8, **run)],
 }
@@ -144,17 +126,24 @@ bus.close()
 """
 
 
+def _run_with(tmp_path: Path, script: str, at: float, duration: float = 20.0) -> Path:
+    """`fleet up` of the triangle with `script` joining the run at simulated `at` s (see e2e.join_run_code);
+    returns the log, after checking the launcher ended 0."""
+    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=duration)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
+    with launched(argv, hub) as process, launched([sys.executable, "-c", join_run_code(hub, at) + script], hub, env=env) as other:
+        output, _ = process.communicate(timeout=180)
+        other.wait(timeout=60)
+    assert process.returncode == 0, output.decode(errors="replace")
+    return out
+
+
 def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> None:
     clean_argv, clean_hub, clean_out = _run(tmp_path / "clean", str(CONFIGS / "triangle.toml"), duration=20.0)
     (tmp_path / "clean").mkdir()
     with launched(clean_argv, clean_hub) as process:
         process.communicate(timeout=180)
-    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=20.0)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
-    with launched(argv, hub) as process, launched([sys.executable, "-c", BAD_INPUTS, hub, "4"], hub, env=env) as injector:
-        output, _ = process.communicate(timeout=180)
-        injector.wait(timeout=60)
-    assert process.returncode == 0, output.decode(errors="replace")
+    out = _run_with(tmp_path, BAD_INPUTS, at=4.0)
     reports = [r.message for r in iter_records(out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
     entry = next(e for e in reports[-1].links if e.leader == "v1" and e.topic == "pose")
     for reason in ("malformed", "oversized", "schema", "non_finite", "sysid", "instance", "future"):
@@ -207,23 +196,11 @@ bus.close()
 
 
 FORGER = """
-import sys, json, threading, time
-from bus.settings import BusSettings
-from bus.zenoh_bus import ZenohBus
-from bus.messages import encode_fields
-bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), (sys.argv[1],)))
-seen, boots, running = {}, [], threading.Event()
-def on_clock(k, p):
-    seen.update(json.loads(p)["header"])
-    if seen["t"] > float(sys.argv[2]):
-        running.set()
-bus.subscribe("fleet/triangle/world/clock", on_clock)
-bus.subscribe("fleet/triangle/v1/pose", lambda k, p: boots.append(json.loads(p)["header"]["boot"]))
-running.wait(timeout=120)
-now, same = time.time_ns(), dict(instance=seen["instance"], boot=boots[-1])  # as v1 itself: only the seq is forged
-bus.publish("fleet/triangle/v1/pose", encode_fields("pose", 1, 1, 10**15, now, seen["t"], [50.0, 50.0, 1.0, 0, 0, 0, 2.0, 0.0], **same))
-bus.publish("fleet/triangle/v1/refvel", encode_fields("refvel", 1, 1, 10**15, now, seen["t"], [9.0, 3.0, 0.0, 0.0], **same))
-bus.publish("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 10**15, now, seen["t"], [0.0, 0.0], **same))
+now, same = time.time_ns(), dict(instance=instance, boot=boots[1])  # as v1 itself: only the seq is forged
+t = _seen["t"]
+bus.publish("fleet/triangle/v1/pose", encode_fields("pose", 1, 1, 10**15, now, t, [50.0, 50.0, 1.0, 0, 0, 0, 2.0, 0.0], **same))
+bus.publish("fleet/triangle/v1/refvel", encode_fields("refvel", 1, 1, 10**15, now, t, [9.0, 3.0, 0.0, 0.0], **same))
+bus.publish("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 10**15, now, t, [0.0, 0.0], **same))
 time.sleep(1.0)
 bus.close()
 """
@@ -231,12 +208,7 @@ bus.close()
 
 def test_one_message_with_a_huge_sequence_number_never_locks_out_the_real_sender(tmp_path: Path) -> None:
     """The issue's attack: one well-formed pose, refvel and cmd as v1 with seq 10^15, at t = 4 s."""
-    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=20.0)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
-    with launched(argv, hub) as process, launched([sys.executable, "-c", FORGER, hub, "4"], hub, env=env) as forger:
-        output, _ = process.communicate(timeout=180)
-        forger.wait(timeout=60)
-    assert process.returncode == 0, output.decode(errors="replace")
+    out = _run_with(tmp_path, FORGER, at=4.0)
     records = list(iter_records(out))
     world = keys.world_event("triangle")
     events = [("world" if r.topic == world else r.vehicle, r.message.vehicle, r.message.leader, r.message.what, r.message.header.t)
