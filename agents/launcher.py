@@ -147,7 +147,8 @@ def plan(
         router = [sys.executable, "-m", "fleet", "router", str(config_path)] + (["--hub", hub] if hub else [])
         if instance is not None:
             router += ["--instance", str(instance)]
-        if only is None or "router" in only:
+        # the router runs where the hub is: with the world (a host running the world side starts it)
+        if only is None or "router" in only or "world" in only:
             children.append(Child("router", "router", router, log_dir / "router.log"))
     add("recorder", "recorder", ["--out", str(out)])
     add(config.reference.name, "reference", [])

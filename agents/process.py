@@ -93,7 +93,8 @@ def run_role(
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
             if stats.never_heard and not stop.is_set():
-                return RoleResult(1, f"{summary}; never heard a command from {', '.join(stats.never_heard)}")
+                return RoleResult(1, f"{summary}; never heard {', '.join(stats.never_heard)} deciding (no command, "
+                                     "or only waiting for leaders)")
             return RoleResult(0, summary)
         if instance is None:
             instance = adopt_instance(bus, run, clock, stop, start_timeout)

@@ -116,6 +116,7 @@ class VehicleAgent:
         self._last_t = 0.0
         self._mode = "track"
         self._world_seq = -1
+        self._measured_at: float | None = None  # monotonic s of the latest own measurement
         self._delayed: list[tuple[float, int, str, bytes, int]] = []  # (release, order, key, payload, arrival)
         self._order = itertools.count()
         # handled on the transport's thread, under a lock: a hand-off to another thread
@@ -178,6 +179,7 @@ class VehicleAgent:
             return None
         if not isinstance(message, WorldPose):  # cannot happen: the receiver decodes its own kind
             return None
+        self._measured_at = self.clock.monotonic()
         if self.pending is not None:  # a newer measurement: act on the older one now
             self.decide()
         self.pending = message
@@ -205,6 +207,16 @@ class VehicleAgent:
                 link.lost = True
                 policy = self.config.links.on_leader_lost
                 self._event("link_lost", leader, f"no heartbeat and no data for {silent * self.speed:.2f} s: {policy}")
+
+    def check_measurements(self) -> None:
+        """Blind (no measurement of its own pose for ``links.link_timeout``): stop, and say so once."""
+        if self._measured_at is None or self._mode == "stop":
+            return
+        silent = self.clock.monotonic() - self._measured_at
+        if silent > self.config.links.link_timeout / self.speed:
+            self.cmd.send(self._last_t, (0.0, 0.0))
+            self._event("mode_stop", "", f"no measurement of its own pose for {silent * self.speed:.2f} s: stopping")
+            self._mode = "stop"
 
     def _stream_event(self, leader: str, receiver: LinkReceiver) -> None:
         if receiver.change == "restarted":
@@ -316,6 +328,7 @@ class VehicleAgent:
                 if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
                     self.decide()  # the leaders are late: go with what we have
                 self.check_links()
+                self.check_measurements()
                 if self.heart.due():
                     self.beat()
         return self.stats

@@ -34,7 +34,7 @@ class WorldStats:
     stopped_events: int = 0
     waited_for_start: float = 0.0
     commands: dict[str, int] = field(default_factory=dict)
-    never_heard: list[str] = field(default_factory=list)  # vehicles that sent no command all run
+    never_heard: list[str] = field(default_factory=list)  # vehicles never heard deciding all run
 
 
 class WorldAgent:
@@ -67,6 +67,7 @@ class WorldAgent:
             bus.subscribe(key, self.inbox.callback)
         self.expected = set(self.names) | {config.reference.name}
         self.alive: set[str] = set()
+        self.tracking: set[str] = set()  # vehicles whose heartbeat said they decided (not "waiting for ...")
         self.recorder_heard: set[str] | None = None  # what a recorder says it has recorded, once it speaks
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
         sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
@@ -91,6 +92,8 @@ class WorldAgent:
             self.recorder_heard = set(message.heard)  # one assignment: safe from a transport thread
         if name is not None:
             self.alive.add(name)  # set.add is atomic under the GIL: safe from a transport thread
+            if message.role == "vehicle" and not message.status.startswith("waiting"):
+                self.tracking.add(name)
 
     def ready(self, wait_for_recorder: bool) -> bool:
         """Everyone sent a heartbeat (and, with a recorder, it has heard everyone: nothing is lost)."""
@@ -192,7 +195,8 @@ class WorldAgent:
         """Announce the end of the run: everyone else ends on hearing it."""
         self._event("", "finished", f"t = {self.t:g} s, late ticks {self.stats.late_ticks} of {self.stats.ticks}")
         self.clock_out.send_message({"speed": self.speed, "running": False}, self.t)
-        silent = sorted(name for name, count in self.stats.commands.items() if count == 0)
+        # a vehicle that never sent a command, or only the standstill of one waiting for its leaders
+        silent = sorted(name for name, count in self.stats.commands.items() if count == 0 or name not in self.tracking)
         status = FINISHED
         self.heart.beat(self.t, status, self.bus.subscriptions, dropped=total_dropped([r for _, r in self.receivers.values()]))
         self.clock.sleep(0.25)  # a second time, for a subscriber that was busy with the first

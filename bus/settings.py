@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from fleet.config import BusConfig
 
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
+EPHEMERAL_ANY = "tcp/0.0.0.0:0"  # every interface: the addresses a peer gossips are reachable from other hosts
 
 
 @dataclass(frozen=True)
@@ -45,7 +46,10 @@ def settings_for(
 
     - router: listens on the hub.
     - peer mode: the world listens on the hub; the others listen on an
-      ephemeral loopback port and connect to the hub (gossip builds the mesh).
+      ephemeral port and connect to the hub (gossip builds the mesh). The
+      port is on loopback for a loopback hub (nothing leaves the host), on
+      every interface otherwise: peers on other hosts must reach it, since
+      Zenoh peers do not relay between each other.
     - client mode: everyone connects to the hub, where a router runs.
     """
     hub = hub or bus.hub
@@ -57,7 +61,17 @@ def settings_for(
         return BusSettings("client", (), (hub,) + extra_connect, bus.multicast)
     if role == "world":
         return BusSettings("peer", (hub,) + extra_listen, extra_connect, bus.multicast)
-    return BusSettings("peer", extra_listen or (EPHEMERAL_LOOPBACK,), (hub,) + extra_connect, bus.multicast)
+    ephemeral = EPHEMERAL_LOOPBACK if is_loopback(hub) else EPHEMERAL_ANY
+    return BusSettings("peer", extra_listen or (ephemeral,), (hub,) + extra_connect, bus.multicast)
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a ``proto/HOST:PORT`` endpoint names this host's loopback (127.0.0.0/8, ::1, localhost)."""
+    match = re.match(r"^[a-z-]+/(?P<host>\[[^\]]+\]|[^:/]+)", endpoint)
+    if match is None:
+        return False
+    host = match.group("host").strip("[]")
+    return host == "localhost" or host == "::1" or host.startswith("127.")
 
 
 def listen_conflict(endpoint: str) -> str:
