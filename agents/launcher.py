@@ -36,6 +36,7 @@ from fleet.config import FleetConfig
 STOP_GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 END_GRACE = 5.0  # s the processes get to end by themselves once the run is over
 RESTART_DELAY = 2.0  # s before a crashed vehicle is started again (no restart storms)
+ROUTER_RESTART_DELAY = 0.5  # s before a crashed router is started again: the whole fleet waits on it
 ROLE_ORDER = ("router", "recorder", "reference", "vehicle", "world")
 
 
@@ -224,9 +225,10 @@ def supervise(
 ) -> UpResult:
     """Wait for the run to end; stop everything on any failure.
 
-    A vehicle that dies before the end is restarted up to `restarts` times,
+    A vehicle killed before the end is restarted up to `restarts` times,
     :data:`RESTART_DELAY` s later; it rejoins from the pose the world still
-    holds. Any other death, or one restart too many, stops everything. The run
+    holds. So is a router this launcher started (after
+    :data:`ROUTER_RESTART_DELAY`); its clients reconnect by themselves. Any other death, or one restart too many, stops everything. The run
     is over when the world ends (here) or says so (`world_done`, when it runs
     elsewhere), or when every process here has ended by itself; then
     :func:`_ending` judges it. Ctrl-C ends the run in any case.
@@ -253,12 +255,13 @@ def supervise(
                     if child.role == "world":
                         return _ending(children)
                     continue  # ended by itself: the run is over for it
-                if child.role == "vehicle" and code < 0 and restarted.get(child.name, 0) < restarts:
+                if child.role in ("vehicle", "router") and code < 0 and restarted.get(child.name, 0) < restarts:
+                    delay = ROUTER_RESTART_DELAY if child.role == "router" else RESTART_DELAY
                     restarted[child.name] = restarted.get(child.name, 0) + 1
                     child.log_path = child.log_path.with_name(f"{child.name}.restart{restarted[child.name]}.log")
-                    due[child.name] = time.monotonic() + RESTART_DELAY
+                    due[child.name] = time.monotonic() + delay
                     if say is not None:
-                        say(f"process '{child.name}' {_how(code)}: restarting in {RESTART_DELAY:g} s "
+                        say(f"process '{child.name}' {_how(code)}: restarting in {delay:g} s "
                             f"({restarted[child.name]} of {restarts}), log {child.log_path}")
                     continue
                 stop_all(children)

@@ -406,7 +406,7 @@ def up(
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
-    restart: int = typer.Option(3, "--restarts", help="How often a crashed vehicle is restarted (0: never)."),
+    restart: int = typer.Option(3, "--restarts", help="How often a killed vehicle, or a router started here, is restarted (0: never)."),
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
 ) -> None:
     """Start the fleet as separate OS processes over Zenoh, with a live status table."""

@@ -122,6 +122,7 @@ def test_a_partitioned_host_fails_safe_and_rejoins(tmp_path: Path) -> None:
     assert rows["v3"] < 0.1, rows
     # the log on A shows the gap (nothing of v3 arrived for seconds), and `fleet report` counts the lost links
     arrivals = np.array([r.log_time for r in records if r.topic == keys.pose("triangle", "v3")]) / 1e9
+    print(f"partition: nothing of v3 reached A for {np.diff(arrivals).max():.2f} s; v3's final formation error {rows['v3']:.4f} m")
     assert np.diff(arrivals).max() > 4.0
     import json
     import subprocess
@@ -131,3 +132,52 @@ def test_a_partitioned_host_fails_safe_and_rejoins(tmp_path: Path) -> None:
     for leader in ("v1", "v2"):
         link = next(r for r in doc["links"] if r["leader"] == leader and r["follower"] == "v3" and r["topic"] == "pose")
         assert link["link_lost_events"] >= 1, link
+
+
+def test_a_killed_router_is_restarted_and_every_client_reconnects_by_itself(tmp_path: Path) -> None:
+    """Client mode over three hosts, the router on A (started by A's launcher): SIGKILL it mid-run. A's
+    launcher starts it again, every client on every host reconnects by itself, the run completes on every
+    host, and nothing is lost but the outage."""
+    import os
+    import signal
+
+    data = config_dict("triangle")
+    data["run"]["duration"] = 40.0
+    data["bus"] = {"mode": "client"}
+    config = tmp_path / "triangle.toml"
+    config.write_text(dump_toml(data))
+    with make_hosts("a", "b", "c") as hosts:
+        out, procs = _three_hosts(tmp_path, hosts, config, 40.0, 1.0)
+
+        def world_t() -> float:
+            try:
+                return max((r.message.header.t for r in iter_records(out) if r.topic == keys.world_clock("triangle")), default=0.0)
+            except Exception:  # the log is being written
+                return 0.0
+
+        deadline = time.monotonic() + 120
+        while world_t() < 10.0 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        routers = [int(p) for p in subprocess_pids(hosts["a"]) if b"fleet router" in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ")]
+        assert len(routers) == 1
+        os.kill(routers[0], signal.SIGKILL)
+        outputs = _finish(procs)
+    assert "process 'router' was killed by signal 9: restarting" in " ".join(outputs["a"].split())
+    records = list(iter_records(out))
+    # one outage, then everything flows again: v1's poses reach A's recorder with one gap of a few seconds
+    arrivals = np.array([r.log_time for r in records if r.topic == keys.pose("triangle", "v1")]) / 1e9
+    gaps = np.sort(np.diff(arrivals))
+    print(f"router outage seen by A's recorder: {gaps[-1]:.2f} s (next longest gap {gaps[-2]:.3f} s)")
+    assert 0.5 < gaps[-1] < 8.0 and gaps[-2] < 0.5, gaps[-3:]
+    t = np.array([r.message.header.t for r in records if r.topic == keys.pose("triangle", "v1")])
+    assert t[-1] == pytest.approx(40.0, abs=0.1)  # the run completed
+    rows = {r.name: r.final_formation_error for r in report(load_run(out))}
+    assert set(rows) == {"v1", "v2", "v3"} and max(rows.values()) < 0.1, rows
+    # every decision the log has the inputs of re-executes exactly
+    assert all(r.max_deviation == 0.0 for r in check(out))
+
+
+def subprocess_pids(host: Host) -> list[str]:
+    import subprocess
+
+    return subprocess.run(["ip", "netns", "pids", host.namespace], capture_output=True).stdout.decode().split()
