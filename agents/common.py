@@ -6,6 +6,7 @@ import os
 import queue
 import select
 import signal
+import socket
 import threading
 import time
 from collections import Counter
@@ -105,6 +106,7 @@ class Heartbeater:
                 "tx_rate": tx,
                 "dropped": dict(dropped or {}),
                 "pid": os.getpid(),
+                "host": socket.gethostname(),
                 "heard": heard or [],
             },
             t,

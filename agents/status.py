@@ -28,6 +28,7 @@ class VehicleStatus:
     rx_rate: float = 0.0
     tx_rate: float = 0.0
     status: str = "not heard"
+    host: str = ""
 
 
 class StatusBoard:
@@ -73,14 +74,15 @@ class StatusBoard:
             elif isinstance(message, Heartbeat):
                 status.leader_age = dict(message.leader_age)
                 status.rx_rate, status.tx_rate, status.status = message.rx_rate, message.tx_rate, message.status
+                status.host = f"{message.host} ({message.pid})" if message.host else ""
 
     def table(self) -> Table:
         table = Table(title=f"{self.run}   t = {self.world_t:.1f} s")
-        for column in ("vehicle", "formation error [m]", "v [m/s]", "ω [rad/s]", "leader age [s]", "rx/s", "tx/s", "status"):
-            table.add_column(column, justify="left" if column in ("vehicle", "leader age [s]", "status") else "right")
+        for column in ("vehicle", "host (pid)", "formation error [m]", "v [m/s]", "ω [rad/s]", "leader age [s]", "rx/s", "tx/s", "status"):
+            table.add_column(column, justify="left" if column in ("vehicle", "host (pid)", "leader age [s]", "status") else "right")
         with self._lock:
             for name, s in self.vehicles.items():
                 ages = ", ".join(f"{lead} {age:.2f}" for lead, age in s.leader_age.items())
-                table.add_row(name, f"{s.formation_error:.4g}", f"{s.command[0]:.3f}", f"{s.command[1]:.3f}", ages,
+                table.add_row(name, s.host, f"{s.formation_error:.4g}", f"{s.command[0]:.3f}", f"{s.command[1]:.3f}", ages,
                               f"{s.rx_rate:.0f}", f"{s.tx_rate:.0f}", s.status)
         return table

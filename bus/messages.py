@@ -131,6 +131,8 @@ class Heartbeat(Message):
         Messages dropped so far, by reason.
     pid : int
         The sender's OS process id (which process is which, in a log).
+    host : str
+        The sender's host name (where each process runs, across hosts).
     heard : list of str
         The recorder: the processes whose heartbeats it has recorded.
     """
@@ -144,6 +146,7 @@ class Heartbeat(Message):
     tx_rate: Finite = 0.0
     dropped: dict[str, int] = {}
     pid: int = 0
+    host: str = ""
     heard: list[str] = []
 
 
