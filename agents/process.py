@@ -70,6 +70,7 @@ def run_role(
     start_timeout: float = 30.0,
     wait_for_recorder: bool = False,
     instance: int | None = None,
+    clock_offset: float = 0.0,
 ) -> RoleResult:
     """Open the bus, run `role` until the run ends or a signal stops it.
 
@@ -85,7 +86,7 @@ def run_role(
     die_with_launcher()
     from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
 
-    clock = SystemClock()
+    clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree
     run = config.run.name
     with ZenohBus(settings) as bus:
         if role == "world":

@@ -8,7 +8,7 @@ when the world announces the end of the run.
 from __future__ import annotations
 
 from agents.common import Heartbeater, Inbox, RunWatch, Stop, heartbeater
-from bus import keys
+from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver, Sender
@@ -37,6 +37,7 @@ class ReferenceAgent:
         self.ended = ""
         bus.subscribe(self.receiver.key, self.inbox.callback)
         bus.subscribe(self.watch.key, self.watch.on_payload)
+        bus.serve(keys.time(run, name), lambda payload: clock_sync.serve(clock, payload))  # for its followers' clock exchanges
 
     def handle(self, payload: bytes) -> bool:
         """Process one clock payload; True when it published."""

@@ -33,7 +33,7 @@ import numpy as np
 
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
 from agents.controller import Decision, VehicleController
-from bus import keys
+from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.faults import LinkFaults
@@ -112,6 +112,7 @@ class VehicleAgent:
         self.heart: Heartbeater = heartbeater(bus, run, name, "vehicle", sender, clock)
         self.watch = RunWatch(run, clock, instance)
         self.ended = ""
+        self.clocks = {leader: clock_sync.ClockFilter() for leader in self.links}  # offsets to each leader's clock
         self.stats = VehicleStats()
         self._last_t = 0.0
         self._mode = "track"
@@ -125,6 +126,7 @@ class VehicleAgent:
         for key in self.receivers:
             bus.subscribe(key, self.deliver)
         bus.subscribe(self.watch.key, self.watch.on_payload)
+        bus.serve(keys.time(run, name), lambda payload: clock_sync.serve(clock, payload))
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -208,6 +210,21 @@ class VehicleAgent:
                 policy = self.config.links.on_leader_lost
                 self._event("link_lost", leader, f"no heartbeat and no data for {silent * self.speed:.2f} s: {policy}")
 
+    def sync_clocks(self) -> None:
+        """One two-way clock exchange with each leader (answers arrive on a transport thread)."""
+        run = self.config.run.name
+        for leader in self.links:
+            self.bus.ask(keys.time(run, leader), clock_sync.request(self.clock.wall_ns()),
+                         lambda payload, leader=leader: self._on_time(leader, payload))
+
+    def _on_time(self, leader: str, payload: bytes) -> None:
+        clocks = self.clocks[leader]
+        if clocks.add_answer(payload, self.clock.wall_ns()):
+            estimate = clocks.estimate()
+            if estimate is not None:
+                for receiver in self.links[leader].receivers.values():
+                    receiver.clock_offset_ns = estimate.offset  # one assignment: safe from a transport thread
+
     def check_measurements(self) -> None:
         """Blind (no measurement of its own pose for ``links.link_timeout``): stop, and say so once."""
         if self._measured_at is None or self._mode == "stop":
@@ -231,10 +248,13 @@ class VehicleAgent:
     def report_links(self) -> None:
         entries = []
         for leader, link in self.links.items():
+            estimate = self.clocks[leader].estimate()
+            offset_ms = estimate.offset / 1e6 if estimate is not None else 0.0
             for kind in ("pose", "refvel", "heartbeat"):
                 r = link.receivers[kind]
-                # latency in simulated milliseconds, like the delays a fault injects
-                latency = (np.array(r.latencies_ms) if r.latencies_ms else np.zeros(1)) * self.speed
+                raw = np.array(r.latencies_ms) if r.latencies_ms else np.zeros(1)
+                # latency in simulated milliseconds, like the delays a fault injects, the clock offset taken out
+                latency = (raw + offset_ms) * self.speed
                 latest_t = r.latest.header.t if r.latest is not None else None
                 entries.append({
                     "leader": leader, "topic": kind, "received": r.received, "accepted": r.accepted, "lost": r.lost,
@@ -243,6 +263,10 @@ class VehicleAgent:
                     "injected_drops": link.injected_drops.get(kind, 0),
                     "latency_p50_ms": float(np.percentile(latency, 50)), "latency_p95_ms": float(np.percentile(latency, 95)),
                     "latency_max_ms": float(latency.max()),
+                    "latency_raw_p50_ms": float(np.percentile(raw, 50)) * self.speed,
+                    "clock_offset_ms": offset_ms,
+                    "clock_offset_uncertainty_ms": estimate.uncertainty / 1e6 if estimate is not None else 0.0,
+                    "clock_exchanges": estimate.exchanges if estimate is not None else 0,
                     "age_s": max(0.0, self._last_t - latest_t) if latest_t is not None else 0.0,
                     "state": "lost" if link.lost else "up",
                 })
@@ -296,6 +320,7 @@ class VehicleAgent:
             total_dropped([r for r, _ in self.receivers.values()]),
         )
         self.report_links()
+        self.sync_clocks()
 
     def next_wake(self) -> float:
         wake = self.heart.next_due

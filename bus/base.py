@@ -11,6 +11,8 @@ from collections.abc import Callable
 from typing import Protocol
 
 Callback = Callable[[str, bytes], None]  # (key, payload)
+Server = Callable[[bytes], bytes]  # request payload -> reply payload
+ReplyCallback = Callable[[bytes], None]  # reply payload
 
 
 class BusError(RuntimeError):
@@ -29,6 +31,14 @@ class Bus(Protocol):
 
         The callback may run on a transport thread: keep it short (enqueue).
         """
+        ...
+
+    def serve(self, key: str, server: Server) -> None:
+        """Answer every query on `key` with ``server(request payload)`` (a queryable)."""
+        ...
+
+    def ask(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout: float = 1.0) -> None:
+        """Query `key` without waiting; ``on_reply(payload)`` runs for each answer (maybe on a transport thread)."""
         ...
 
     @property

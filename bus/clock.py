@@ -22,10 +22,13 @@ class Clock(Protocol):
 
 
 class SystemClock:
-    """The real clock."""
+    """The real clock; `offset_s` shifts its wall clock (tests of hosts whose clocks disagree)."""
+
+    def __init__(self, offset_s: float = 0.0) -> None:
+        self._offset_ns = int(round(offset_s * 1e9))
 
     def wall_ns(self) -> int:
-        return time.time_ns()
+        return time.time_ns() + self._offset_ns
 
     def monotonic(self) -> float:
         return time.monotonic()

@@ -9,6 +9,7 @@ Layout (``run`` is ``[run].name`` of the config)::
     fleet/{run}/{vehicle}/link          1 Hz link report (received, lost, latency per leader topic)
     fleet/{run}/{vehicle}/event         link lost / restored, failsafe
     fleet/{run}/{vehicle}/decision      the inputs of each decision (sysid and seq of what it used)
+    fleet/{run}/{vehicle}/time          its clock, a queryable (clock-offset exchanges with its followers)
     fleet/{run}/world/{vehicle}/pose    the world's measurement of it
     fleet/{run}/world/clock             simulated time
     fleet/{run}/world/event             what the world did (stopped a vehicle, ...)
@@ -72,6 +73,11 @@ def event(run: str, vehicle: str) -> str:
 def decision(run: str, vehicle: str) -> str:
     """What a vehicle used for each decision (for replay --check)."""
     return _vehicle_key(run, vehicle, "decision")
+
+
+def time(run: str, name: str) -> str:
+    """A process's clock, answered to queries (two-way clock-offset exchanges); never published."""
+    return _vehicle_key(run, name, "time")
 
 
 def world_pose(run: str, vehicle: str) -> str:

@@ -122,7 +122,8 @@ class LinkReceiver:
     dropped : Counter
         Drops by reason: ``oversized``, ``malformed``, ``non_finite``,
         ``schema``, ``sysid``, ``instance`` (another run's message),
-        ``future`` (stamp too far ahead of the receiver's clock),
+        ``future`` (stamp too far ahead of the receiver's clock, the sender's
+        clock offset taken out once known),
         ``duplicate``, ``reordered`` (arrived after a newer one), ``old`` (a
         sequence number from before the window: a replay).
     lost : int
@@ -139,7 +140,8 @@ class LinkReceiver:
         ``"restarted"`` (a new incarnation), ``"jumped"`` (a sequence jump
         past the window), or ``"outlier"`` (back to the real stream).
     latencies_ms : deque of float
-        Stamp-to-arrival times of accepted messages (most recent 100 000).
+        Stamp-to-arrival times of accepted messages (most recent 100 000),
+        raw: across hosts they include the clock offset.
     """
 
     WINDOW = 4096  # recent sequence numbers remembered for reorder/duplicate accounting
@@ -152,6 +154,7 @@ class LinkReceiver:
         self.sysid = sysid
         self.future_tolerance_ns = future_tolerance_ns
         self.instance = instance  # None: accept any run instance
+        self.clock_offset_ns = 0  # the sender's clock minus ours, once estimated (bus.clock_sync)
         self.received = 0
         self.accepted = 0
         self.dropped: Counter[str] = Counter()
@@ -195,7 +198,8 @@ class LinkReceiver:
         if self.instance is not None and header.instance != self.instance:
             self.dropped["instance"] += 1
             return None
-        if arrival_ns is not None and self.future_tolerance_ns is not None and header.stamp - arrival_ns > self.future_tolerance_ns:
+        ahead = header.stamp - self.clock_offset_ns - arrival_ns if arrival_ns is not None else 0
+        if self.future_tolerance_ns is not None and ahead > self.future_tolerance_ns:
             self.dropped["future"] += 1
             return None
         if not self._follow(header.boot, header.seq):

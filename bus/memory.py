@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bus.base import Callback, key_matches
+from bus.base import Callback, ReplyCallback, Server, key_matches
 
 
 class MemoryBus:
@@ -12,15 +12,16 @@ class MemoryBus:
     their subscribers, like processes on one network.
     """
 
-    def __init__(self, hub: list[tuple[str, Callback]] | None = None) -> None:
+    def __init__(self, hub: list[tuple[str, Callback]] | None = None, servers: dict[str, Server] | None = None) -> None:
         self._hub: list[tuple[str, Callback]] = hub if hub is not None else []
+        self._servers: dict[str, Server] = servers if servers is not None else {}
         self._mine: list[str] = []
         self.published: list[tuple[str, bytes]] = []
         self.closed = False
 
     def sibling(self) -> MemoryBus:
         """Another endpoint on the same in-memory network."""
-        return MemoryBus(self._hub)
+        return MemoryBus(self._hub, self._servers)
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check_open()
@@ -33,6 +34,16 @@ class MemoryBus:
         self._check_open()
         self._hub.append((key, callback))
         self._mine.append(key)
+
+    def serve(self, key: str, server: Server) -> None:
+        self._check_open()
+        self._servers[key] = server
+
+    def ask(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout: float = 1.0) -> None:
+        self._check_open()
+        for pattern, server in list(self._servers.items()):
+            if key_matches(pattern, key):
+                on_reply(server(payload))
 
     @property
     def subscriptions(self) -> tuple[str, ...]:

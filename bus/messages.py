@@ -182,7 +182,10 @@ class LinkEntry(BaseModel):
     """One leader topic as heard by the reporting vehicle (cumulative since start).
 
     Latencies are sender stamp to arrival, in simulated milliseconds (wall
-    time times the run's speed), injected delays included.
+    time times the run's speed), injected delays included, corrected for the
+    clock offset between the two processes (``clock_offset_ms``, leader minus
+    follower, wall ms, within ``± clock_offset_uncertainty_ms``, from two-way
+    exchanges; 0 until the first one). ``latency_raw_p50_ms`` is uncorrected.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -200,6 +203,10 @@ class LinkEntry(BaseModel):
     latency_p50_ms: Finite = 0.0
     latency_p95_ms: Finite = 0.0
     latency_max_ms: Finite = 0.0
+    latency_raw_p50_ms: Finite = 0.0
+    clock_offset_ms: Finite = 0.0
+    clock_offset_uncertainty_ms: Finite = 0.0
+    clock_exchanges: int = 0
     age_s: Finite = 0.0
     state: str = "up"
 

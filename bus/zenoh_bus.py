@@ -8,7 +8,7 @@ import threading
 
 import zenoh
 
-from bus.base import BusError, Callback
+from bus.base import BusError, Callback, ReplyCallback, Server
 from bus.settings import BusSettings
 
 _IN_USE = re.compile(r"listener bound to (\S+?):\s.*Address already in use")
@@ -54,6 +54,7 @@ class ZenohBus:
             raise BusError(describe_open_error(error, settings)) from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
+        self._queryables: list[zenoh.Queryable] = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
         self._closed = False
@@ -76,6 +77,21 @@ class ZenohBus:
             self._subscribers.append(self._session.declare_subscriber(key, on_sample))
             self._keys.append(key)
 
+    def serve(self, key: str, server: Server) -> None:
+        def on_query(query: zenoh.Query) -> None:
+            request = query.payload.to_bytes() if query.payload is not None else b""
+            query.reply(query.key_expr, server(request))
+
+        with self._lock:
+            self._queryables.append(self._session.declare_queryable(key, on_query))
+
+    def ask(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout: float = 1.0) -> None:
+        def on_answer(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                on_reply(reply.ok.payload.to_bytes())
+
+        self._session.get(key, on_answer, payload=payload, timeout=timeout)
+
     @property
     def subscriptions(self) -> tuple[str, ...]:
         return tuple(self._keys)
@@ -91,6 +107,8 @@ class ZenohBus:
         self._closed = True
         for subscriber in self._subscribers:
             subscriber.undeclare()
+        for queryable in self._queryables:
+            queryable.undeclare()
         for publisher in self._publishers.values():
             publisher.undeclare()
         self._session.close()

@@ -340,6 +340,7 @@ def agent(
     start_timeout: float = typer.Option(30.0, "--start-timeout", help="Seconds the world waits for the fleet's heartbeats."),
     wait_for_recorder: bool = typer.Option(False, "--wait-for-recorder", help="The world starts once a recorder has heard everyone."),
     instance: Optional[int] = typer.Option(None, "--instance", help="Run instance id shared by the run's processes (default: the world makes one, the others take the world's)."),
+    clock_offset: float = typer.Option(0.0, "--clock-offset", hidden=True, help="Test only: shift this process's wall clock by S seconds."),
     delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
@@ -360,7 +361,8 @@ def agent(
 
     try:
         settings = _bus_options(config, role, hub, connect, listen, mode)
-        result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance)
+        result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance,
+                          clock_offset)
     except (ValueError, BusError, LogLocked) as error:
         raise _fail(str(error)) from None
     errors.print(result.summary, highlight=False)
@@ -408,6 +410,7 @@ def up(
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
     restart: int = typer.Option(3, "--restarts", help="How often a killed vehicle, or a router started here, is restarted (0: never)."),
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
+    clock_offset: list[str] = typer.Option([], "--clock-offset", hidden=True, help="Test only: NAME=S shifts that process's wall clock by S seconds."),
 ) -> None:
     """Start the fleet as separate OS processes over Zenoh, with a live status table."""
     from rich.live import Live
@@ -427,6 +430,13 @@ def up(
     except ConfigError as error:
         raise _fail(f"--duration: {error}") from None
     fault_args = [f"--{flag}={value}" for flag, values in (("delay", delay), ("jitter", jitter), ("drop", drop), ("blackout", blackout)) for value in values]
+    offsets: dict[str, float] = {}
+    for text in clock_offset:
+        name, _, seconds = text.partition("=")
+        try:
+            offsets[name.strip()] = float(seconds)
+        except ValueError:
+            raise _fail(f"--clock-offset {text!r}: expected NAME=SECONDS") from None
     roles = None
     if only:
         roles = {part.strip() for part in only.split(",") if part.strip()}
@@ -444,6 +454,9 @@ def up(
         raise _fail(f"--start-timeout must be > 0, got {start_timeout}")
     children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args),
                     instance, start_timeout)
+    for child in children:
+        if child.name in offsets and child.role != "router":
+            child.argv += ["--clock-offset", repr(offsets[child.name])]
     try:
         run_lock = _refuse_conflicts(config, children, out, log_dir, hub)
     except LaunchRefused as error:

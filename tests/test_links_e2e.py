@@ -244,3 +244,23 @@ def test_fleet_sim_meets_the_same_faults_as_fleet_up(tmp_path: Path) -> None:
     data["links"] = {"delay_compensation": True}
     _t, compensated, _ = simulate(data)
     assert compensated[int(len(err) * 0.9):, 2].max() < 0.03
+
+
+def test_latency_is_measured_right_when_a_leaders_clock_is_3_s_off(tmp_path: Path) -> None:
+    """v1's wall clock is shifted by -3 s (a test-only option); a 200 ms delay injected on v1->v3 is still
+    measured as 200 ms within 20 %, with the offset estimated by two-way exchanges and reported."""
+    argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), "--delay", "v1->v3=200ms", "--clock-offset", "v1=-3",
+                          duration=20.0)
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=180)
+    assert process.returncode == 0, output.decode(errors="replace")
+    doc = _report_json(out)
+    pose = next(r for r in doc["links"] if r["leader"] == "v1" and r["follower"] == "v3" and r["topic"] == "pose")
+    assert pose["latency_p50_ms"] == pytest.approx(200.0, rel=0.2), pose
+    reports = [r.message for r in iter_records(out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
+    entry = next(e for e in reports[-1].links if e.leader == "v1" and e.topic == "pose")
+    assert entry.clock_offset_ms == pytest.approx(-3000.0, abs=20.0), entry
+    assert entry.clock_offset_uncertainty_ms < 20.0 and entry.clock_exchanges >= 5
+    assert entry.latency_raw_p50_ms == pytest.approx(200.0 + 2 * 3000.0, rel=0.05)  # raw: the offset, at speed 2
+    clean = next(e for e in reports[-1].links if e.leader == "v2" and e.topic == "pose")
+    assert abs(clean.clock_offset_ms) < 20.0 and clean.latency_p50_ms < 20.0
