@@ -122,7 +122,8 @@ class VehicleAgent:
         self._order = itertools.count()
         # handled on the transport's thread, under a lock: a hand-off to another thread
         # would add a context switch to every decision's latency
-        self._lock = threading.Lock()
+        # re-entrant: a bus may answer a clock exchange at once, on the thread that asked under it
+        self._lock = threading.RLock()
         for key in self.receivers:
             bus.subscribe(key, self.deliver)
         bus.subscribe(self.watch.key, self.watch.on_payload)
@@ -218,12 +219,14 @@ class VehicleAgent:
                          lambda payload, leader=leader: self._on_time(leader, payload))
 
     def _on_time(self, leader: str, payload: bytes) -> None:
-        clocks = self.clocks[leader]
-        if clocks.add_answer(payload, self.clock.wall_ns()):
-            estimate = clocks.estimate()
-            if estimate is not None:
-                for receiver in self.links[leader].receivers.values():
-                    receiver.clock_offset_ns = estimate.offset  # one assignment: safe from a transport thread
+        received = self.clock.wall_ns()
+        with self._lock:  # a transport thread: the filter is read by the link report
+            clocks = self.clocks[leader]
+            if clocks.add_answer(payload, received):
+                estimate = clocks.estimate()
+                if estimate is not None:
+                    for receiver in self.links[leader].receivers.values():
+                        receiver.clock_offset_ns = estimate.offset
 
     def check_measurements(self) -> None:
         """Blind (no measurement of its own pose for ``links.link_timeout``): stop, and say so once."""

@@ -187,3 +187,20 @@ def test_world_holds_commands_and_stops_silent_vehicles() -> None:
     assert 1.4 < travelled < 1.56
     # v2 and v3 never commanded: did not move
     assert np.allclose(world.pose[1:], [v.pose for v in config.vehicles[1:]])
+
+
+def test_a_vehicle_measures_its_leaders_clock_offset_over_the_bus() -> None:
+    from bus import clock_sync
+
+    config = _triangle()
+    bus = MemoryBus()
+    leader_clock = ManualClock(start_ns=1_700_000_000_000_000_000 - 2_500_000_000)  # r's clock 2.5 s behind
+    bus.sibling().serve(keys.time("triangle", "r"), lambda payload: clock_sync.serve(leader_clock, payload))
+    agent = VehicleAgent(config, "v1", bus, ManualClock())
+    agent.beat()  # the heartbeat also runs one exchange with each leader
+    estimate = agent.clocks["r"].estimate()
+    assert estimate is not None and estimate.offset == -2_500_000_000
+    assert all(r.clock_offset_ns == -2_500_000_000 for r in agent.links["r"].receivers.values())
+    agent.beat()  # the next link report carries it (the first went out before any exchange)
+    first, second = (decode("link", p) for k, p in bus.published if k == keys.link("triangle", "v1"))
+    assert {e.clock_offset_ms for e in first.links} == {0.0} and {e.clock_offset_ms for e in second.links} == {-2500.0}
