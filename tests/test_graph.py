@@ -66,3 +66,18 @@ def test_depths_of_a_large_binary_tree_listed_leaves_first() -> None:
     graph = FormationGraph.build("r", [f"v{k}" for k in range(n, 0, -1)], edges)
     depth = dict(zip(graph.vehicles, graph.depth))
     assert all(depth[f"v{k}"] == int(np.log2(k)) + 1 for k in range(1, n + 1))
+
+
+def test_formation_offsets_of_a_big_tree_are_one_pass_and_match_the_definition() -> None:
+    """o_i = sum_k S_ki (o_k - d_ki), checked edge by edge on a generated 300-vehicle tree."""
+    from fleet.generate import tree_config
+
+    graph = tree_config(300).graph
+    offsets = graph.formation_offsets()
+    a = graph.arrays
+    ideal = np.vstack([offsets, np.zeros((1, 2))])  # the reference at the origin
+    expected = np.zeros_like(offsets)
+    np.add.at(expected, a.follower, a.share[:, :2] * (ideal[a.leader] - a.offset))
+    assert np.allclose(offsets, expected, atol=1e-12)
+    offsets[0] = 99.0  # a copy: the graph's own stays as it was
+    assert graph.formation_offsets()[0, 0] != 99.0

@@ -94,8 +94,11 @@ def formation_offsets(
     leader = np.asarray(leader, dtype=np.intp)
     follower = np.asarray(follower, dtype=np.intp)
     ideal = np.zeros((n_followers + 1, 2))
-    for i in np.asarray(order, dtype=np.intp):
-        mine = follower == i
+    # each follower's edges as one slice of the edges sorted by follower: one pass, O(E) in all
+    by_follower = np.argsort(follower, kind="stable")
+    bounds = np.searchsorted(follower[by_follower], np.arange(n_followers + 1))
+    for i in np.asarray(order, dtype=np.intp).tolist():
+        mine = by_follower[bounds[i]:bounds[i + 1]]
         ideal[i] = np.sum(share[mine, :2] * (ideal[leader[mine]] - offset[mine]), axis=0)
     return ideal[:n_followers]
 

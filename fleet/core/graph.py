@@ -8,6 +8,7 @@ the order given, then the reference vehicle last. Vertex ``i < N`` is vehicle
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -162,7 +163,12 @@ class FormationGraph:
         return lap
 
     def formation_offsets(self) -> NDArray[np.float64]:
-        """Ideal position of each vehicle relative to the reference, shape (N, 2), m."""
+        """Ideal position of each vehicle relative to the reference, shape (N, 2), m (a copy)."""
+        return self._formation_offsets.copy()
+
+    @cached_property
+    def _formation_offsets(self) -> NDArray[np.float64]:
+        # computed once per graph: reports ask for it once per vehicle
         a = self.arrays
         order = np.argsort(self.depth, kind="stable")
         return formation_offsets(a.offset, a.share, a.leader, a.follower, order, self.n_vehicles)
