@@ -26,7 +26,7 @@ import zenoh  # the raw baseline only; fleet itself talks through bus/
 
 from bus import keys
 from bus.clock import SystemClock
-from bus.link import LinkPublisher
+from bus.link import LinkPublisher, Sender
 from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, zenoh_config
@@ -113,21 +113,24 @@ def fleet_round_trip(rate: float, seconds: float) -> tuple[list[float], int]:
             bus.subscribe(keys.cmd("latency", "v1"), on_cmd)
             bus.subscribe(keys.heartbeat("latency", "v1"), lambda k, p: heard.set())
             vehicle = subprocess.Popen(
-                [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub],
+                [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )
             try:
                 heard.wait(timeout=30)
-                ref_pose = LinkPublisher(bus, keys.pose("latency", "r"), "pose", config.sysids["r"], COMPID_CONTROLLER, clock)
-                ref_vel = LinkPublisher(bus, keys.refvel("latency", "r"), "refvel", config.sysids["r"], COMPID_CONTROLLER, clock)
-                world = LinkPublisher(bus, keys.world_pose("latency", "v1"), "world_pose", WORLD_SYSID, COMPID_WORLD, clock)
+                # the vehicle's run instance is given (--instance 1): it takes no world heartbeat to find it
+                reference = Sender(config.sysids["r"], COMPID_CONTROLLER, clock.wall_ns(), instance=1)
+                ref_pose = LinkPublisher(bus, keys.pose("latency", "r"), "pose", reference, clock)
+                ref_vel = LinkPublisher(bus, keys.refvel("latency", "r"), "refvel", reference, clock)
+                world = LinkPublisher(bus, keys.world_pose("latency", "v1"), "world_pose",
+                                      Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance=1), clock)
                 model = config.reference_model
                 sent: dict[float, float] = {}
                 warmup = 50
                 for k in range(warmup + int(rate * seconds)):
                     t = k * 0.01
                     s = model.state(t)
-                    ref_pose.send(t, (float(s.x[0]), float(s.y[0]), float(s.theta[0]), 0.0, 0.0, 0.0))
+                    ref_pose.send(t, (float(s.x[0]), float(s.y[0]), float(s.theta[0]), 0.0, 0.0, 0.0, float(s.v[0]), float(s.omega[0])))
                     ref_vel.send(t, (float(s.v[0]), float(s.omega[0]), 0.0, 0.0))
                     start = time.perf_counter()
                     world.send(t, (float(s.x[0]) - 1.0, float(s.y[0]), float(s.theta[0])))

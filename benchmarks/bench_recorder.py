@@ -47,7 +47,8 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
     with ZenohBus(BusSettings("peer", (hub,), ())) as bus:
         bus.subscribe("fleet/bench/recorder/heartbeat", lambda k, p: heard.set())
         recorder = subprocess.Popen(
-            [sys.executable, "-m", "fleet", "agent", "recorder", str(config_path), "--out", str(out), "--hub", hub],
+            # its run instance given: it records this process's messages of instance 1 without a world to find it
+            [sys.executable, "-m", "fleet", "agent", "recorder", str(config_path), "--out", str(out), "--hub", hub, "--instance", "1"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         )
         try:
@@ -57,7 +58,8 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
             count = int(rate * seconds)
             keys_ = [f"fleet/bench/v{k + 1}/pose" for k in range(TOPICS)]
             payloads = [
-                (keys_[i % TOPICS], encode_fields("pose", i % TOPICS + 1, 1, i // TOPICS, 0, 0.0, [1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0]))
+                (keys_[i % TOPICS], encode_fields("pose", i % TOPICS + 1, 1, i // TOPICS, 0, 0.0, [1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+                                                   instance=1))
                 for i in range(count)
             ]
             batch = max(1, rate // 1000)  # publish in 1 ms bursts
