@@ -56,6 +56,21 @@ def _three_hosts(tmp_path: Path, hosts: dict[str, Host], config: Path, duration:
     return out, procs
 
 
+def _wait_for_world_time(log: Path, t: float, timeout: float = 120.0) -> None:
+    """Until the world's clock in the recorder's growing `log` has passed `t` (simulated s)."""
+
+    def world_t() -> float:
+        try:
+            return max((r.message.header.t for r in iter_records(log) if r.topic == keys.world_clock("triangle")), default=0.0)
+        except Exception:  # the log is being written
+            return 0.0
+
+    deadline = time.monotonic() + timeout
+    while world_t() < t:
+        assert time.monotonic() < deadline, f"the world's clock did not reach {t} s within {timeout} s"
+        time.sleep(0.2)
+
+
 def _finish(procs: dict[str, Any], timeout: float = 240) -> dict[str, str]:
     outputs = {}
     for name, process in procs.items():
@@ -95,16 +110,7 @@ def test_a_partitioned_host_fails_safe_and_rejoins(tmp_path: Path) -> None:
     config.write_text(dump_toml(data))
     with make_hosts("a", "b", "c") as hosts:
         out, procs = _three_hosts(tmp_path, hosts, config, 60.0, 1.0)
-
-        def world_t() -> float:
-            try:
-                return max((r.message.header.t for r in iter_records(out) if r.topic == keys.world_clock("triangle")), default=0.0)
-            except Exception:  # the log is being written
-                return 0.0
-
-        deadline = time.monotonic() + 120
-        while world_t() < 10.0 and time.monotonic() < deadline:
-            time.sleep(0.2)
+        _wait_for_world_time(out, 10.0)
         hosts["c"].link(False)
         time.sleep(5.0)  # the partition itself: 5 s of wall time
         hosts["c"].link(True)
@@ -148,16 +154,7 @@ def test_a_killed_router_is_restarted_and_every_client_reconnects_by_itself(tmp_
     config.write_text(dump_toml(data))
     with make_hosts("a", "b", "c") as hosts:
         out, procs = _three_hosts(tmp_path, hosts, config, 40.0, 1.0)
-
-        def world_t() -> float:
-            try:
-                return max((r.message.header.t for r in iter_records(out) if r.topic == keys.world_clock("triangle")), default=0.0)
-            except Exception:  # the log is being written
-                return 0.0
-
-        deadline = time.monotonic() + 120
-        while world_t() < 10.0 and time.monotonic() < deadline:
-            time.sleep(0.2)
+        _wait_for_world_time(out, 10.0)
         routers = [int(p) for p in subprocess_pids(hosts["a"]) if b"fleet router" in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ")]
         assert len(routers) == 1
         os.kill(routers[0], signal.SIGKILL)
