@@ -81,6 +81,7 @@ class Heartbeater:
     clock: Clock
     rates: Rates = field(default_factory=Rates)
     next_due: float = 0.0
+    secured: bool = False  # the process's session authenticated (fleet secrets)
 
     def due(self) -> bool:
         return self.clock.monotonic() >= self.next_due
@@ -107,6 +108,7 @@ class Heartbeater:
                 "dropped": dict(dropped or {}),
                 "pid": os.getpid(),
                 "host": socket.gethostname(),
+                "secured": self.secured,
                 "heard": heard or [],
             },
             t,
@@ -116,7 +118,7 @@ class Heartbeater:
 
 
 def heartbeater(bus: Bus, run: str, name: str, role: str, sender: Sender, clock: Clock) -> Heartbeater:
-    return Heartbeater(LinkPublisher(bus, keys.heartbeat(run, name), "heartbeat", sender, clock), role, clock)
+    return Heartbeater(LinkPublisher(bus, keys.heartbeat(run, name), "heartbeat", sender, clock), role, clock, secured=bus.secured)
 
 
 def total_dropped(receivers: list[LinkReceiver]) -> Counter[str]:

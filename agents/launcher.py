@@ -123,11 +123,14 @@ def plan(
     extra: tuple[str, ...] = (),
     instance: int | None = None,
     start_timeout: float | None = None,
+    secrets: Path | None = None,
 ) -> list[Child]:
     """The processes to start, in start order. `only` holds roles and/or vehicle names.
 
     `instance` is the run instance every process gets (None: the world makes
     one and the others take it, for a subset of a run started elsewhere).
+    With `secrets` (a ``fleet secrets`` folder) every process, the router
+    included, connects with its own file from it.
     """
     base = [sys.executable, "-m", "fleet", "agent"]
     common = ["--speed", repr(speed)] + (["--duration", repr(duration)] if duration is not None else [])
@@ -138,6 +141,8 @@ def plan(
     for endpoint in connect:
         common += ["--connect", endpoint]
     common += list(extra)  # e.g. fault flags, which every process must know (the recorder logs them)
+    if secrets is not None:
+        common += ["--secrets", str(secrets)]
     children: list[Child] = []
 
     def add(name: str, role: str, extra: list[str]) -> None:
@@ -148,6 +153,8 @@ def plan(
         router = [sys.executable, "-m", "fleet", "router", str(config_path)] + (["--hub", hub] if hub else [])
         if instance is not None:
             router += ["--instance", str(instance)]
+        if secrets is not None:
+            router += ["--secrets", str(secrets)]
         # the router runs where the hub is: with the world (a host running the world side starts it)
         if only is None or "router" in only or "world" in only:
             children.append(Child("router", "router", router, log_dir / "router.log"))

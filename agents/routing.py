@@ -19,8 +19,10 @@ def run_router(
     """Route until SIGINT/SIGTERM, or, given `config`, until :data:`LINGER` s after its run ended."""
     stop = stop_on_signals()
     die_with_launcher()
-    from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
+    from bus.zenoh_bus import ZenohBus, log_access_denials  # only processes that talk load zenoh
 
+    if settings.secured:
+        log_access_denials()  # what the access-control list stops, where the operator looks: the router's log
     clock = SystemClock()
     with ZenohBus(settings) as bus:
         say(f"zenoh router listening on {', '.join(settings.listen)}")

@@ -29,6 +29,7 @@ class VehicleStatus:
     tx_rate: float = 0.0
     status: str = "not heard"
     host: str = ""
+    secured: bool = False
 
 
 class StatusBoard:
@@ -75,9 +76,13 @@ class StatusBoard:
                 status.leader_age = dict(message.leader_age)
                 status.rx_rate, status.tx_rate, status.status = message.rx_rate, message.tx_rate, message.status
                 status.host = f"{message.host} ({message.pid})" if message.host else ""
+                status.secured = message.secured
 
     def table(self) -> Table:
-        table = Table(title=f"{self.run}   t = {self.world_t:.1f} s")
+        with self._lock:
+            heard = [s.secured for s in self.vehicles.values() if s.host]
+        secured = "secured" if heard and all(heard) else ("NOT secured" if heard else "")
+        table = Table(title=f"{self.run}   t = {self.world_t:.1f} s   {secured}".rstrip())
         for column in ("vehicle", "host (pid)", "formation error [m]", "v [m/s]", "ω [rad/s]", "leader age [s]", "rx/s", "tx/s", "status"):
             table.add_column(column, justify="left" if column in ("vehicle", "host (pid)", "leader age [s]", "status") else "right")
         with self._lock:

@@ -46,6 +46,11 @@ class Bus(Protocol):
         """The key expressions subscribed so far, in order."""
         ...
 
+    @property
+    def secured(self) -> bool:
+        """Whether the session authenticated with credentials (``fleet secrets``)."""
+        ...
+
     def close(self) -> None:
         """Release the transport; later calls are errors."""
         ...

@@ -45,6 +45,8 @@ class MemoryBus:
             if key_matches(pattern, key):
                 on_reply(server(payload))
 
+    secured = False  # an in-memory double authenticates nothing
+
     @property
     def subscriptions(self) -> tuple[str, ...]:
         return tuple(self._mine)

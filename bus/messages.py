@@ -133,6 +133,8 @@ class Heartbeat(Message):
         The sender's OS process id (which process is which, in a log).
     host : str
         The sender's host name (where each process runs, across hosts).
+    secured : bool
+        Whether the sender's session authenticated (``fleet secrets``).
     heard : list of str
         The recorder: the processes whose heartbeats it has recorded.
     """
@@ -147,6 +149,7 @@ class Heartbeat(Message):
     dropped: dict[str, int] = {}
     pid: int = 0
     host: str = ""
+    secured: bool = False
     heard: list[str] = []
 
 

@@ -30,6 +30,20 @@ class BusSettings:
     listen: tuple[str, ...]
     connect: tuple[str, ...]
     multicast: bool = False
+    zenoh_json: str | None = None  # a whole Zenoh config (a `fleet secrets` file, paths absolute): used as it is
+
+    @property
+    def secured(self) -> bool:
+        """Whether the session authenticates (credentials from a secrets folder)."""
+        return self.zenoh_json is not None
+
+
+def from_secrets(data: dict) -> BusSettings:
+    """Settings that open a session with a `fleet secrets` config (see :func:`fleet.secrets.load`)."""
+    import json
+
+    return BusSettings(str(data.get("mode", "client")), tuple(data.get("listen", {}).get("endpoints", [])),
+                       tuple(data.get("connect", {}).get("endpoints", [])), False, json.dumps(data))
 
 
 def settings_for(

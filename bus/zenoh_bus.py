@@ -26,8 +26,18 @@ def describe_open_error(error: Exception, settings: BusSettings) -> str:
     return f"cannot open the Zenoh session: {text.split(' at /')[0]}"
 
 
+ACCESS_CONTROL_LOG = "zenoh::net::routing::interceptor::access_control=trace"
+
+
+def log_access_denials() -> None:
+    """Log what a router's access control denies (to stderr, with its other decisions); RUST_LOG overrides."""
+    zenoh.init_log_from_env_or(ACCESS_CONTROL_LOG)
+
+
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
     """A ``zenoh.Config`` from :class:`BusSettings`."""
+    if settings.zenoh_json is not None:
+        return zenoh.Config.from_json5(settings.zenoh_json)
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(settings.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
@@ -60,6 +70,11 @@ class ZenohBus:
         self._closed = False
 
     def publish(self, key: str, payload: bytes) -> None:
+        if self.settings.secured:
+            # through a router's access control (zenoh 1.10), a declared publisher's puts after the first are
+            # denied (its later messages no longer match the rules); the session's own put passes every time
+            self._session.put(key, payload)
+            return
         publisher = self._publishers.get(key)
         if publisher is None:
             with self._lock:
@@ -91,6 +106,10 @@ class ZenohBus:
                 on_reply(reply.ok.payload.to_bytes())
 
         self._session.get(key, on_answer, payload=payload, timeout=timeout)
+
+    @property
+    def secured(self) -> bool:
+        return self.settings.secured
 
     @property
     def subscriptions(self) -> tuple[str, ...]:

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import Command, DecisionRecord, Event, LinkReport, Pose, RefVel
+from bus.messages import Command, DecisionRecord, Event, Heartbeat, LinkReport, Pose, RefVel
 from fleet.config import FleetConfig
 from fleet.logfile import LogRecord, iter_records, read_config
 
@@ -58,6 +58,7 @@ class RunLog:
     series: dict[str, Series]
     events: tuple[Event, ...] = ()
     links: tuple[LinkRow, ...] = ()  # the per-link table (logs of fleet up)
+    secured: dict[str, bool] = field(default_factory=dict)  # per process heard: did its session authenticate
 
     @property
     def vehicles(self) -> tuple[str, ...]:
@@ -107,9 +108,13 @@ def load_run(path: str | Path) -> RunLog:
     refvels: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
     events: list[Event] = []
     tally = LinkTally()
+    secured: dict[str, bool] = {}
     for record in iter_records(path):
         tally.add(record)
         name, m = record.vehicle, record.message
+        if isinstance(m, Heartbeat) and name is not None:
+            secured[name] = m.secured
+            continue
         if isinstance(m, Event):
             events.append(m)
             continue
@@ -131,7 +136,7 @@ def load_run(path: str | Path) -> RunLog:
         refvel = _as_of(p[:, 0], r[:, 0], r[:, 1:])
         command = refvel.copy() if name == config.reference.name else _as_of(p[:, 0], c[:, 0], c[:, 1:])
         series[name] = Series(p[:, 0], p[:, 1:4], p[:, 4:7], command, refvel)
-    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows())
+    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured)
 
 
 @dataclass(frozen=True)

@@ -169,11 +169,22 @@ def _load(path: Path):  # -> RunLog
         raise _fail(text if text.startswith(str(path)) else f"{path}: {text}") from None
 
 
+def _secured_line(secured: dict[str, bool]) -> str:
+    plain = sorted(name for name, ok in secured.items() if not ok)
+    if not plain:
+        return f"secured: every process heard ({len(secured)}) authenticated (fleet secrets)"
+    if len(plain) == len(secured):
+        return "secured: no (no process authenticated; see fleet secrets)"
+    return f"secured: partly: {', '.join(plain)} did not authenticate"
+
+
 def _print_report(path: Path) -> None:
     from fleet.analysis import fault_windows
     from fleet.analysis import report as run_report
 
     run = _load(path)
+    if run.secured:
+        console.print(_secured_line(run.secured), highlight=False)
     table = Table(title=f"formation error, {path}")
     for column in ("vehicle", "final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]"):
         table.add_column(column, justify="right")
@@ -212,7 +223,8 @@ def report(
         run = _load(log)
         rows = run_report(run)
         typer.echo(json.dumps({
-            "run": run.config.run.name, "log": str(log), "vehicles": [r.as_dict() for r in rows],
+            "run": run.config.run.name, "log": str(log), "secured": bool(run.secured) and all(run.secured.values()),
+            "vehicles": [r.as_dict() for r in rows],
             "links": [r.as_dict() for r in run.links], "faults": [w.as_dict() for w in fault_windows(run)],
         }, indent=2))
         return
@@ -341,6 +353,7 @@ def agent(
     wait_for_recorder: bool = typer.Option(False, "--wait-for-recorder", help="The world starts once a recorder has heard everyone."),
     instance: Optional[int] = typer.Option(None, "--instance", help="Run instance id shared by the run's processes (default: the world makes one, the others take the world's)."),
     clock_offset: float = typer.Option(0.0, "--clock-offset", hidden=True, help="Test only: shift this process's wall clock by S seconds."),
+    secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: connect with this process's own credentials."),
     delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
@@ -360,10 +373,17 @@ def agent(
     from fleet.logfile import LogLocked
 
     try:
-        settings = _bus_options(config, role, hub, connect, listen, mode)
+        if secrets_dir is not None:
+            from bus.settings import from_secrets
+            from fleet.secrets import load
+
+            settings = from_secrets(load(secrets_dir, str(vehicle) if role == "vehicle" and vehicle else
+                                         (config.reference.name if role == "reference" else role)))
+        else:
+            settings = _bus_options(config, role, hub, connect, listen, mode)
         result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance,
                           clock_offset)
-    except (ValueError, BusError, LogLocked) as error:
+    except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
         raise _fail(str(error)) from None
     errors.print(result.summary, highlight=False)
     if result.code != 0:
@@ -377,6 +397,7 @@ def router(
     listen: list[str] = typer.Option([], "--listen", help="More endpoints to listen on, e.g. tcp/0.0.0.0:7447."),
     until_end: bool = typer.Option(False, "--until-end", help="End once the world of CONFIG's run has finished (docker-compose)."),
     instance: Optional[int] = typer.Option(None, "--instance", help="With --until-end: the run instance to follow (default: the first world heard)."),
+    secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: authentication and the access-control list."),
 ) -> None:
     """Run a Zenoh router, for clients and for agents spread over several hosts."""
     from agents.routing import run_router
@@ -388,6 +409,14 @@ def router(
         raise _fail("--until-end needs CONFIG (whose run to follow)")
     config = _config(config_path) if config_path is not None else None
     settings = settings_for(config.bus if config is not None else BusConfig(), "router", listen=listen, hub=hub)
+    if secrets_dir is not None:
+        from bus.settings import from_secrets
+        from fleet.secrets import ROUTER_FILE, SecretsError, load
+
+        try:
+            settings = from_secrets(load(secrets_dir, ROUTER_FILE.removesuffix(".json5")))
+        except SecretsError as error:
+            raise _fail(str(error)) from None
     try:
         run_router(settings, config if until_end else None, instance, say=lambda text: errors.print(text, highlight=False))
     except BusError as error:
@@ -411,6 +440,7 @@ def up(
     restart: int = typer.Option(3, "--restarts", help="How often a killed vehicle, or a router started here, is restarted (0: never)."),
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
     clock_offset: list[str] = typer.Option([], "--clock-offset", hidden=True, help="Test only: NAME=S shifts that process's wall clock by S seconds."),
+    secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: a router with its access-control list, every process with its own credentials."),
 ) -> None:
     """Start the fleet as separate OS processes over Zenoh, with a live status table."""
     from rich.live import Live
@@ -421,6 +451,22 @@ def up(
     from bus.zenoh_bus import ZenohBus
 
     config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
+    watcher_settings = None
+    if secrets_dir is not None:  # through the router of the secrets folder, each process with its own file
+        from bus.settings import from_secrets
+        from fleet.secrets import SecretsError, load, processes
+
+        try:
+            for name in processes(config):
+                load(secrets_dir, name)  # every file is there and readable, before anything starts
+            router_hub = load(secrets_dir, "router")["listen"]["endpoints"][0]
+            watcher_settings = from_secrets(load(secrets_dir, "launcher"))
+        except SecretsError as error:
+            raise _fail(str(error)) from None
+        except (KeyError, IndexError):
+            raise _fail(f"{secrets_dir}/router.json5: no listen endpoint (run fleet secrets)") from None
+        config = config.model_copy(update={"bus": config.bus.model_copy(update={"mode": "client", "hub": router_hub})})
+        hub = router_hub
     if speed <= 0:
         raise _fail(f"--speed must be > 0, got {speed}")
     if restart < 0:
@@ -453,7 +499,7 @@ def up(
     if start_timeout is not None and not start_timeout > 0:
         raise _fail(f"--start-timeout must be > 0, got {start_timeout}")
     children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args),
-                    instance, start_timeout)
+                    instance, start_timeout, secrets_dir)
     for child in children:
         if child.name in offsets and child.role != "router":
             child.argv += ["--clock-offset", repr(offsets[child.name])]
@@ -465,7 +511,7 @@ def up(
     watchers: list[ZenohBus] = []
 
     def watch() -> None:  # the launcher's own session, for the live table (after the router is up)
-        watcher = ZenohBus(_bus_options(config, "launcher", hub, connect, []))
+        watcher = ZenohBus(watcher_settings or _bus_options(config, "launcher", hub, connect, []))
         watchers.append(watcher)
         for key in board.subscriptions():
             watcher.subscribe(key, board.on_message)
@@ -484,6 +530,11 @@ def up(
             watcher.close()
         run_lock.release()
     console.print(board.table())
+    if secrets_dir is not None:
+        denied = _access_denials(log_dir)
+        what = "; ".join(f"{user} {message} on {key} ({count})" for (user, message, key), count in sorted(denied.items())[:5])
+        console.print(f"access control: {sum(denied.values())} messages denied by the router"
+                      + (f": {what} (all in {log_dir}/router*.log)" if denied else ""), highlight=False)
     if result.code != 0:
         raise _fail(result.message, NEGATIVE if result.code == 1 else result.code)
     if "recorder" in {c.role for c in children}:
@@ -491,6 +542,17 @@ def up(
         _print_report(out)
     else:
         console.print(f"{result.message}: the log is written where the recorder runs")
+
+
+def _access_denials(log_dir: Path) -> dict[tuple[str, str, str], int]:
+    """Messages the router's access control denied, from its logs (`fleet router --secrets` logs them)."""
+    from fleet.secrets import denials
+
+    counts: dict[tuple[str, str, str], int] = {}
+    for path in sorted(log_dir.glob("router*.log")):
+        for what, count in denials(path.read_text(errors="replace").splitlines()).items():
+            counts[what] = counts.get(what, 0) + count
+    return counts
 
 
 def _refuse_conflicts(config: FleetConfig, children, out: Path, log_dir: Path, hub: Optional[str]):  # -> RunDirLock
@@ -511,6 +573,24 @@ def _refuse_conflicts(config: FleetConfig, children, out: Path, log_dir: Path, h
         if conflict:
             raise LaunchRefused(conflict)
     return RunDirLock(log_dir)
+
+
+@app.command("secrets")
+def secrets_command(
+    config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
+    hub: str = typer.Option(..., "--hub", help="The endpoint clients reach the router at: tcp/HOST:PORT or tls/HOST:PORT."),
+    out: Path = typer.Option(..., "--out", help="Folder to write (0700; every file 0600)."),
+) -> None:
+    """Credentials and a default-deny access-control list generated from the formation graph."""
+    from fleet.secrets import SecretsError, processes, write_secrets
+
+    config = _config(config_path)
+    try:
+        written = write_secrets(config, hub, out)
+    except SecretsError as error:
+        raise _fail(str(error)) from None
+    console.print(f"wrote {len(written)} files to {out}/: router.json5 and users.txt for the router, a client config for each of "
+                  f"{', '.join(processes(config))}{'; a CA and the router certificate' if hub.startswith('tls/') else ''}")
 
 
 @app.command()
