@@ -178,3 +178,36 @@ def subprocess_pids(host: Host) -> list[str]:
     import subprocess
 
     return subprocess.run(["ip", "netns", "pids", host.namespace], capture_output=True).stdout.decode().split()
+
+
+def test_a_secured_fleet_over_three_hosts_through_tls(tmp_path: Path) -> None:
+    """`fleet secrets` for the router on host A over tls/, then the README's recipe with --secrets on every host:
+    every process authenticates across the network, every host ends 0, the router denies nothing."""
+    from typer.testing import CliRunner
+
+    from fleet.cli import app
+
+    data = config_dict("triangle")
+    data["run"]["duration"] = 20.0
+    config = tmp_path / "triangle.toml"
+    config.write_text(dump_toml(data))
+    with make_hosts("a", "b", "c") as hosts:
+        a, b, c = hosts["a"], hosts["b"], hosts["c"]
+        folder = tmp_path / "secrets"
+        result = CliRunner().invoke(app, ["secrets", str(config), "--hub", f"tls/{a.address}:{PORT}", "--out", str(folder)])
+        assert result.exit_code == 0, result.output
+        out = tmp_path / "a.mcap"
+        common = ("--secrets", str(folder), "--speed", "2", "-q")
+        procs = {
+            "a": a.start(_fleet("up", str(config), "--only", "recorder,world,reference", "--duration", "20", "--out", str(out), *common)),
+            "b": b.start(_fleet("up", str(config), "--only", "v1,v2", "--out", str(tmp_path / "b.mcap"), *common)),
+            "c": c.start(_fleet("up", str(config), "--only", "v3", "--out", str(tmp_path / "c.mcap"), *common)),
+        }
+        outputs = _finish(procs)
+    assert "access control: 0 messages denied" in " ".join(outputs["a"].split())
+    run = load_run(out)
+    assert set(run.secured) == {"world", "recorder", "r", "v1", "v2", "v3"} and all(run.secured.values())
+    rows = {r.name: r.final_formation_error for r in report(run)}
+    sim = _sim_final(data)
+    for name, error in rows.items():
+        assert abs(error - sim[name]) < 0.1, (name, rows, sim)
