@@ -130,7 +130,10 @@ class ZenohBus:
             queryable.undeclare()
         for publisher in self._publishers.values():
             publisher.undeclare()
-        self._session.close()
+        try:
+            self._session.close()
+        except zenoh.ZError:  # a close that times out (peers already gone) is no failure of the process
+            pass
 
     def __enter__(self) -> ZenohBus:
         return self

@@ -597,12 +597,15 @@ def secrets_command(
 def compose(
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write here instead of standard output."),
+    secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder made for --hub tcp/router:7447 (or tls/): each service gets its own files as compose secrets."),
 ) -> None:
     """A docker-compose file running CONFIG as one service per process plus a Zenoh router."""
     from fleet.compose import compose_yaml
 
     config = _config(config_path)
-    text = compose_yaml(config, config_path)
+    if secrets_dir is not None and not (secrets_dir / "router.json5").exists():
+        raise _fail(f"--secrets {secrets_dir}: no router.json5 (make it with fleet secrets CONFIG --hub tcp/router:7447 --out DIR)")
+    text = compose_yaml(config, config_path, secrets_dir.resolve() if secrets_dir is not None else None)
     if out is None:
         typer.echo(text, nl=False)
     else:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import yaml
 from conftest import CONFIGS, ROOT, config_dict
 from typer.testing import CliRunner
@@ -45,3 +47,19 @@ def test_vehicle_names_that_differ_only_in_punctuation_get_their_own_services() 
     assert {"vehicle-v.1", "vehicle-v-1", "vehicle-v3"} <= set(services)
     text = yaml.safe_dump({"services": services})
     assert yaml.safe_load(text)["services"]["vehicle-v.1"]["command"][5] == "v.1"
+
+
+def test_a_secured_compose_file_gives_each_service_only_its_own_secrets(tmp_path: Path) -> None:
+    folder = tmp_path / "secrets"
+    assert runner.invoke(app, ["secrets", "configs/triangle.toml", "--hub", "tls/router:7447", "--out", str(folder)]).exit_code == 0
+    result = runner.invoke(app, ["compose", "configs/triangle.toml", "--secrets", str(folder)])
+    assert result.exit_code == 0, result.output
+    document = yaml.safe_load(result.output)
+    services = document["services"]
+    assert services["router"]["secrets"] == ["router.json5", "users.txt", "router-key.pem", "router-cert.pem"]
+    assert services["vehicle-v2"]["secrets"] == ["v2.json5", "ca.pem"]  # nobody else's password
+    assert all(service["command"][-2:] == ["--secrets", "/run/secrets"] for name, service in services.items() if name != "router")
+    assert set(document["secrets"]) == {f.name for f in folder.iterdir()} - {"launcher.json5"}  # compose has no launcher
+    assert all(Path(entry["file"]).is_absolute() for entry in document["secrets"].values())
+    missing = runner.invoke(app, ["compose", "configs/triangle.toml", "--secrets", str(tmp_path / "nothing")])
+    assert missing.exit_code == 2 and "no router.json5" in missing.output

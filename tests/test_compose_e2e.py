@@ -41,7 +41,8 @@ def _missing() -> str:
     return ""
 
 
-def test_docker_compose_runs_one_container_per_process_and_returns_by_itself(tmp_path: Path) -> None:
+@pytest.mark.parametrize("secured", [False, True], ids=["plain", "secured-tls"])
+def test_docker_compose_runs_one_container_per_process_and_returns_by_itself(tmp_path: Path, secured: bool) -> None:
     missing = _missing()
     if missing:
         pytest.skip(missing)
@@ -65,6 +66,11 @@ def test_docker_compose_runs_one_container_per_process_and_returns_by_itself(tmp
     wheels = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", str(context), "-w", str(context / "wheels")],
                             capture_output=True, timeout=600)
     assert wheels.returncode == 0, wheels.stderr.decode()[-2000:]
+    if secured:  # fleet secrets for the router's service name over tls/, and a compose file mounting each its own
+        for argv in (["secrets", str(context / "configs" / "triangle.toml"), "--hub", "tls/router:7447", "--out", str(context / "secrets")],
+                     ["compose", "configs/triangle.toml", "--secrets", "secrets", "--out", "docker-compose.yml"]):
+            made = subprocess.run([sys.executable, "-m", "fleet", *argv], cwd=context, capture_output=True, timeout=120)
+            assert made.returncode == 0, made.stderr.decode()
     compose = [sys.executable, "-m", "podman_compose"]
     try:
         up = subprocess.run(compose + ["up", "--build"], cwd=context, capture_output=True, env=env, timeout=900)
@@ -78,7 +84,9 @@ def test_docker_compose_runs_one_container_per_process_and_returns_by_itself(tmp
     finally:
         subprocess.run(compose + ["down"], cwd=context, capture_output=True, env=env, timeout=300)
     log = context / "data" / "run.mcap"
-    rows = {r.name: r.final_formation_error for r in report(load_run(log))}
+    run = load_run(log)
+    assert (bool(run.secured) and all(run.secured.values())) == secured, run.secured
+    rows = {r.name: r.final_formation_error for r in report(run)}
     config = parse_config(data)
     final = Simulation(config).run()
     sim = np.hypot(*(final.reference[None, :2] + config.graph.formation_offsets() - final.pose[:, :2]).T)
