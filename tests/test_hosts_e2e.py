@@ -119,8 +119,10 @@ def test_a_partitioned_host_fails_safe_and_rejoins(tmp_path: Path) -> None:
     v3 = [(r.message.what, r.message.leader, r.message.header.t) for r in records if isinstance(r.message, Event) and r.vehicle == "v3"]
     whats = [what for what, _leader, _t in v3]
     assert {("link_lost", "v1"), ("link_lost", "v2"), ("link_restored", "v1"), ("link_restored", "v2")} <= {e[:2] for e in v3}, v3
-    # blind (no measurement of its own pose), it stopped by itself; tracking again after the heal
-    assert "mode_stop" in whats and whats[-1] == "mode_track", v3
+    # blind (no measurement of its own pose), it stopped by itself; tracking again after the heal (its last mode;
+    # a link_restored may come after it, as each leader's own data arrives)
+    modes = [what for what in whats if what.startswith("mode_")]
+    assert "mode_stop" in modes and modes[-1] == "mode_track", v3
     world = [r.message.what for r in records if isinstance(r.message, Event) and r.topic == keys.world_event("triangle")
              and r.message.vehicle == "v3"]
     assert "command_timeout" in world and "command_resumed" in world, world
