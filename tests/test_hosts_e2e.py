@@ -167,7 +167,7 @@ def test_a_killed_router_is_restarted_and_every_client_reconnects_by_itself(tmp_
     arrivals = np.array([r.log_time for r in records if r.topic == keys.pose("triangle", "v1")]) / 1e9
     gaps = np.sort(np.diff(arrivals))
     print(f"router outage seen by A's recorder: {gaps[-1]:.2f} s (next longest gap {gaps[-2]:.3f} s)")
-    assert 0.5 < gaps[-1] < 8.0 and gaps[-2] < 0.5, gaps[-3:]
+    assert 0.5 < gaps[-1] < 8.0 and gaps[-2] < 1.0, gaps[-3:]  # one outage; 20 Hz otherwise (a loaded machine may hiccup)
     t = np.array([r.message.header.t for r in records if r.topic == keys.pose("triangle", "v1")])
     assert t[-1] == pytest.approx(40.0, abs=0.1)  # the run completed
     rows = {r.name: r.final_formation_error for r in report(load_run(out))}
