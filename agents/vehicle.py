@@ -165,8 +165,9 @@ class VehicleAgent:
             return None
         receiver, leader = entry
         message = receiver.accept(payload, arrival_ns if arrival_ns is not None else self.clock.wall_ns())
-        if receiver.change and leader is not None:
-            self._stream_event(leader, receiver)
+        event = receiver.change_event() if leader is not None else None
+        if event is not None:
+            self._event(event[0], leader, event[1])  # type: ignore[arg-type]
         if message is None:
             return None
         if leader is not None:
@@ -237,12 +238,6 @@ class VehicleAgent:
             self.cmd.send(self._last_t, (0.0, 0.0))
             self._event("mode_stop", "", f"no measurement of its own pose for {silent * self.speed:.2f} s: stopping")
             self._mode = "stop"
-
-    def _stream_event(self, leader: str, receiver: LinkReceiver) -> None:
-        if receiver.change == "restarted":
-            self._event("sender_restarted", leader, f"{receiver.kind}: new incarnation (boot {receiver.boot}), heard again at once")
-        elif receiver.change == "outlier":
-            self._event("outlier_rejected", leader, f"{receiver.kind}: back to the leader's own stream at seq {receiver.last_seq}")
 
     def _event(self, what: str, leader: str, detail: str) -> None:
         self.event_out.send_message({"vehicle": self.name, "leader": leader, "what": what, "detail": detail}, self._last_t)

@@ -119,8 +119,9 @@ class WorldAgent:
             self.heart.rates.rx += 1
             index, receiver = self.receivers[key]
             message = receiver.accept(payload)
-            if receiver.change:
-                self._stream_event(self.names[index], receiver)
+            event = receiver.change_event()
+            if event is not None:
+                self._event(self.names[index], *event)
             if isinstance(message, Command):
                 self.command[index] = (message.v, message.omega)
                 self.command_time[index] = self.t
@@ -129,12 +130,6 @@ class WorldAgent:
                     self.stopped[index] = False
                     if self.stats.commands[self.names[index]] > 1:
                         self._event(self.names[index], "command_resumed", "commands are back")
-
-    def _stream_event(self, vehicle: str, receiver: LinkReceiver) -> None:
-        if receiver.change == "restarted":
-            self._event(vehicle, "sender_restarted", f"new incarnation (boot {receiver.boot}): heard again at once")
-        elif receiver.change == "outlier":
-            self._event(vehicle, "outlier_rejected", f"back to the sender's own stream at seq {receiver.last_seq}")
 
     def _event(self, vehicle: str, what: str, detail: str) -> None:
         self.event_out.send_message({"vehicle": vehicle, "what": what, "detail": detail}, self.t)

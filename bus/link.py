@@ -171,6 +171,15 @@ class LinkReceiver:
         self._previous: _Stream | None = None  # the stream before an unconfirmed switch
         self._retired: deque[_Stream] = deque(maxlen=8)  # superseded incarnations and outlier streams
 
+    def change_event(self) -> tuple[str, str] | None:
+        """The event the latest accepted message calls for, ``(what, detail)``, or None:
+        ``sender_restarted`` (a new incarnation) or ``outlier_rejected`` (back to the real stream)."""
+        if self.change == "restarted":
+            return "sender_restarted", f"{self.kind}: new incarnation (boot {self.boot}), heard again at once"
+        if self.change == "outlier":
+            return "outlier_rejected", f"{self.kind}: back to the sender's own stream at seq {self.last_seq}"
+        return None
+
     @property
     def last_seq(self) -> int | None:
         return None if self._stream is None else self._stream.last_seq

@@ -491,7 +491,7 @@ def up(
         if unknown:
             raise _fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
     log_dir = default_log_dir(out)
-    from agents.launcher import LaunchRefused, RunDirLock
+    from agents.launcher import LaunchRefused
     from agents.process import new_instance
 
     # a subset of a run started elsewhere takes that run's instance from its world

@@ -144,6 +144,7 @@ class Simulation:
         self._decided_here = np.where(edges.leader < n, edges.leader, -1).astype(np.intp)
         self._depth = len(self._levels)
         self._edge_zeros = np.zeros(len(edges.leader))
+        self._edge_errors = np.zeros((len(edges.leader), 3))  # the pipeline resolves (and copies) the vehicles' rows
         self._edge_heard = np.ones(len(edges.leader), dtype=bool)
         self._events_seen = 0
         self._decided_at = -1  # step of the latest decision
@@ -193,7 +194,7 @@ class Simulation:
         vertex_sin = np.sin(vertex_pose[:, 2])
         leader_refvel = vertex_refvel.take(leader, axis=0)
         samples = EdgeSamples(
-            vertex_pose.take(leader, axis=0), np.zeros((len(leader), 3)), leader_refvel, leader_refvel,
+            vertex_pose.take(leader, axis=0), self._edge_errors, leader_refvel, leader_refvel,
             vertex_rate.take(leader, axis=0), self._edge_zeros, self._edge_zeros, self._edge_heard,
             trig=(vertex_cos.take(leader), vertex_sin.take(leader)), decided_here=self._decided_here, depth=self._depth,
         )

@@ -176,3 +176,13 @@ def test_zenoh_open_errors_become_one_line_reasons_naming_the_endpoint() -> None
         assert "is in use" in listen_conflict(f"tcp/127.0.0.1:{port}")
     assert listen_conflict(f"tcp/127.0.0.1:{port}") == ""  # free again
     assert listen_conflict("udp/127.0.0.1:1") == ""  # only tcp is checked
+
+
+def test_a_stream_change_names_its_event() -> None:
+    receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2)
+    receiver.accept(_from(1, 0))
+    assert receiver.change_event() is None
+    receiver.accept(_from(2, 0))
+    assert receiver.change_event() == ("sender_restarted", "pose: new incarnation (boot 2), heard again at once")
+    receiver.accept(_from(1, 1))  # the old incarnation goes on: the new one was an outlier
+    assert receiver.change_event() == ("outlier_rejected", "pose: back to the sender's own stream at seq 1")
