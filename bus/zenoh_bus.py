@@ -67,22 +67,25 @@ class ZenohBus:
         self._queryables: list[zenoh.Queryable] = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
+        # puts and close() exclude each other: an undeclare while another thread is inside put() fails
+        # ("Already borrowed"), and a put after close must be dropped, not raised, in a late callback
+        self._publish_lock = threading.Lock()
         self._closed = False
 
     def publish(self, key: str, payload: bytes) -> None:
-        if self.settings.secured:
-            # through a router's access control (zenoh 1.10), a declared publisher's puts after the first are
-            # denied (its later messages no longer match the rules); the session's own put passes every time
-            self._session.put(key, payload)
-            return
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            with self._lock:
-                publisher = self._publishers.get(key)
-                if publisher is None:
-                    publisher = self._session.declare_publisher(key)
-                    self._publishers[key] = publisher
-        publisher.put(payload)
+        with self._publish_lock:
+            if self._closed:
+                return
+            if self.settings.secured:
+                # through a router's access control (zenoh 1.10), a declared publisher's puts after the first
+                # are denied (its later messages no longer match the rules); the session's own put passes
+                self._session.put(key, payload)
+                return
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self._session.declare_publisher(key)
+                self._publishers[key] = publisher
+            publisher.put(payload)
 
     def subscribe(self, key: str, callback: Callback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -121,15 +124,17 @@ class ZenohBus:
         return len(list(info.peers_zid())) + len(list(info.routers_zid()))
 
     def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
+        with self._publish_lock:
+            if self._closed:
+                return
+            self._closed = True
+            for publisher in self._publishers.values():
+                publisher.undeclare()
+        # outside the lock: undeclaring a subscriber waits for its running callback, which may be publishing
         for subscriber in self._subscribers:
             subscriber.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
-        for publisher in self._publishers.values():
-            publisher.undeclare()
         try:
             self._session.close()
         except zenoh.ZError:  # a close that times out (peers already gone) is no failure of the process
