@@ -15,9 +15,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import Command, DecisionRecord, Event, Heartbeat, LinkReport, Pose, RefVel
+from bus import keys
+from bus.messages import DecisionRecord, Event, Heartbeat, LinkReport, decode
 from fleet.config import FleetConfig
-from fleet.logfile import LogRecord, iter_records, read_config
+from fleet.log_columns import Columns, decode_columns
+from fleet.logfile import LogRecord, read_config, scan_log
 
 Array = NDArray[np.float64]
 
@@ -99,44 +101,95 @@ def _as_of(base_t: Array, t: Array, values: Array) -> Array:
     return out
 
 
-def load_run(path: str | Path) -> RunLog:
-    """Read a fleet log into per-vehicle :class:`Series`."""
+_SERIES_KINDS = ("pose", "cmd", "refvel")
+
+
+def load_run(path: str | Path, velocities: bool = True) -> RunLog:
+    """Read a fleet log into per-vehicle :class:`Series`, in one pass over the file.
+
+    Parameters
+    ----------
+    velocities : bool
+        Also read the ``cmd`` and ``refvel`` topics into ``Series.command`` and
+        ``Series.refvel``; without them (what ``fleet report`` needs) those are
+        NaN, and only the poses and the small topics are decoded.
+    """
     config = read_config(path)
     names = set(config.graph.vertex_names)
-    poses: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
-    cmds: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
-    refvels: dict[str, list[tuple[float, ...]]] = {name: [] for name in names}
-    events: list[Event] = []
+    found = scan_log(path)
+    topics = []
+    for name in found.topics:
+        try:
+            topics.append(keys.parse(name))
+        except ValueError:
+            topics.append(None)  # not a fleet key: skipped, as iter_records skips it
+    has_link_reports = any(topic is not None and topic.kind == "linkreport" for topic in topics)
+    # the series' kinds are decoded in bulk (refvel also feeds the link table's sent counts)
+    bulk = {"pose"} | ({"cmd", "refvel"} if velocities else set()) | ({"refvel"} if has_link_reports else set())
+    vertex = {name: index for index, name in enumerate(sorted(names))}
+    vertex_names = sorted(names)
+    channel_kind = np.array([_SERIES_KINDS.index(t.kind) if t is not None and t.kind in bulk and t.vehicle in names else -1
+                             for t in topics], dtype=np.intp)
+    channel_vertex = np.array([vertex[t.vehicle] if t is not None and t.vehicle in names else -1 for t in topics], dtype=np.intp)
+    message_kind = channel_kind.take(found.channel) if len(found) else np.zeros(0, dtype=np.intp)
     tally = LinkTally()
+    events: list[Event] = []
     secured: dict[str, bool] = {}
-    for record in iter_records(path):
+    for position in np.flatnonzero(message_kind < 0).tolist():  # the small topics, message by message
+        topic = topics[found.channel[position]]
+        if topic is None or topic.kind in _SERIES_KINDS:
+            continue
+        try:
+            m = decode(topic.kind, found.data[position])
+        except ValueError:
+            continue
+        record = LogRecord(found.topics[found.channel[position]], topic.kind, topic.vehicle,
+                           int(found.log_time[position]), int(found.publish_time[position]), m)
         tally.add(record)
-        name, m = record.vehicle, record.message
-        if isinstance(m, Heartbeat) and name is not None:
-            secured[name] = m.secured
-            continue
-        if isinstance(m, Event):
+        if isinstance(m, Heartbeat) and topic.vehicle is not None:
+            secured[topic.vehicle] = m.secured
+        elif isinstance(m, Event):
             events.append(m)
-            continue
-        if name not in names:
-            continue
-        if isinstance(m, Pose):
-            poses[name].append((m.header.t, m.x, m.y, m.theta, m.xe, m.ye, m.thetae))
-        elif isinstance(m, Command):
-            cmds[name].append((m.header.t, m.v, m.omega))
-        elif isinstance(m, RefVel):
-            refvels[name].append((m.header.t, m.v_hat, m.omega_hat))
+    per_kind: dict[str, tuple[NDArray[np.intp], Columns]] = {}
+    for kind in sorted(bulk):
+        positions = np.flatnonzero(message_kind == _SERIES_KINDS.index(kind))
+        columns = decode_columns(kind, [found.data[p] for p in positions.tolist()])
+        positions = positions[columns.index]
+        per_kind[kind] = (channel_vertex.take(found.channel[positions]), columns)
+        if kind in ("pose", "refvel"):
+            owner = per_kind[kind][0]
+            for vertex_index, rows in _groups(owner):
+                tally.add_sent(vertex_names[vertex_index], kind, found.log_time[positions[rows]], columns.boot[rows], columns.seq[rows],
+                               columns.t[rows] if kind == "pose" else None)
     series: dict[str, Series] = {}
-    for name in names:
-        if not poses[name]:
-            continue
-        p = np.array(sorted(poses[name]), dtype=float)
-        c = np.array(cmds[name], dtype=float).reshape(-1, 3)
-        r = np.array(refvels[name], dtype=float).reshape(-1, 3)
-        refvel = _as_of(p[:, 0], r[:, 0], r[:, 1:])
-        command = refvel.copy() if name == config.reference.name else _as_of(p[:, 0], c[:, 0], c[:, 1:])
-        series[name] = Series(p[:, 0], p[:, 1:4], p[:, 4:7], command, refvel)
+    pose_owner, pose = per_kind["pose"]
+    velocity_rows = {kind: dict(_groups(per_kind[kind][0])) for kind in ("cmd", "refvel") if kind in per_kind}
+    for vertex_index, rows in _groups(pose_owner):
+        name = vertex_names[vertex_index]
+        order = rows[np.argsort(pose.t[rows], kind="stable")]
+        t = pose.t[order]
+        refvel = _velocity_as_of(t, per_kind.get("refvel"), velocity_rows.get("refvel", {}).get(vertex_index))
+        if name == config.reference.name:
+            command = refvel.copy()
+        else:
+            command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
+        series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured)
+
+
+def _groups(owner: NDArray[np.intp]) -> list[tuple[int, NDArray[np.intp]]]:
+    """``(value, positions)`` for each value of `owner` (positions in order), one sort for all."""
+    order = np.argsort(owner, kind="stable")
+    values, starts = np.unique(owner[order], return_index=True)
+    return list(zip(values.tolist(), np.split(order, starts[1:])))
+
+
+def _velocity_as_of(t: Array, kind: tuple[NDArray[np.intp], Columns] | None, rows: NDArray[np.intp] | None) -> Array:
+    """The first two columns of a vertex's cmd or refvel messages as of each time of `t`; NaN without any."""
+    if kind is None or rows is None:
+        return np.full((t.size, 2), np.nan)
+    columns = kind[1]
+    return _as_of(t, columns.t[rows], columns.values[rows, :2])
 
 
 @dataclass(frozen=True)
@@ -236,21 +289,29 @@ class FaultWindow:
 
 
 class LinkTally:
-    """Gathers, record by record, what the per-link table needs (one pass with :func:`load_run`)."""
+    """Gathers what the per-link table needs (one pass with :func:`load_run`): the small topics
+    record by record (:meth:`add`), the leaders' pose and refvel headers as columns (:meth:`add_sent`)."""
 
     def __init__(self) -> None:
-        self._sent_at: dict[tuple[str, str], list[tuple[int, int, int]]] = {}  # (leader, topic) -> (heard at ns, boot, seq)
-        self._sample_t: dict[tuple[str, int, int], float] = {}  # (leader, boot, pose seq) -> t
+        # (leader, topic) -> parts of (heard at ns, boot, seq), in log-time order
+        self._sent_at: dict[tuple[str, str], list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]]] = {}
+        self._samples: dict[str, list[tuple[NDArray[np.int64], NDArray[np.int64], Array]]] = {}  # leader -> (boot, seq, t)
         self._reports: dict[str, tuple[LinkReport, int]] = {}  # follower -> latest report and when it was heard
         self._lost_events: dict[tuple[str, str], int] = {}
         self._decisions: list[tuple[str, float, list[tuple[str, int, int]]]] = []
 
+    def add_sent(self, leader: str, topic: str, heard_at: NDArray[np.int64], boot: NDArray[np.int64], seq: NDArray[np.int64],
+                 t: Array | None = None) -> None:
+        """Messages `leader` sent on `topic` (pose, refvel): when the recorder heard them and their headers;
+        for poses also their ``t`` (the decisions' sample ages come from them)."""
+        self._sent_at.setdefault((leader, topic), []).append((np.asarray(heard_at), np.asarray(boot), np.asarray(seq)))
+        if t is not None:
+            self._samples.setdefault(leader, []).append((np.asarray(boot), np.asarray(seq), np.asarray(t)))
+
     def add(self, record: LogRecord) -> None:
         m = record.message
-        if record.kind in ("pose", "refvel", "heartbeat") and record.vehicle is not None:
-            self._sent_at.setdefault((record.vehicle, record.kind), []).append((record.log_time, m.header.boot, m.header.seq))
-            if isinstance(m, Pose):
-                self._sample_t[(record.vehicle, m.header.boot, m.header.seq)] = m.header.t
+        if record.kind == "heartbeat" and record.vehicle is not None:
+            self.add_sent(record.vehicle, record.kind, np.array([record.log_time]), np.array([m.header.boot]), np.array([m.header.seq]))
         elif isinstance(m, LinkReport) and record.vehicle is not None:
             self._reports[record.vehicle] = (m, record.log_time)
         elif isinstance(m, Event) and m.what == "link_lost":
@@ -259,11 +320,23 @@ class LinkTally:
         elif isinstance(m, DecisionRecord) and record.vehicle is not None and m.used:
             self._decisions.append((record.vehicle, m.header.t, [(u.leader, u.boot, u.pose_seq) for u in m.used]))
 
+    def _sample_times(self) -> dict[tuple[str, int, int], float]:
+        """(leader, boot, pose seq) -> t, for the leaders the decisions name."""
+        leaders = {leader for _follower, _t, used in self._decisions for leader, _boot, _seq in used}
+        times: dict[tuple[str, int, int], float] = {}
+        for leader in leaders:
+            for boot, seq, t in self._samples.get(leader, []):
+                times.update(zip(zip([leader] * t.size, boot.tolist(), seq.tolist()), t.tolist()))
+        return times
+
     def rows(self) -> tuple[LinkRow, ...]:
+        if not self._reports:
+            return ()
+        sample_t = self._sample_times()
         gaps: dict[tuple[str, str], float] = {}
         for follower, t, used in self._decisions:  # after the pass: a sample may be logged after its use
             for leader, boot, seq in used:
-                sent = self._sample_t.get((leader, boot, seq))
+                sent = sample_t.get((leader, boot, seq))
                 if sent is not None:
                     gaps[(leader, follower)] = max(gaps.get((leader, follower), 0.0), t - sent)
         rows = []
@@ -285,14 +358,15 @@ class LinkTally:
         return tuple(rows)
 
 
-def _sent(heard: list[tuple[int, int, int]], until: int) -> int:
+def _sent(parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]], until: int) -> int:
     """Messages a publisher sent up to `until`: its highest seq + 1 per incarnation (boot), summed."""
-    top: dict[int, int] = {}
-    for at, boot, seq in heard:
-        if at > until:
-            break
-        top[boot] = max(top.get(boot, -1), seq)
-    return sum(seq + 1 for seq in top.values())
+    if not parts:
+        return 0
+    heard_at = np.concatenate([part[0] for part in parts])
+    boot = np.concatenate([part[1] for part in parts])
+    seq = np.concatenate([part[2] for part in parts])
+    before = heard_at <= until
+    return sum(int(seq[before & (boot == b)].max()) + 1 for b in np.unique(boot[before]).tolist())
 
 
 def fault_windows(run_log: RunLog, settle: float = 5.0) -> list[FaultWindow]:

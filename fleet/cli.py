@@ -10,7 +10,8 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import Optional
+from collections.abc import Callable
+from typing import Optional, TypeVar
 
 import numpy as np
 import typer
@@ -34,6 +35,9 @@ errors = Console(stderr=True)
 
 INVALID = 2
 NEGATIVE = 1
+SUMMARY_ABOVE = 20  # vehicles; bigger fleets get the worst ten and aggregates unless --all
+WORST = 10
+T = TypeVar("T")
 
 
 def _version(value: bool) -> None:
@@ -124,6 +128,7 @@ def sim(
     out: Path = typer.Option(Path("run.mcap"), "--out", "-o", help="MCAP log to write."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (default: run.duration)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    show_all: bool = typer.Option(False, "--all", help=f"Report every vehicle (above {SUMMARY_ABOVE}: the worst {WORST} and aggregates)."),
 ) -> None:
     """Run the closed loop in-process (deterministic) and write an MCAP log."""
     from fleet.checking import check_config
@@ -153,15 +158,26 @@ def sim(
         raise typer.Exit(NEGATIVE) from None
     except LogError as error:  # the file is being written by a run
         raise _fail(str(error)) from None
-    console.print(f"wrote {out} ({sim_run.steps} steps of {config.run.dt:g} s, {sim_run.n} vehicles)")
-    _print_report(out)
+    console.print(f"wrote {out} ({sim_run.simulation.steps} steps of {config.run.dt:g} s, {sim_run.simulation.n} vehicles)")
+    _print_report(sim_run.run, str(out), show_all)  # the log's contents, kept while writing it: not read back
 
 
-def _load(path: Path):  # -> RunLog
+def _load(path: Path, velocities: bool = True):  # -> RunLog
     from fleet.analysis import load_run
 
+    return _reading(path, lambda: load_run(path, velocities=velocities))
+
+
+def _log_config(path: Path) -> FleetConfig:
+    from fleet.logfile import read_config
+
+    return _reading(path, lambda: read_config(path))
+
+
+def _reading(path: Path, read: Callable[[], T]) -> T:
+    """`read()` of the log at `path`, its failures as one clear line (exit 2)."""
     try:
-        return load_run(path)
+        return read()
     except FileNotFoundError:
         raise _fail(f"{path}: no such file") from None
     except (LogError, ConfigError) as error:
@@ -178,49 +194,77 @@ def _secured_line(secured: dict[str, bool]) -> str:
     return f"secured: partly: {', '.join(plain)} did not authenticate"
 
 
-def _print_report(path: Path) -> None:
+def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunLog
     from fleet.analysis import fault_windows
     from fleet.analysis import report as run_report
 
-    run = _load(path)
     if run.secured:
         console.print(_secured_line(run.secured), highlight=False)
-    table = Table(title=f"formation error, {path}")
-    for column in ("vehicle", "final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]"):
+    rows = run_report(run)
+    columns = ("final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]")
+    values = [(r.final_formation_error, r.max_formation_error_last_10pct, r.final_tracking_error, r.final_heading_error) for r in rows]
+    summarise = len(rows) > SUMMARY_ABOVE and not show_all
+    shown = sorted(range(len(rows)), key=lambda i: -values[i][0])[:WORST] if summarise else range(len(rows))
+    title = f"formation error, {label}" + (f": the worst {WORST} of {len(rows)} vehicles (--all for every one)" if summarise else "")
+    table = Table(title=title)
+    for column in ("vehicle",) + columns:
         table.add_column(column, justify="right")
-    for row in run_report(run):
-        table.add_row(row.name, f"{row.final_formation_error:.4g}", f"{row.max_formation_error_last_10pct:.4g}",
-                      f"{row.final_tracking_error:.4g}", f"{row.final_heading_error:.4g}")
+    for i in shown:
+        table.add_row(rows[i].name, *(f"{value:.4g}" for value in values[i]))
     console.print(table)
-    links = run.links
-    if links:
-        table = Table(title="links (leader -> follower, as heard by the follower; latency in simulated ms)")
-        for column in ("link", "topic", "sent", "received", "lost %", "p50", "p95", "max", "longest gap [s]", "lost events", "dropped"):
-            table.add_column(column, justify="left" if column in ("link", "topic", "dropped") else "right")
-        for row in links:
-            table.add_row(f"{row.leader}->{row.follower}", row.topic, str(row.sent), str(row.received), f"{row.lost_pct:.1f}",
-                          f"{row.latency_p50_ms:.1f}", f"{row.latency_p95_ms:.1f}", f"{row.latency_max_ms:.1f}",
-                          f"{row.longest_gap_s:.2f}" if row.topic == "pose" else "", str(row.link_lost_events) if row.topic == "pose" else "",
-                          ", ".join(f"{k} {v}" for k, v in sorted(row.dropped.items())))
+    if summarise:
+        table = Table(title=f"over all {len(rows)} vehicles")
+        for column in ("",) + columns:
+            table.add_column(column, justify="right")
+        matrix = np.array(values)
+        for name, figure in (("mean", np.mean(matrix, axis=0)), ("median", np.median(matrix, axis=0)),
+                             ("p95", np.percentile(matrix, 95, axis=0)), ("max", np.max(matrix, axis=0))):
+            table.add_row(name, *(f"{value:.4g}" for value in figure))
         console.print(table)
+    _print_links(run.links, show_all)
     for window in fault_windows(run):
         during = ", ".join(f"{k} {v:.3g}" for k, v in window.during_max.items())
         after = ", ".join(f"{k} {v:.3g}" for k, v in window.after_max.items())
         console.print(f"blackout {window.link} {window.start:g}-{window.end:g} s: max formation error during: {during}; in the 5 s after: {after} m")
 
 
+def _print_links(links, show_all: bool) -> None:  # links: tuple of LinkRow
+    if not links:
+        return
+    summarise = len(links) > 3 * SUMMARY_ABOVE and not show_all
+    shown = sorted(links, key=lambda row: (-row.lost_pct, -row.latency_p95_ms))[:WORST] if summarise else links
+    title = "links (leader -> follower, as heard by the follower; latency in simulated ms)"
+    if summarise:
+        title += f": the {WORST} of {len(links)} with the most loss (--all for every one)"
+    table = Table(title=title)
+    for column in ("link", "topic", "sent", "received", "lost %", "p50", "p95", "max", "longest gap [s]", "lost events", "dropped"):
+        table.add_column(column, justify="left" if column in ("link", "topic", "dropped") else "right")
+    for row in shown:
+        table.add_row(f"{row.leader}->{row.follower}", row.topic, str(row.sent), str(row.received), f"{row.lost_pct:.1f}",
+                      f"{row.latency_p50_ms:.1f}", f"{row.latency_p95_ms:.1f}", f"{row.latency_max_ms:.1f}",
+                      f"{row.longest_gap_s:.2f}" if row.topic == "pose" else "", str(row.link_lost_events) if row.topic == "pose" else "",
+                      ", ".join(f"{k} {v}" for k, v in sorted(row.dropped.items())))
+    console.print(table)
+    if summarise:
+        lost = np.array([row.lost_pct for row in links])
+        p95 = np.array([row.latency_p95_ms for row in links])
+        console.print(f"over all {len(links)} links: lost % mean {lost.mean():.2f}, max {lost.max():.2f}; "
+                      f"p95 latency median {np.median(p95):.1f} ms, max {p95.max():.1f} ms", highlight=False)
+
+
 @app.command()
 def report(
     log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
-    as_json: bool = typer.Option(False, "--json", help="Machine-readable output."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable output (every vehicle and link)."),
+    show_all: bool = typer.Option(False, "--all", help=f"Every vehicle and link (above {SUMMARY_ABOVE} vehicles: the worst {WORST} and aggregates)."),
 ) -> None:
     """Formation error per vehicle (final, max over the last 10 %)."""
     from fleet.analysis import report as run_report
 
+    run = _load(log, velocities=False)
     if as_json:
         from fleet.analysis import fault_windows
 
-        run = _load(log)
         rows = run_report(run)
         typer.echo(json.dumps({
             "run": run.config.run.name, "log": str(log), "secured": bool(run.secured) and all(run.secured.values()),
@@ -228,7 +272,7 @@ def report(
             "links": [r.as_dict() for r in run.links], "faults": [w.as_dict() for w in fault_windows(run)],
         }, indent=2))
         return
-    _print_report(log)
+    _print_report(run, str(log), show_all)
 
 
 @app.command()
@@ -324,7 +368,7 @@ def replay(
     from bus.settings import settings_for
     from bus.zenoh_bus import ZenohBus
 
-    config = _load(log).config
+    config = _log_config(log)
     with ZenohBus(settings_for(config.bus, "world", hub=hub)) as bus:
         count = republish(log, bus, speed, [t.strip() for t in topics.split(",")] if topics else ())
     console.print(f"republished {count} messages from {log}")
@@ -539,7 +583,7 @@ def up(
         raise _fail(result.message, NEGATIVE if result.code == 1 else result.code)
     if "recorder" in {c.role for c in children}:
         console.print(f"{result.message}: log {out}")
-        _print_report(out)
+        _print_report(_load(out, velocities=False), str(out))
     else:
         console.print(f"{result.message}: the log is written where the recorder runs")
 

@@ -15,18 +15,17 @@ import fcntl
 import json
 import multiprocessing
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from bus import keys
 from bus.messages import MESSAGE_TYPES, Message, decode, json_schema, schema_name
 from fleet.config import ConfigError, FleetConfig, parse_config
+from fleet.mcap_scan import Scan, ScanError, read_metadata, scan
 
 CONFIG_METADATA = "fleet.config"
 PROFILE = "fleet"
@@ -278,60 +277,36 @@ class LogRecord:
     message: Message
 
 
-def _reader(stream: IO[bytes]) -> Any:
-    try:
-        return make_reader(stream)
-    except Exception as error:  # mcap raises several types for a bad file
-        raise LogError(f"not an MCAP file: {error}") from None
-
-
-def _is_complete(stream: IO[bytes]) -> bool:
-    """Whether the file has its summary (a finished log), checked cheaply."""
-    try:
-        _reader(stream).get_summary()
-        return True
-    except LogError:
-        raise
-    except Exception:  # truncated: no footer; read it linearly instead
-        return False
-    finally:
-        stream.seek(0)
-
-
 def read_config(path: str | Path) -> FleetConfig:
     """The config stored in a log's metadata (also from a truncated log)."""
     with open(path, "rb") as stream:
-        if stream.read(8)[:5] != b"\x89MCAP":
-            raise LogError(f"{path}: not an MCAP file")
-        stream.seek(0)
         try:
-            if _is_complete(stream):
-                metadata = _reader(stream).iter_metadata()
-            else:
-                metadata = _linear_metadata(stream)
-            for record in metadata:
-                if record.name == CONFIG_METADATA:
-                    return parse_config(json.loads(record.metadata["json"]))
-        except (LogError, ConfigError):
-            raise
-        except Exception as error:
-            raise LogError(f"{path}: unreadable metadata ({error})") from None
-    raise LogError(f"{path}: no '{CONFIG_METADATA}' metadata: not a fleet log")
-
-
-def _linear_metadata(stream: IO[bytes]) -> Iterator[Any]:
-    from mcap.records import Metadata
-
+            entries = read_metadata(stream, CONFIG_METADATA)
+        except ScanError as error:
+            raise LogError(f"{path}: {error}") from None
+    if entries is None:
+        raise LogError(f"{path}: no '{CONFIG_METADATA}' metadata: not a fleet log")
     try:
-        for record in StreamReader(stream, skip_magic=False).records:
-            if isinstance(record, Metadata):
-                yield record
-    except Exception:  # the cut: everything before it was read
-        return
+        return parse_config(json.loads(entries["json"]))
+    except ConfigError:
+        raise
+    except (KeyError, ValueError) as error:
+        raise LogError(f"{path}: unreadable metadata ({error})") from None
+
+
+def scan_log(path: str | Path, wanted: Callable[[str], bool] | None = None) -> Scan:
+    """All messages of a log on the topics `wanted` accepts, in log-time order
+    (a truncated log: up to the cut), in one pass (:mod:`fleet.mcap_scan`)."""
+    with open(path, "rb") as stream:
+        buffer = stream.read()
+    try:
+        return scan(buffer, wanted)
+    except ScanError as error:
+        raise LogError(f"{path}: {error}") from None
 
 
 def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
-    """Decoded messages of a log, in log-time order (a truncated log: in file order, up to the cut).
+    """Decoded messages of a log, in log-time order (a truncated log: up to the cut).
 
     Messages on topics that are not fleet keys, or that fail validation, are
     skipped: a log is evidence, and one bad record must not hide the rest.
@@ -347,33 +322,8 @@ def iter_records(path: str | Path, topics: Iterable[str] | None = None) -> Itera
 
 def iter_raw(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, bytes, int, int]]:
     """``(topic, payload, log_time, publish_time)`` of the messages on `topics` (default: all),
-    undecoded, in log-time order; a truncated log: in file order, up to the cut."""
+    undecoded, in log-time order (a truncated log: up to the cut)."""
     wanted = set(topics) if topics else None
-    with open(path, "rb") as stream:
-        if not _is_complete(stream):
-            yield from _linear_messages(stream, wanted)
-            return
-        try:
-            for _schema, channel, record in _reader(stream).iter_messages(topics=sorted(wanted) if wanted else None):
-                yield channel.topic, record.data, record.log_time, record.publish_time
-        except LogError:
-            raise
-        except Exception as error:
-            raise LogError(f"{path}: unreadable ({error})") from None
-
-
-def _linear_messages(stream: IO[bytes], wanted: set[str] | None) -> Iterator[tuple[str, bytes, int, int]]:
-    """Messages of a log whose writer was killed: in file order, up to the cut."""
-    from mcap.records import Channel, Message as McapMessage
-
-    channels: dict[int, str] = {}
-    try:
-        for record in StreamReader(stream, skip_magic=False).records:
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-            elif isinstance(record, McapMessage):
-                topic = channels.get(record.channel_id)
-                if topic is not None and (wanted is None or topic in wanted):
-                    yield topic, record.data, record.log_time, record.publish_time
-    except Exception:  # the cut: a partial record at the end
-        return
+    found = scan_log(path, None if wanted is None else wanted.__contains__)
+    names = found.topics
+    yield from zip([names[c] for c in found.channel.tolist()], found.data, found.log_time.tolist(), found.publish_time.tolist())

@@ -11,10 +11,14 @@ Under faults it also writes the events a vehicle would: ``link_lost``,
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from bus import keys
-from bus.messages import COMPID_CONTROLLER, encode_fields
+from bus.messages import COMPID_CONTROLLER, Event, decode, encode_fields
+from fleet.analysis import RunLog, Series
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
 from fleet.logfile import BackgroundLogWriter, LogWriter
@@ -22,10 +26,18 @@ from fleet.simulator import Simulation, Snapshot
 
 
 class SnapshotLogger:
-    """A simulator sink writing each snapshot to a :class:`LogWriter`."""
+    """A simulator sink writing each snapshot to a :class:`LogWriter`.
+
+    It also keeps the snapshots, so that :meth:`run_log` gives what
+    :func:`fleet.analysis.load_run` would read back from the file, without
+    reading it (a 1000-vehicle log takes seconds to decode).
+    """
 
     def __init__(self, writer: LogWriter | BackgroundLogWriter, config: FleetConfig) -> None:
         self._writer = writer
+        self._config = config
+        self._snapshots: list[Snapshot] = []
+        self._event_payloads: list[bytes] = []
         run = config.run.name
         self._vehicles = [
             (config.sysids[name], keys.pose(run, name), keys.refvel(run, name), keys.cmd(run, name))
@@ -42,11 +54,13 @@ class SnapshotLogger:
     def _event(self, vehicle: str, t: float, leader: str, what: str, detail: str) -> None:
         sysid, key = self._event_keys[vehicle]
         seq, stamp = self._event_seq[vehicle], int(round(t * 1e9))
-        self._writer.write_raw(key, encode_fields("event", sysid, COMPID_CONTROLLER, seq, stamp, t, [vehicle, leader, what, detail]),
-                               stamp, stamp, seq)
+        payload = encode_fields("event", sysid, COMPID_CONTROLLER, seq, stamp, t, [vehicle, leader, what, detail])
+        self._writer.write_raw(key, payload, stamp, stamp, seq)
+        self._event_payloads.append(payload)
         self._event_seq[vehicle] = seq + 1
 
     def __call__(self, snap: Snapshot) -> None:
+        self._snapshots.append(snap)
         for event in snap.events:
             self._event(event.vehicle, event.t, event.leader, event.what, "simulated link model")
         for i, mode in enumerate(snap.mode.tolist()):
@@ -68,6 +82,22 @@ class SnapshotLogger:
         write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[3:7]), stamp, stamp, seq)
         self._seq += 1
 
+    def run_log(self) -> RunLog:
+        """The logged run as :func:`fleet.analysis.load_run` reads it from the file (the same numbers)."""
+        snaps = self._snapshots
+        t = np.array([snap.t for snap in snaps])
+        pose = np.stack([snap.pose for snap in snaps], axis=1)  # (N, K, 3)
+        error = np.stack([snap.error for snap in snaps], axis=1)
+        command = np.stack([snap.command for snap in snaps], axis=1)
+        refvel = np.stack([snap.refvel_hat for snap in snaps], axis=1)
+        series = {name: Series(t, pose[i], error[i], command[i], refvel[i]) for i, name in enumerate(self._names)}
+        reference = np.stack([snap.reference for snap in snaps])  # (K, 7)
+        ref_velocity = reference[:, 3:5].copy()
+        series[self._config.reference.name] = Series(t, reference[:, :3].copy(), np.zeros((t.size, 3)), ref_velocity.copy(), ref_velocity)
+        events = [decode("event", payload) for payload in self._event_payloads]
+        events_in_order: list[Event] = sorted(events, key=lambda e: e.header.t)  # type: ignore[arg-type, attr-defined]
+        return RunLog(self._config, series, tuple(events_in_order))
+
 
 BACKGROUND_WRITER_ABOVE = 50_000  # messages; below this a writer process costs more than it saves
 
@@ -78,13 +108,21 @@ def expected_messages(config: FleetConfig) -> int:
     return instants * (3 * len(config.vehicles) + 2)
 
 
+@dataclass(frozen=True)
+class LoggedSimulation:
+    """A finished :func:`simulate_to_log`: the simulation and its log's contents."""
+
+    simulation: Simulation
+    run: RunLog
+
+
 def simulate_to_log(
     config: FleetConfig,
     out: str | Path,
     progress: Callable[[int, int], None] | None = None,
     background: bool | None = None,
-) -> Simulation:
-    """Run `config` in-process and write its log to `out`; returns the finished simulation.
+) -> LoggedSimulation:
+    """Run `config` in-process and write its log to `out`.
 
     Parameters
     ----------
@@ -100,5 +138,6 @@ def simulate_to_log(
         background = expected_messages(config) > BACKGROUND_WRITER_ABOVE
     with BackgroundLogWriter(out) if background else LogWriter(out) as writer:
         writer.add_config(config)
-        sim.run(SnapshotLogger(writer, config), progress)
-    return sim
+        logger = SnapshotLogger(writer, config)
+        sim.run(logger, progress)
+    return LoggedSimulation(sim, logger.run_log())

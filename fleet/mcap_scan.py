@@ -1,0 +1,209 @@
+"""One linear pass over an MCAP file's messages: the fast way to read a whole log.
+
+mcap's reader builds a Python object per record and, for time order, merges
+chunks through a heap of Python comparisons: about 12 us a message, most of
+``fleet report``'s time on a big log. A log is read whole anyway, so this
+scans the file once, in file order, parsing only the message records
+(``struct`` over the decompressed chunks), and leaves the time order to one
+stable sort of the log times, which yields the order mcap's merge yields.
+
+It reads finished files and files whose writer was killed alike: the scan
+stops at the data section's end or at a cut record, so everything before a
+cut is kept. Format: https://mcap.dev/spec (records, chunks, opcodes).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import IO
+
+import lz4.frame
+import numpy as np
+import zstandard
+from numpy.typing import NDArray
+
+MAGIC = b"\x89MCAP0\r\n"
+_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x04, 0x05, 0x06, 0x0C, 0x0F
+_RECORD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHANNEL_HEAD = struct.Struct("<HHI")  # id, schema id, topic length
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_U32 = struct.Struct("<I")
+
+
+class ScanError(ValueError):
+    """The bytes are not an MCAP file."""
+
+
+@dataclass(frozen=True)
+class Scan:
+    """The messages of a file in log-time order (ties in file order), M of them.
+
+    Attributes
+    ----------
+    topics : tuple of str
+        Topic of each channel id that occurs, indexed by ``channel``.
+    channel : ndarray of int, shape (M,)
+        Index into `topics` of each message.
+    log_time, publish_time : ndarray of int64, shape (M,)
+        ns.
+    data : list of bytes, length M
+        The payloads.
+    complete : bool
+        Whether the data section ended properly (else the writer was cut off).
+    """
+
+    topics: tuple[str, ...]
+    channel: NDArray[np.intp]
+    log_time: NDArray[np.int64]
+    publish_time: NDArray[np.int64]
+    data: list[bytes]
+    complete: bool
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+def _decompress(compression: str, payload: bytes, size: int) -> bytes:
+    if compression == "zstd":
+        return zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
+    if compression == "lz4":
+        return lz4.frame.decompress(payload)
+    if compression == "":
+        return payload
+    raise ScanError(f"unsupported chunk compression {compression!r}")
+
+
+class _Collector:
+    """Message records as they are parsed, kept only for wanted topics."""
+
+    def __init__(self, wanted: Callable[[str], bool] | None) -> None:
+        self.wanted = wanted
+        self.channel_topic: dict[int, str] = {}
+        self.keep: dict[int, int] = {}  # channel id -> index into topics
+        self.topics: list[str] = []
+        self.channel: list[int] = []
+        self.log_time: list[int] = []
+        self.publish_time: list[int] = []
+        self.data: list[bytes] = []
+        self.ended = False  # the data section's end (DataEnd) was reached
+
+    def add_channel(self, view: memoryview, start: int) -> None:
+        channel_id, _schema, length = _CHANNEL_HEAD.unpack_from(view, start)
+        topic = bytes(view[start + 8:start + 8 + length]).decode()
+        self.channel_topic[channel_id] = topic
+        if channel_id not in self.keep and (self.wanted is None or self.wanted(topic)):
+            self.keep[channel_id] = len(self.topics)
+            self.topics.append(topic)
+
+    def parse(self, buffer: bytes, start: int, end: int) -> bool:
+        """Records of ``buffer[start:end]``; False if they were cut off (or the data section ended)."""
+        view = memoryview(buffer)
+        keep, channel, log_time, publish_time, data = self.keep, self.channel, self.log_time, self.publish_time, self.data
+        record, message = _RECORD.unpack_from, _MESSAGE.unpack_from
+        position = start
+        while position + 9 <= end:
+            opcode, length = record(buffer, position)
+            body = position + 9
+            position = body + length
+            if position > end:
+                return False
+            if opcode == _OP_MESSAGE:
+                channel_id, _seq, logged, published = message(buffer, body)
+                index = keep.get(channel_id)
+                if index is not None:
+                    channel.append(index)
+                    log_time.append(logged)
+                    publish_time.append(published)
+                    data.append(buffer[body + 22:position])
+            elif opcode == _OP_CHANNEL:
+                self.add_channel(view, body)
+            elif opcode == _OP_CHUNK:
+                if not self._chunk(view, buffer, body, position):
+                    return False
+            elif opcode == _OP_DATA_END:
+                self.ended = True
+                return False
+        return position == end
+
+    def _chunk(self, view: memoryview, buffer: bytes, body: int, end: int) -> bool:
+        _start, _end, size, _crc, name_length = _CHUNK_HEAD.unpack_from(buffer, body)
+        compression = bytes(view[body + 32:body + 32 + name_length]).decode()
+        records_at = body + 32 + name_length + 8
+        inner = _decompress(compression, buffer[records_at:end], size)
+        return self.parse(inner, 0, len(inner))
+
+
+def scan(buffer: bytes, wanted: Callable[[str], bool] | None = None) -> Scan:
+    """Messages of the MCAP file in `buffer` on the topics `wanted` accepts (default: all).
+
+    Raises
+    ------
+    ScanError
+        Not an MCAP file, or a chunk whose compression is unknown.
+    """
+    if buffer[:8] != MAGIC:
+        raise ScanError("not an MCAP file (no magic)")
+    collector = _Collector(wanted)
+    try:
+        # the data section: records up to DataEnd (a cut file: up to the cut)
+        collector.parse(buffer, 8, len(buffer))
+    except (struct.error, zstandard.ZstdError, RuntimeError, UnicodeDecodeError):
+        pass  # a damaged record ends the readable part, as a cut does
+    complete = collector.ended
+    log_time = np.array(collector.log_time, dtype=np.int64)
+    order = np.argsort(log_time, kind="stable")
+    data = collector.data
+    return Scan(
+        topics=tuple(collector.topics),
+        channel=np.array(collector.channel, dtype=np.intp)[order],
+        log_time=log_time[order],
+        publish_time=np.array(collector.publish_time, dtype=np.int64)[order],
+        data=[data[i] for i in order.tolist()],
+        complete=complete,
+    )
+
+
+def _string(buffer: bytes, at: int) -> tuple[str, int]:
+    (length,) = _U32.unpack_from(buffer, at)
+    return buffer[at + 4:at + 4 + length].decode(), at + 4 + length
+
+
+def read_metadata(stream: IO[bytes], name: str) -> dict[str, str] | None:
+    """The first Metadata record called `name` in the data section of an MCAP stream, or None.
+
+    Walks the top-level records from the start, seeking over their bodies
+    (chunks are not decompressed); a fleet log stores its config first, so
+    this reads a few hundred bytes of any log, finished or cut.
+    """
+    stream.seek(0)
+    if stream.read(8) != MAGIC:
+        raise ScanError("not an MCAP file (no magic)")
+    while True:
+        head = stream.read(9)
+        if len(head) < 9:
+            return None
+        opcode, length = _RECORD.unpack(head)
+        if opcode == _OP_DATA_END:
+            return None
+        if opcode != _OP_METADATA:
+            stream.seek(length, 1)
+            continue
+        body = stream.read(length)
+        if len(body) < length:
+            return None
+        try:
+            record_name, at = _string(body, 0)
+            if record_name != name:
+                continue
+            (size,) = _U32.unpack_from(body, at)
+            at, end = at + 4, at + 4 + size
+            entries: dict[str, str] = {}
+            while at < end:
+                key, at = _string(body, at)
+                entries[key], at = _string(body, at)
+            return entries
+        except (struct.error, UnicodeDecodeError) as error:
+            raise ScanError(f"damaged metadata record ({error})") from None
