@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fleet.core.control import Coupling, basic_ftc, consensus_ftc
-from fleet.core.estimators import feedforward_rate, first_order_rate
+from fleet.core.estimators import chained_feedforward_rate, feedforward_rate, first_order_rate
 
 
 def test_basic_ftc_is_equation_13_without_the_dots() -> None:
@@ -81,3 +81,30 @@ def test_feedforward_removes_the_lag_of_first_order_consensus() -> None:
     # first order lags a ramp by slope / a per hop: 0.2 + 0.2 = 0.4 at the second vehicle
     assert _track_ramp("first-order") == pytest.approx(0.4, rel=0.01)
     assert _track_ramp("feedforward") < 1e-3
+
+
+def test_chained_feedforward_rate_equals_deciding_leaders_first() -> None:
+    """Followers whose leaders are among them (the simulator's one call per tick): the same rates as
+    computing level by level, each level hearing its leaders' fresh rates; idle ones pass zero on."""
+    rng = np.random.default_rng(3)
+    # a DAG of 6 followers in 4 levels; leader -1 is the reference (an outside leader)
+    edges = [(-1, 0), (-1, 1), (0, 2), (1, 2), (2, 3), (0, 4), (3, 5), (4, 5)]
+    leader_of = np.array([e[0] for e in edges])
+    follower = np.array([e[1] for e in edges], dtype=np.intp)
+    weight = rng.uniform(0.5, 2.0, len(edges))
+    own, leader = rng.normal(size=(6, 2)), rng.normal(size=(len(edges), 2))
+    reference_rate = rng.normal(size=2)
+    for idle in (np.zeros(6, dtype=bool), np.array([False, False, True, False, False, False])):
+        expected = np.zeros((6, 2))
+        for vehicle in range(6):  # numbered in topological order
+            mine = np.flatnonzero(follower == vehicle)
+            rates = np.array([reference_rate if leader_of[e] < 0 else expected[leader_of[e]] for e in mine])
+            expected[vehicle] = 0.0 if idle[vehicle] else feedforward_rate(
+                own[[vehicle]], leader[mine], rates, weight[mine], np.zeros(len(mine), dtype=np.intp), 0.7)[0]
+        stale = rng.normal(size=(len(edges), 2))  # ignored where the leader is chained
+        stale[leader_of < 0] = reference_rate
+        rate = chained_feedforward_rate(own, leader, stale, weight, follower, 0.7, np.where(leader_of >= 0, leader_of, -1), depth=4,
+                                        idle=idle)
+        np.testing.assert_allclose(rate, expected, rtol=1e-13, atol=1e-15)
+        assert (rate[idle] == 0.0).all()
+        assert np.abs(rate[5]).max() > 0.01  # the deepest vehicle's rate is not trivially zero

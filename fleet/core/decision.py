@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet.core.control import Coupling, basic_ftc, consensus_ftc
-from fleet.core.estimators import Estimator, feedforward_rate, first_order_rate
+from fleet.core.estimators import Estimator, chained_feedforward_rate, feedforward_rate, first_order_rate
 from fleet.core.formation import tracking_errors
 from fleet.core.kinematics import integrate_unicycle
 
@@ -316,20 +316,14 @@ def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law
         if idle.any():
             rate[idle] = 0.0
         return rate
-    here = _here(samples)
-    leader_rate = samples.refvel_rate
-    sweeps = 1
-    if here is not None:
-        # leaders' rates of this instant come from this call: a DAG makes the sweep exact after `depth` passes
-        leader_rate = leader_rate.copy()
-        rows, mask = here
-        sweeps = samples.depth
-    for sweep in range(sweeps):
-        rate = feedforward_rate(commands.refvel_hat, commands.leader_refvel, leader_rate, edges.weight, edges.follower, law.gamma)
-        if idle.any():
-            rate[idle] = 0.0
-        if here is not None and sweep + 1 < sweeps:
-            leader_rate[mask] = rate.take(rows, axis=0)
+    idle_any = bool(idle.any())
+    if samples.decided_here is not None and (samples.decided_here >= 0).any():
+        # leaders deciding in this call: their rates of this instant, exact on a DAG of the call's depth
+        return chained_feedforward_rate(commands.refvel_hat, commands.leader_refvel, samples.refvel_rate, edges.weight, edges.follower,
+                                        law.gamma, samples.decided_here, samples.depth, idle if idle_any else None)
+    rate = feedforward_rate(commands.refvel_hat, commands.leader_refvel, samples.refvel_rate, edges.weight, edges.follower, law.gamma)
+    if idle_any:
+        rate[idle] = 0.0
     return rate
 
 

@@ -104,3 +104,42 @@ def feedforward_rate(
     in_degree = np.bincount(follower, weight, minlength=n)
     fraction = (weight / in_degree.take(follower))[:, None]
     return _weighted_sum(fraction * (leader_rate - gamma * (own.take(follower, axis=0) - leader)), follower, n)
+
+
+def chained_feedforward_rate(
+    own: NDArray[np.float64],
+    leader: NDArray[np.float64],
+    leader_rate: NDArray[np.float64],
+    weight: NDArray[np.float64],
+    follower: NDArray[np.intp],
+    gamma: float,
+    chained_leader: NDArray[np.intp],
+    depth: int,
+    idle: NDArray[np.bool_] | None = None,
+) -> NDArray[np.float64]:
+    """:func:`feedforward_rate` of followers some of whose leaders are among them.
+
+    For an edge with ``chained_leader[e] >= 0`` the leader is that follower
+    row, and its rate is the one being computed here (`leader_rate` of those
+    edges is ignored): the rates of a DAG of `depth` levels, exact after
+    ``depth - 1`` sweeps of the chained part only. `idle` followers (shape
+    (n,)) have rate zero, and pass zero on.
+
+    Shapes and units as for :func:`feedforward_rate`; `chained_leader` has shape (E,).
+    """
+    n = own.shape[0]
+    in_degree = np.bincount(follower, weight, minlength=n)
+    fraction = weight / in_degree.take(follower)
+    chained = chained_leader >= 0
+    outside_rate = np.where(chained[:, None], 0.0, leader_rate)
+    base = _weighted_sum(fraction[:, None] * (outside_rate - gamma * (own.take(follower, axis=0) - leader)), follower, n)
+    any_idle = idle is not None and bool(idle.any())
+    if any_idle:
+        base[idle] = 0.0
+    rows, chained_fraction, chained_follower = chained_leader[chained], fraction[chained][:, None], follower[chained]
+    rate = base
+    for _sweep in range(depth - 1):
+        rate = base + _weighted_sum(chained_fraction * rate.take(rows, axis=0), chained_follower, n)
+        if any_idle:
+            rate[idle] = 0.0
+    return rate
