@@ -1,9 +1,11 @@
 """The recorder process: every message of the run into an MCAP log.
 
 Subscribes to ``fleet/{run}/**`` and writes each payload unchanged, with
-``log_time`` = its arrival (wall ns) and ``publish_time`` = the sender's
-header stamp. The log is unchunked and flushed every ``flush_period`` seconds,
-so a SIGKILL loses at most about that much; SIGINT/SIGTERM finalize it, and so
+``log_time`` = its arrival (wall ns); the sender's stamp and seq are in the
+payload's header. It writes through foxglove-sdk's Rust MCAP writer
+(:class:`fleet.chunked_log.ChunkedLogWriter`, zstd chunks) and closes a chunk
+every ``flush_period`` seconds, so a SIGKILL loses at most about that much;
+SIGINT/SIGTERM finalize the log, and so
 does the end of the run (the world's ``finished``), after :data:`LINGER` s for
 the last messages. Only messages of its own run instance are written.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -23,7 +26,7 @@ from bus.clock import Clock
 from bus.link import Sender
 from bus.messages import COMPID_RECORDER, RECORDER_SYSID, decode_header
 from fleet.config import FleetConfig
-from fleet.logfile import LogWriter
+from fleet.chunked_log import ChunkedLogWriter
 
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
 
@@ -46,9 +49,11 @@ class RecorderAgent:
         self.bus = bus
         self.clock = clock
         self.flush_period = flush_period
-        self.writer = LogWriter(out, chunked=False)
+        self.writer = ChunkedLogWriter(out)
         self.writer.add_config(config)
         self.writer.flush()
+        # a run has a few keys per process: parse each once (bounded, so that junk keys cannot grow it)
+        self._parse_key = lru_cache(maxsize=1 << 16)(keys.parse)
         self._pending: deque[tuple[str, bytes, int]] = deque()
         self.heard: set[str] = set()  # processes whose heartbeats are in the log
         self.stats = RecorderStats()
@@ -69,7 +74,7 @@ class RecorderAgent:
         while pending:
             key, payload, arrival = pending.popleft()
             try:
-                topic = keys.parse(key)
+                topic = self._parse_key(key)
             except ValueError:
                 self.stats.skipped += 1
                 continue

@@ -18,7 +18,7 @@ from fleet.config import parse_config
 from fleet.logfile import iter_records, read_config
 
 
-def _record(path: Path, messages: int, finish: bool) -> RecorderAgent:
+def _record(path: Path, messages: int, finish: bool, sizes: list[int] | None = None) -> RecorderAgent:
     config = parse_config(config_dict("triangle"))
     network = MemoryBus()
     clock = ManualClock()
@@ -30,6 +30,10 @@ def _record(path: Path, messages: int, finish: bool) -> RecorderAgent:
         sender.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 10**9 + seq, t, [t - 2, -4.0, 0.0, 0, 0, 0, 0.0, 0.0]))
         sender.publish("fleet/triangle/not/a/fleet/key", b"x")
         recorder.drain()
+        if seq % 50 == 49:
+            recorder.writer.flush()  # as the recorder does every flush_period
+            if sizes is not None:
+                sizes.append(path.stat().st_size)
     recorder.writer.flush()
     if finish:
         recorder.writer.close()
@@ -42,21 +46,25 @@ def test_recorder_writes_payloads_with_arrival_and_sender_stamps(tmp_path: Path)
     assert recorder.stats.written == 100
     records = [r for r in iter_records(path) if r.kind == "pose"]
     assert len(records) == 100
-    assert records[0].publish_time == 10**9 and records[0].message.header.seq == 0
+    assert records[0].message.header.stamp == 10**9 and records[0].message.header.seq == 0
+    assert records[1].log_time >= records[0].log_time
     assert recorder.stats.skipped == 50
     assert read_config(path).run.name == "triangle"
 
 
 def test_a_log_cut_by_a_kill_still_reads_up_to_the_cut(tmp_path: Path) -> None:
     path = tmp_path / "rec.mcap"
-    _record(path, 200, finish=False)  # flushed, never finalized: as after SIGKILL
+    sizes: list[int] = []
+    _record(path, 200, finish=False, sizes=sizes)  # flushed, never finalized: as after SIGKILL
     cut = tmp_path / "cut.mcap"
     data = path.read_bytes()
-    cut.write_bytes(data[: len(data) - 37])  # and a partial record at the end
+    assert len(data) == sizes[-1]  # everything flushed is on disk
+    cut.write_bytes(data[: sizes[-2] + 100])  # the last chunk cut short (its start is where the flush before ended)
     assert read_config(cut).run.name == "triangle"
     poses = [r for r in iter_records(cut) if r.kind == "pose"]
-    assert 390 <= len(poses) < 400
-    assert [r.message.header.seq for r in poses if r.vehicle == "r"][:3] == [0, 1, 2]
+    # all but the cut chunk: the last flush period's 50 instants of 2 vehicles
+    assert len(poses) == 300
+    assert [r.message.header.seq for r in poses if r.vehicle == "r"] == list(range(150))
     run = load_run(cut)
     assert set(run.series) == {"r", "v1"}
 
