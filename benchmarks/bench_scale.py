@@ -113,6 +113,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
         line = (logs / f"{name}.log").read_text().strip().splitlines()[-1]
         decisions.append(int(re.search(r"(\d+) decisions", line).group(1)))
     missed = sum(max(0, ticks - d) for d in decisions)
+    worst_answered = 100.0 * min(min(d, ticks) for d in decisions) / ticks
     errors = [r.final_formation_error for r in report(load_run(out))]
     config = parse_config(data)
     final = Simulation(config).run()
@@ -127,6 +128,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
         "world_ticks": ticks,
         "late_world_ticks": late,
         "missed_ticks_pct": 100.0 * missed / (ticks * n),
+        "worst_vehicle_answered_pct": worst_answered,
         "vehicle_cpu_pct_mean": 100.0 * sum(cpu_per_vehicle) / max(1, len(cpu_per_vehicle)),
         "vehicle_rss_mb_mean": sum(rss_peak[p] for p in vehicle_pids) / max(1, len(vehicle_pids)),
         "world_cpu_pct": 100.0 * (cpu_last[other["world"]] - cpu_start.get(other["world"], 0.0)) / run_wall if "world" in other else float("nan"),
@@ -150,7 +152,7 @@ def main() -> None:
         for n in (int(x) for x in args.sizes.split(",")):
             row = one_size(n, args.duration, Path(tmp), args.mode)
             results.append(row)
-            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} %, late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
+            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
                   f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, "
                   f"max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)

@@ -3,8 +3,12 @@
 - Topics are the bus key expressions (:mod:`bus.keys`); schemas are the
   message classes of :mod:`bus.messages` (schema encoding ``jsonschema``,
   message encoding ``json``), so Foxglove opens the files as they are.
-- ``log_time`` is when the message was received (the simulator: its ``t``),
-  ``publish_time`` the sender's header stamp.
+- ``log_time`` is when the message was received (the simulator: its ``t``);
+  the sender's stamp and seq are in each message's header. Runs and
+  ``fleet sim`` write through foxglove-sdk's Rust writer
+  (:mod:`fleet.chunked_log`), whose ``publish_time`` is the log time; the
+  :class:`LogWriter` here (mcap's Python writer) writes any binary stream.
+- Readers go through one linear scan of the file (:mod:`fleet.mcap_scan`).
 - The run's config is stored as metadata ``fleet.config`` (JSON), so a log
   alone is enough for ``fleet report``, ``export`` and ``plot``.
 """
@@ -13,12 +17,11 @@ from __future__ import annotations
 
 import fcntl
 import json
-import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 from mcap.writer import CompressionType, Writer
 
@@ -89,9 +92,8 @@ class LogWriter:
     compression : {"zstd", "lz4", "none"}
         Chunk compression.
     chunked : bool
-        Chunks (compressed, indexed) or records straight to the file; the
-        recorder writes unchunked so that :meth:`flush` bounds what a kill
-        loses, and readers fall back to a linear read of such files.
+        Chunks (compressed, indexed) or records straight to the file (then
+        :meth:`flush` bounds what a kill loses).
     """
 
     def __init__(
@@ -162,107 +164,6 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class BackgroundLogWriter:
-    """A :class:`LogWriter` in a child process, fed in batches over a pipe.
-
-    MCAP encoding costs about 10 us a message in Python; moving it to another
-    process lets a simulator or a recorder keep one core for itself. Same
-    interface as :class:`LogWriter` (``add_config``, ``write_raw``, ``close``).
-
-    Parameters
-    ----------
-    path : path
-        Where to write.
-    batch : int
-        Records collected before they are sent to the writer process.
-    chunk_size, compression
-        As for :class:`LogWriter`.
-    """
-
-    def __init__(self, path: str | Path, batch: int = 2000, chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
-        check_not_locked(path)  # the writer process takes the lock; refuse here, with a clear error
-        # spawn, not fork: the parent may hold threads (zenoh) that a fork would copy half-way
-        context = multiprocessing.get_context("spawn")
-        self._conn, child = context.Pipe()
-        self._process = context.Process(
-            target=_background_main, args=(child, str(path), chunk_size, compression), name="fleet-log-writer", daemon=True
-        )
-        self._process.start()
-        child.close()
-        self._pending: list[tuple[str, bytes, int, int, int]] = []
-        self._batch = batch
-        self._closed = False
-        self.count = 0
-
-    def _send(self, item: tuple[Any, ...]) -> None:
-        try:
-            self._conn.send(item)
-        except (BrokenPipeError, OSError) as error:
-            raise LogError(f"the log writer process died ({error})") from None
-
-    def add_config(self, config: FleetConfig) -> None:
-        self._send(("config", config.model_dump_json()))
-
-    def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int, sequence: int = 0) -> None:
-        self._pending.append((topic, payload, log_time, publish_time, sequence))
-        self.count += 1
-        if len(self._pending) >= self._batch:
-            self.flush()
-
-    def flush(self) -> None:
-        """Hand the collected records to the writer process."""
-        if self._pending:
-            self._send(("batch", self._pending))
-            self._pending = []
-
-    def close(self) -> None:
-        """Flush, finish the file and wait for the writer process; safe to call twice."""
-        if self._closed:
-            return
-        self._closed = True
-        self.flush()
-        self._send(("close",))
-        try:
-            written = self._conn.recv()
-        except EOFError:
-            raise LogError("the log writer process died before finishing the file") from None
-        finally:
-            self._process.join(timeout=30)
-            self._conn.close()
-        if written != self.count:
-            raise LogError(f"the log writer wrote {written} of {self.count} messages")
-
-    def __enter__(self) -> BackgroundLogWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def _background_main(conn: Any, path: str, chunk_size: int, compression: str) -> None:
-    """Body of the writer process: apply what the parent sends until "close"."""
-    writer = LogWriter(path, chunk_size=chunk_size, compression=compression)
-    try:
-        while True:
-            try:
-                item = conn.recv()
-            except EOFError:  # parent gone: finish what we have
-                break
-            if item[0] == "batch":
-                for record in item[1]:
-                    writer.write_raw(*record)
-            elif item[0] == "config":
-                writer.write_metadata_json(item[1])
-            elif item[0] == "close":
-                break
-    finally:
-        writer.close()
-    try:
-        conn.send(writer.count)
-    except (BrokenPipeError, OSError):
-        pass
 
 
 @dataclass(frozen=True)

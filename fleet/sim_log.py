@@ -21,7 +21,8 @@ from bus.messages import COMPID_CONTROLLER, Event, decode, encode_fields
 from fleet.analysis import RunLog, Series
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
-from fleet.logfile import BackgroundLogWriter, LogWriter
+from fleet.chunked_log import ChunkedLogWriter
+from fleet.logfile import LogWriter
 from fleet.simulator import Simulation, Snapshot
 
 
@@ -33,7 +34,7 @@ class SnapshotLogger:
     reading it (a 1000-vehicle log takes seconds to decode).
     """
 
-    def __init__(self, writer: LogWriter | BackgroundLogWriter, config: FleetConfig) -> None:
+    def __init__(self, writer: LogWriter | ChunkedLogWriter, config: FleetConfig) -> None:
         self._writer = writer
         self._config = config
         self._snapshots: list[Snapshot] = []
@@ -99,15 +100,6 @@ class SnapshotLogger:
         return RunLog(self._config, series, tuple(events_in_order))
 
 
-BACKGROUND_WRITER_ABOVE = 50_000  # messages; below this a writer process costs more than it saves
-
-
-def expected_messages(config: FleetConfig) -> int:
-    """Messages a simulation of `config` logs: 3 per vehicle and 2 for the reference per instant."""
-    instants = int(config.run.duration * config.run.log_rate) + 1
-    return instants * (3 * len(config.vehicles) + 2)
-
-
 @dataclass(frozen=True)
 class LoggedSimulation:
     """A finished :func:`simulate_to_log`: the simulation and its log's contents."""
@@ -120,23 +112,18 @@ def simulate_to_log(
     config: FleetConfig,
     out: str | Path,
     progress: Callable[[int, int], None] | None = None,
-    background: bool | None = None,
 ) -> LoggedSimulation:
     """Run `config` in-process and write its log to `out`.
 
-    Parameters
-    ----------
-    background : bool, optional
-        Write the MCAP in a second process (default: when the run logs more
-        than :data:`BACKGROUND_WRITER_ABOVE` messages).
-
-    The log is finalized also when the run diverges (then
-    :class:`~fleet.simulator.SimulationDiverged` propagates after closing).
+    The MCAP goes through foxglove-sdk's Rust writer
+    (:class:`~fleet.chunked_log.ChunkedLogWriter`): about 1 us a message, in
+    this process (it replaced a writer process fed over a pipe, which cost
+    more in pickling than it saved). The log is finalized also when the run
+    diverges (then :class:`~fleet.simulator.SimulationDiverged` propagates
+    after closing).
     """
     sim = Simulation(config)
-    if background is None:
-        background = expected_messages(config) > BACKGROUND_WRITER_ABOVE
-    with BackgroundLogWriter(out) if background else LogWriter(out) as writer:
+    with ChunkedLogWriter(out) as writer:
         writer.add_config(config)
         logger = SnapshotLogger(writer, config)
         sim.run(logger, progress)

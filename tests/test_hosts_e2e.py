@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import CONFIGS, config_dict
+from conftest import config_dict
 from hosts import Host, make_hosts, unavailable
 
 from bus import keys

@@ -6,12 +6,14 @@ import io
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import config_dict
 from mcap.reader import make_reader
 
 from bus import keys
 from bus.messages import MESSAGE_TYPES, Command, Header, Pose, decode, encode_fields
+from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.logfile import LogError, LogWriter, iter_records, read_config
 from fleet.sim_log import simulate_to_log
@@ -71,7 +73,7 @@ def test_every_logged_payload_validates_against_its_schema(tmp_path: Path) -> No
             cls = MESSAGE_TYPES[kind]
             decoded = decode(kind, message.data)
             assert set(json.loads(message.data)) == set(json.loads(schema.data)["properties"])
-            assert decoded.header.seq == message.sequence and isinstance(decoded, cls)
+            assert decoded.header.stamp == message.log_time and isinstance(decoded, cls)  # simulated time, ns
             seen += 1
     assert seen > 100
 
@@ -106,9 +108,35 @@ def test_log_without_fleet_metadata(tmp_path: Path) -> None:
         read_config(path)
 
 
-def test_background_writer_gives_the_same_file_as_the_foreground_one(tmp_path: Path) -> None:
+def test_a_simulation_writes_the_same_file_every_time(tmp_path: Path) -> None:
     config = _short("triangle", duration=3.0)
-    fore, back = tmp_path / "fore.mcap", tmp_path / "back.mcap"
-    simulate_to_log(config, fore, background=False)
-    simulate_to_log(config, back, background=True)
-    assert fore.read_bytes() == back.read_bytes()
+    first, second = tmp_path / "first.mcap", tmp_path / "second.mcap"
+    simulate_to_log(config, first)
+    simulate_to_log(config, second)
+    assert first.read_bytes() == second.read_bytes()
+
+
+def _same_runs(kept, read) -> None:
+    assert set(kept.series) == set(read.series)
+    for name, series in kept.series.items():
+        for column in ("t", "pose", "error", "command", "refvel"):
+            np.testing.assert_array_equal(getattr(series, column), getattr(read.series[name], column), err_msg=f"{name} {column}")
+    assert kept.events == read.events
+    assert kept.config == read.config
+
+
+@pytest.mark.parametrize("faults", [False, True])
+def test_the_run_fleet_sim_reports_from_memory_is_the_one_in_its_log(tmp_path: Path, faults: bool) -> None:
+    """fleet sim prints its report from the snapshots it kept: the very numbers the file gives back."""
+    data = config_dict("triangle")
+    data["run"]["duration"] = 12.0
+    if faults:
+        data["faults"] = [{"link": "v1->v3", "blackout": [[3.0, 6.0]]}]
+        data["links"] = {"link_timeout": 1.0, "max_age": 0.5, "hold_s": 1.0}
+    path = tmp_path / "run.mcap"
+    logged = simulate_to_log(parse_config(data), path)
+    read = load_run(path)
+    _same_runs(logged.run, read)
+    if faults:
+        assert {e.what for e in read.events} >= {"link_lost", "link_restored"}
+    assert [r.as_dict() for r in report(logged.run)] == [r.as_dict() for r in report(read)]
