@@ -29,7 +29,6 @@ import itertools
 import threading
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
 from agents.controller import Decision, VehicleController
@@ -250,18 +249,20 @@ class VehicleAgent:
             offset_ms = estimate.offset / 1e6 if estimate is not None else 0.0
             for kind in ("pose", "refvel", "heartbeat"):
                 r = link.receivers[kind]
-                raw = np.array(r.latencies_ms) if r.latencies_ms else np.zeros(1)
+                raw = r.latency_ms
                 # latency in simulated milliseconds, like the delays a fault injects, the clock offset taken out
-                latency = (raw + offset_ms) * self.speed
+                # (a shift and a scale: the quantiles of the raw values, shifted and scaled)
+                def latency(q: float, raw=raw) -> float:
+                    return (raw.quantile(q) + offset_ms) * self.speed if raw.count else 0.0
                 latest_t = r.latest.header.t if r.latest is not None else None
                 entries.append({
                     "leader": leader, "topic": kind, "received": r.received, "accepted": r.accepted, "lost": r.lost,
                     "reordered": r.reordered, "duplicated": r.duplicated, "dropped": dict(r.dropped),
                     "restarts": r.restarts, "outliers": r.outliers,
                     "injected_drops": link.injected_drops.get(kind, 0),
-                    "latency_p50_ms": float(np.percentile(latency, 50)), "latency_p95_ms": float(np.percentile(latency, 95)),
-                    "latency_max_ms": float(latency.max()),
-                    "latency_raw_p50_ms": float(np.percentile(raw, 50)) * self.speed,
+                    "latency_p50_ms": latency(0.5), "latency_p95_ms": latency(0.95),
+                    "latency_max_ms": (raw.max + offset_ms) * self.speed if raw.count else 0.0,
+                    "latency_raw_p50_ms": raw.quantile(0.5) * self.speed,
                     "clock_offset_ms": offset_ms,
                     "clock_offset_uncertainty_ms": estimate.uncertainty / 1e6 if estimate is not None else 0.0,
                     "clock_exchanges": estimate.exchanges if estimate is not None else 0,

@@ -25,6 +25,7 @@ from pydantic import ValidationError
 
 from bus.base import Bus
 from bus.clock import Clock
+from bus.latency import LatencyHistogram
 from bus.messages import MESSAGE_TYPES, Header, Message, decode, encode_fields
 
 MAX_PAYLOAD = 64 * 1024  # bytes; larger payloads are dropped unparsed
@@ -139,9 +140,12 @@ class LinkReceiver:
         What the latest accepted message did to the stream: ``""``,
         ``"restarted"`` (a new incarnation), ``"jumped"`` (a sequence jump
         past the window), or ``"outlier"`` (back to the real stream).
-    latencies_ms : deque of float
-        Stamp-to-arrival times of accepted messages (most recent 100 000),
-        raw: across hosts they include the clock offset.
+    latency_ms : LatencyHistogram
+        Stamp-to-arrival times of all accepted messages, ms, as streaming
+        quantiles (:mod:`bus.latency`); raw: across hosts they include the
+        clock offset.
+    last_latency_ms : float or None
+        The latest of them.
     """
 
     WINDOW = 4096  # recent sequence numbers remembered for reorder/duplicate accounting
@@ -166,7 +170,8 @@ class LinkReceiver:
         self.change = ""
         self.latest: Message | None = None
         self.last_arrival_ns: int | None = None
-        self.latencies_ms: deque[float] = deque(maxlen=100_000)
+        self.latency_ms = LatencyHistogram()
+        self.last_latency_ms: float | None = None
         self._stream: _Stream | None = None
         self._previous: _Stream | None = None  # the stream before an unconfirmed switch
         self._retired: deque[_Stream] = deque(maxlen=8)  # superseded incarnations and outlier streams
@@ -217,7 +222,8 @@ class LinkReceiver:
         self.accepted += 1
         if arrival_ns is not None:
             self.last_arrival_ns = arrival_ns
-            self.latencies_ms.append((arrival_ns - header.stamp) / 1e6)
+            self.last_latency_ms = (arrival_ns - header.stamp) / 1e6
+            self.latency_ms.add(self.last_latency_ms)
         return message
 
     def _follow(self, boot: int, seq: int) -> bool:

@@ -93,7 +93,7 @@ def test_vehicle_delays_injected_messages_and_declares_lost_links() -> None:
     clock.advance(0.02)
     agent.release_delayed()
     assert "r" in agent.controller.leader_pose
-    latency = agent.links["r"].receivers["pose"].latencies_ms[-1]
+    latency = agent.links["r"].receivers["pose"].last_latency_ms
     assert latency == pytest.approx(310.0, abs=1.0)
     clock.advance(1.2)
     agent.check_links()

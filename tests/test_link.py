@@ -92,7 +92,7 @@ def test_stamps_far_in_the_future_are_rejected_and_latency_is_measured() -> None
     assert receiver.accept(ahead, arrival_ns=now) is None and receiver.dropped == {"future": 1}
     fine = encode_fields("pose", 2, 1, 1, now - 3_000_000, 0.0, [0.0] * 8)
     assert receiver.accept(fine, arrival_ns=now) is not None
-    assert list(receiver.latencies_ms) == [3.0]
+    assert receiver.last_latency_ms == 3.0 and receiver.latency_ms.count == 1
 
 
 def _from(boot: int, seq: int, x: float = 1.0, instance: int = 0) -> bytes:
