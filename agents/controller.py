@@ -119,12 +119,14 @@ class VehicleController:
 
     @property
     def ready(self) -> bool:
-        """Whether every leader has been heard on both its topics."""
-        return all(lead in self.leader_pose and lead in self.leader_refvel for lead in self.leaders)
+        """Whether every leader has been heard on both its topics (entries are never removed)."""
+        return len(self.leader_pose) == len(self.leaders) and len(self.leader_refvel) == len(self.leaders)
 
     def fresh(self, t: float) -> bool:
         """Whether every leader's latest pose and refvel are from `t` or later."""
-        return self.ready and bool(np.all(self._pose_t >= t - 1e-9) and np.all(self._refvel_t >= t - 1e-9))
+        # plain floats: asked on every message, and numpy's reductions cost microseconds on two-element arrays
+        limit = t - 1e-9
+        return self.ready and min(self._pose_t.tolist()) >= limit and min(self._refvel_t.tolist()) >= limit
 
     def missing(self) -> tuple[str, ...]:
         return tuple(lead for lead in self.leaders if lead not in self.leader_pose or lead not in self.leader_refvel)
