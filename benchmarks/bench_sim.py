@@ -1,8 +1,10 @@
-"""Simulator throughput: N vehicles on a tree, vehicle-steps per second.
+"""Simulator throughput: N vehicles on a tree, vehicle-steps per second, and whole commands.
 
 Compares against a bare vectorised numpy unicycle step loop of the same size,
-measured in the same process (the floor). Prints a table and, last, one JSON
-line with the figures.
+measured in the same process (the floor): the simulator's stepping, stepping
+with the log, and the whole ``fleet sim`` and ``fleet report`` processes
+(start-up, the log, the printed report) as a user runs them. Prints a table
+and, last, one JSON line with the figures.
 
     python benchmarks/bench_sim.py [--n 1000] [--duration 100] [--dt 0.01]
 """
@@ -12,13 +14,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 
 import numpy as np
 
 from fleet.config import parse_config
-from fleet.generate import tree_config_data
+from fleet.generate import dump_toml, tree_config_data
 from fleet.sim_log import simulate_to_log
 from fleet.simulator import Simulation
 
@@ -69,7 +73,23 @@ def main() -> None:
         figures[f"{key}_ratio_to_floor_no_log"] = stepping / floor
         print(f"{estimator:12s} with log {vehicle_steps / logged:12.3e} vehicle-steps/s ({logged:.2f} s, {logged / floor:.1f}x floor); "
               f"stepping only {vehicle_steps / stepping:.3e} ({stepping / floor:.1f}x floor)")
-    print(f"floor (bare numpy unicycle loop): {vehicle_steps / floor:.3e} vehicle-steps/s ({floor:.2f} s)")
+    with tempfile.TemporaryDirectory() as tmp:
+        # the commands as a user runs them: a new process each, its start-up and printed report included
+        config_path, log = os.path.join(tmp, "tree.toml"), os.path.join(tmp, "tree.mcap")
+        with open(config_path, "w") as stream:
+            stream.write(dump_toml(tree_config_data(args.n, duration=args.duration, dt=args.dt, log_rate=args.log_rate)))
+        for name, argv in (("fleet_sim", ["sim", config_path, "-o", log, "-q"]), ("fleet_report", ["report", log])):
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "fleet", *argv], check=True, stdout=subprocess.DEVNULL)
+            elapsed = time.perf_counter() - start
+            figures[f"{name}_s"] = elapsed
+            figures[f"{name}_ratio_to_floor"] = elapsed / floor
+            print(f"{name.replace('_', ' '):12s} whole process {elapsed:.2f} s ({elapsed / floor:.1f}x floor)")
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "fleet", "--version"], check=True, stdout=subprocess.DEVNULL)
+        figures["fleet_startup_s"] = time.perf_counter() - start
+    print(f"floor (bare numpy unicycle loop): {vehicle_steps / floor:.3e} vehicle-steps/s ({floor:.2f} s); "
+          f"fleet --version alone {figures['fleet_startup_s']:.2f} s")
     print(json.dumps(figures))
 
 

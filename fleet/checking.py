@@ -21,8 +21,9 @@ class CheckResult:
 def check_config(config: FleetConfig) -> CheckResult:
     """Certificate of the config's graph and gains, and condition (8) over its run."""
     ctrl = config.controller
-    certificate = certify(config.graph, ctrl.law, ctrl.c1, ctrl.c2, ctrl.coupling)
     times = np.arange(0.0, config.run.duration + 0.5 * PE_SAMPLE_DT, PE_SAMPLE_DT)
-    omega = config.reference_model.state(times).omega
+    reference = config.reference_model.state(times)
+    certificate = certify(config.graph, ctrl.law, ctrl.c1, ctrl.c2, ctrl.coupling, ctrl.tracking, ctrl.c3, float(reference.v.min()))
+    omega = reference.omega
     excitation = persistence_of_excitation(omega, PE_SAMPLE_DT, config.check.pe_window, config.check.pe_threshold)
     return CheckResult(certificate, excitation)

@@ -93,7 +93,12 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
     console.print(np.array2string(graph.laplacian(), precision=3, suppress_small=True), highlight=False)
     cert = result.certificate
     console.print(f"mu2(-L_G) = {cert.mu2:g}")
-    if ctrl.law == "consensus":
+    kanayama = ctrl.tracking == "kanayama"
+    if kanayama:
+        console.print(
+            f"tracking law: Kanayama et al. (1990), {ctrl.law} form: needs v_r >= v_min > 0 over the run "
+            f"(here v_min = {cert.v_min:g} m/s), not omega_r persistently exciting", highlight=False)
+    elif ctrl.law == "consensus":
         c_min = min(ctrl.c1, ctrl.c2)
         console.print(
             f"printed bound (21): min(c1, c2) = {c_min:g} > mu2 = {cert.mu2:g}: {'holds' if cert.printed_bound_holds else 'fails'} "
@@ -105,12 +110,16 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
             )
         else:
             console.print("corrected bound: none needed: the diffusive coupling is stable for any c1, c2 > 0")
-    console.print("[bold]certificate[/] (Theorem 4, corrected), per vehicle:")
+    console.print("[bold]certificate[/] " + ("(Kanayama's Lyapunov function, with the coupling)" if kanayama else "(Theorem 4, corrected)")
+                  + ", per vehicle:")
     for v in cert.vehicles:
         verdict = "[green]certified[/]" if v.certified else "[red]NOT certified[/]"
         console.print(f"  {v.name}: {verdict}: {v.reason}", highlight=False, soft_wrap=True)
     pe = result.excitation
-    verdict = "holds" if pe.holds else "[yellow]FAILS[/]: the cross-track error y_e need not converge"
+    if kanayama:
+        verdict = ("holds" if pe.holds else "fails") + " (not needed by Kanayama's law)"
+    else:
+        verdict = "holds" if pe.holds else "[yellow]FAILS[/]: the cross-track error y_e need not converge"
     console.print(
         f"persistence of excitation (8): min over the run of ∫ω_r² over {pe.window:g} s windows = {pe.min_integral:.4g} rad²/s "
         f"(k = {pe.threshold:g}): {verdict}"
@@ -144,8 +153,9 @@ def sim(
     if not result.certificate.certified:
         names = ", ".join(f"{v.name} ({v.reason})" for v in result.certificate.failing)
         errors.print(f"[yellow]warning:[/] not certified, expect divergence: {names}", highlight=False, soft_wrap=True)
-    if not result.excitation.holds:
-        errors.print("[yellow]warning:[/] ω_r is not persistently exciting (8): y_e need not converge", highlight=False)
+    if not result.excitation.holds and config.controller.tracking == "paper":
+        errors.print("[yellow]warning:[/] ω_r is not persistently exciting (8): y_e need not converge "
+                     "(tracking = \"kanayama\" does not need it)", highlight=False)
     try:
         with Progress(TextColumn("simulating"), BarColumn(), TextColumn("{task.fields[t]} s"), TimeRemainingColumn(),
                       console=errors, disable=quiet, transient=True) as bar:

@@ -185,8 +185,10 @@ ReferenceConfig = Annotated[
 
 class ControllerConfig(_Strict):
     law: Literal["basic", "consensus"] = "consensus"
+    tracking: Literal["paper", "kanayama"] = "paper"  # kanayama: needs v_r > 0, not omega_r persistently exciting
     c1: Positive = 1.0
     c2: Positive = 1.0
+    c3: Positive = 1.0  # kanayama's cross-track gain, 1/m^2
     coupling: Coupling = Coupling.DIFFUSIVE
     estimator: Estimator = Estimator.FEEDFORWARD
     gamma: Positive = 1.0
@@ -323,7 +325,7 @@ class FleetConfig(_Strict):
     def law(self) -> LawParams:
         """The decision pipeline's law parameters."""
         c = self.controller
-        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma)
+        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma, c.tracking, c.c3)
 
     @cached_property
     def reference_model(self) -> Reference:

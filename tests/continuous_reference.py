@@ -13,7 +13,11 @@ from scipy.integrate import solve_ivp
 
 
 def _ref(kind: str, t: float, p: dict) -> tuple[float, ...]:
-    """(x, y, theta, v, omega, v_dot, omega_dot) of circle or sine references."""
+    """(x, y, theta, v, omega, v_dot, omega_dot) of circle, line or sine references."""
+    if kind == "line":
+        x0, y0 = p.get("start", (0.0, 0.0))
+        h, s = p.get("heading", 0.0), p["speed"]
+        return x0 + s * t * math.cos(h), y0 + s * t * math.sin(h), h, s, 0.0, 0.0, 0.0
     if kind == "circle":
         cx, cy = p["center"]
         R, w, ph = p["radius"], p["rate"], p.get("phase", 0.0)
@@ -45,7 +49,8 @@ def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
     ref_name = config["reference"].get("name", "r")
     kind = config["reference"]["kind"]
     ctrl = config["controller"]
-    c1, c2 = ctrl["c1"], ctrl["c2"]
+    c1, c2, c3 = ctrl["c1"], ctrl["c2"], ctrl.get("c3", 1.0)
+    kanayama = ctrl.get("tracking", "paper") == "kanayama"
     law = ctrl.get("law", "consensus")
     sign = 1.0 if ctrl.get("coupling", "diffusive") == "paper" else -1.0
     estimator = ctrl.get("estimator", "feedforward")
@@ -89,7 +94,11 @@ def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
         est_rate = np.zeros((n, 2))
         for i in order:
             if law == "basic":
-                v, w = r[3] + c2 * err[i, 0], r[4] + c1 * err[i, 2]
+                if kanayama:  # Kanayama et al. (1990)
+                    v = r[3] * math.cos(err[i, 2]) + c2 * err[i, 0]
+                    w = r[4] + r[3] * (c3 * err[i, 1] + c1 * math.sin(err[i, 2]))
+                else:
+                    v, w = r[3] + c2 * err[i, 0], r[4] + c1 * err[i, 2]
             else:
                 cx = ct = 0.0
                 num = np.zeros(2)
@@ -109,8 +118,12 @@ def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
                         num += a * (lrate - gamma * (est[i] - lest))
                         den += a
                 est_rate[i] = num / den
-                v = est[i, 0] + c2 * err[i, 0] + sign * cx
-                w = est[i, 1] + c1 * err[i, 2] + sign * ct
+                if kanayama:
+                    v = est[i, 0] * math.cos(err[i, 2]) + c2 * err[i, 0] + sign * cx
+                    w = est[i, 1] + est[i, 0] * (c3 * err[i, 1] + c1 * math.sin(err[i, 2])) + sign * ct
+                else:
+                    v = est[i, 0] + c2 * err[i, 0] + sign * cx
+                    w = est[i, 1] + c1 * err[i, 2] + sign * ct
             out[3 * i: 3 * i + 3] = (v * math.cos(pose[i, 2]), v * math.sin(pose[i, 2]), w)
         out[3 * n:] = est_rate.ravel()
         return out

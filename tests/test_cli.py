@@ -186,3 +186,10 @@ def test_a_log_being_written_is_never_opened_for_writing_again(tmp_path: Path) -
         assert result.exit_code == 2 and "being written by another run" in _flat(result.output)
         assert log.stat().st_size == size  # untouched
     LogWriter(log).close()  # free again once the writer is done
+
+
+def test_check_names_kanayamas_law_and_its_condition() -> None:
+    result = runner.invoke(app, ["check", str(CONFIGS / "line_kanayama.toml")])
+    assert result.exit_code == 0, result.output
+    assert "Kanayama" in result.output and "v_min = 1.5 m/s" in result.output
+    assert "not needed by Kanayama's law" in result.output  # omega_r = 0: (8) fails, and does not matter

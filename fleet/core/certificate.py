@@ -21,6 +21,23 @@ Both estimators converge on a DAG with positive weights (first order:
 ``d/dt e_i = -d_i e_i + ...``; feedforward: ``-gamma e_i + ...``).
 The cross-track error additionally needs ``omega_r`` persistently exciting,
 condition (8); :func:`persistence_of_excitation` measures it.
+
+Kanayama's law (``tracking = "kanayama"``, :mod:`fleet.core.control`)
+---------------------------------------------------------------------
+With ``V = (x_e^2 + y_e^2) / 2 + (1 - cos theta_e) / c3`` and the error
+dynamics ``x_e' = omega y_e - v + v_r cos theta_e``, ``y_e' = -omega x_e +
+v_r sin theta_e``, ``theta_e' = omega_r - omega``, the basic form gives
+``V' = -c2 x_e^2 - (c1 / c3) v_r sin^2 theta_e``: every error converges for
+positive gains if ``v_r(t) >= v_min > 0`` (Kanayama et al. 1990); no PE is
+needed. The consensus form adds, for vehicle i, ``-s d_i x_e`` to ``v`` and
+``-s d_i theta_e`` to ``omega`` (its leaders' errors are inputs of the
+cascade), so ``V' = -(c2 - s d_i) x_e^2 - (c1 v_r - s d_i theta_e / sin
+theta_e) sin^2 theta_e / c3``:
+
+- diffusive (``s = -1``): both terms stay negative: any positive gains;
+- printed (``s = +1``): needs ``c2 > d_i`` and, near ``theta_e = 0``,
+  ``c1 v_min > d_i`` (further out ``theta_e / sin theta_e > 1`` asks more:
+  the certificate is local in the heading there, as the linearisation is).
 """
 
 from __future__ import annotations
@@ -78,6 +95,10 @@ class Certificate:
         coupling; with the diffusive one nothing is needed).
     vehicles : tuple of VehicleVerdict
         One verdict per vehicle, in vehicle order.
+    tracking : {"paper", "kanayama"}
+        The tracking law certified.
+    v_min : float or None
+        Kanayama's law: the least reference speed over the run, m/s.
     """
 
     law: str
@@ -88,6 +109,8 @@ class Certificate:
     printed_bound_holds: bool
     corrected_bound_holds: bool
     vehicles: tuple[VehicleVerdict, ...]
+    tracking: str = "paper"
+    v_min: float | None = None  # Kanayama's law: the least reference speed over the run, m/s
 
     @property
     def certified(self) -> bool:
@@ -107,7 +130,16 @@ def mu2(graph: FormationGraph) -> float:
     return float(np.min(rest.real)) if rest.size else 0.0
 
 
-def certify(graph: FormationGraph, law: str, c1: float, c2: float, coupling: Coupling | None = None) -> Certificate:
+def certify(
+    graph: FormationGraph,
+    law: str,
+    c1: float,
+    c2: float,
+    coupling: Coupling | None = None,
+    tracking: str = "paper",
+    c3: float = 1.0,
+    v_min: float | None = None,
+) -> Certificate:
     """Certify the closed loop of `graph` under `law` with gains `c1`, `c2`.
 
     Parameters
@@ -117,14 +149,24 @@ def certify(graph: FormationGraph, law: str, c1: float, c2: float, coupling: Cou
     law : {"basic", "consensus"}
         Basic FTC (13) or consensus FTC (15).
     c1, c2 : float
-        Heading and along-track gains, 1/s, > 0.
+        Heading and along-track gains, > 0 (1/s; Kanayama's c1: 1/m).
     coupling : Coupling, optional
         Coupling sign of (15); required for ``law = "consensus"``.
+    tracking : {"paper", "kanayama"}
+        Which tracking law.
+    c3 : float
+        Kanayama's cross-track gain, 1/m^2, > 0.
+    v_min : float, optional
+        Least reference speed over the run, m/s; required for Kanayama's law.
 
     Returns
     -------
     Certificate
     """
+    if tracking == "kanayama":
+        return _certify_kanayama(graph, law, c1, c2, c3, coupling, v_min)
+    if tracking != "paper":
+        raise ValueError(f"unknown tracking law {tracking!r}")
     if not (c1 > 0 and c2 > 0):
         raise ValueError(f"gains must be > 0, got c1 = {c1}, c2 = {c2}")
     if law not in ("basic", "consensus"):
@@ -171,6 +213,51 @@ def certify(graph: FormationGraph, law: str, c1: float, c2: float, coupling: Cou
         printed_bound_holds=c_min > mu,
         corrected_bound_holds=c_min > -mu,
         vehicles=tuple(verdicts[name] for name in graph.vehicles),
+    )
+
+
+def _certify_kanayama(
+    graph: FormationGraph, law: str, c1: float, c2: float, c3: float, coupling: Coupling | None, v_min: float | None
+) -> Certificate:
+    """:func:`certify` for Kanayama's law (the conditions in this module's docstring)."""
+    if not (c1 > 0 and c2 > 0 and c3 > 0):
+        raise ValueError(f"gains must be > 0, got c1 = {c1}, c2 = {c2}, c3 = {c3}")
+    if law not in ("basic", "consensus"):
+        raise ValueError(f"unknown law {law!r}")
+    if law == "consensus" and coupling is None:
+        raise ValueError("the consensus law needs a coupling")
+    if v_min is None:
+        raise ValueError("Kanayama's law needs v_min, the least reference speed over the run")
+    degree = graph.in_degree()
+    mu = mu2(graph)
+    speed = f"v_min = {v_min:g} m/s"
+    verdicts: dict[str, VehicleVerdict] = {}
+    for i in np.argsort(graph.depth, kind="stable"):  # leaders before followers
+        name = graph.vehicles[i]
+        d = float(degree[i])
+        sign = coupling.sign if law == "consensus" else 0.0  # type: ignore[union-attr]
+        eff1, eff2 = c1 * v_min - sign * d, c2 - sign * d
+        bad_leaders = [lead for lead in graph.leaders(name) if lead in verdicts and not verdicts[lead].certified]
+        if v_min <= 0:
+            ok, reason = False, f"Kanayama's law needs the reference to move forward, v_r >= v_min > 0: {speed}, violated"
+        elif eff1 <= 0 or eff2 <= 0:
+            ok, reason = False, (f"printed coupling lowers its gains to c1 v_min - d_i = {eff1:g}, c2 - d_i = {eff2:g}: "
+                                 f"needs c1 v_min and c2 > d_i = {d:g}, violated")
+        elif bad_leaders:
+            ok, reason = False, f"own gains {eff1:g}, {eff2:g} > 0, but its leader(s) {', '.join(bad_leaders)} diverge and drive it"
+        elif law == "basic":
+            ok, reason = True, f"Kanayama's law on the true v_r, omega_r: {speed} > 0 and c1, c2, c3 > 0 (no PE needed)"
+        elif sign > 0:
+            ok, reason = True, (f"Kanayama, printed coupling: c1 v_min = {c1 * v_min:g} and c2 = {c2:g} > d_i = {d:g} "
+                                f"(local in theta_e), {speed}")
+        else:
+            ok, reason = True, f"Kanayama, diffusive coupling: gains c1 v_min + d_i = {eff1:g}, c2 + d_i = {eff2:g} > 0, {speed}"
+        verdicts[name] = VehicleVerdict(name, d, eff1, eff2, ok, reason)
+    c_min = min(c1 * v_min, c2)
+    return Certificate(
+        law=law, coupling=coupling if law == "consensus" else None, c1=c1, c2=c2, mu2=mu,
+        printed_bound_holds=c_min > mu, corrected_bound_holds=c_min > -mu,
+        vehicles=tuple(verdicts[name] for name in graph.vehicles), tracking="kanayama", v_min=v_min,
     )
 
 

@@ -1,7 +1,19 @@
-"""Formation tracking control laws: basic FTC (13) and consensus FTC (15).
+"""Formation tracking control laws: basic FTC (13) and consensus FTC (15), and Kanayama's.
 
 The paper prints dots over ``v`` and ``omega`` in (13) and (15); that is a
 typo: the right-hand sides are the inputs themselves, as in (7).
+
+The paper's laws need ``omega_r`` persistently exciting, condition (8), for
+the cross-track error ``y_e`` to converge: on a straight line (``omega_r =
+0``) it never does, on a slow arc it decays at about ``omega_r^2 / c2``.
+Kanayama et al. (1990), "A stable tracking control method for an autonomous
+mobile robot", steer on ``y_e`` through ``v_r``:
+
+    v = v_r cos(theta_e) + c2 x_e,    omega = omega_r + v_r (c3 y_e + c1 sin(theta_e))
+
+and need only ``v_r`` bounded away from zero (forward); its consensus form
+uses the estimates and the same coupling terms as (15) (see
+:mod:`fleet.core.certificate` for both forms' conditions).
 """
 
 from __future__ import annotations
@@ -102,13 +114,95 @@ def consensus_ftc(
     leader_error = np.asarray(leader_error, dtype=float)
     weight = np.asarray(weight, dtype=float)
     follower = np.asarray(follower, dtype=np.intp)
+    coupling_x, coupling_theta = _coupling(error, leader_error, weight, follower, coupling)
+    command = np.empty((error.shape[0], 2))
+    command[:, 0] = refvel_hat[:, 0] + c2 * error[:, 0] + coupling_x
+    command[:, 1] = refvel_hat[:, 1] + c1 * error[:, 2] + coupling_theta
+    return command
+
+
+def _coupling(
+    error: NDArray[np.float64], leader_error: NDArray[np.float64], weight: NDArray[np.float64], follower: NDArray[np.intp],
+    coupling: Coupling,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``s sum_j a_ij (x_ej - x_ei)`` and the same for ``theta_e``, per follower, shape (n,) each."""
     n = error.shape[0]
     own_x = error[:, 0].take(follower)
     own_theta = error[:, 2].take(follower)
+    sign = coupling.sign
     coupling_x = np.bincount(follower, weight * (leader_error[:, 0] - own_x), minlength=n)
     coupling_theta = np.bincount(follower, weight * (leader_error[:, 2] - own_theta), minlength=n)
-    sign = coupling.sign
-    command = np.empty((n, 2))
-    command[:, 0] = refvel_hat[:, 0] + c2 * error[:, 0] + sign * coupling_x
-    command[:, 1] = refvel_hat[:, 1] + c1 * error[:, 2] + sign * coupling_theta
+    return sign * coupling_x, sign * coupling_theta
+
+
+def kanayama_ftc(
+    error: ArrayLike, v_ref: ArrayLike, omega_ref: ArrayLike, c1: float, c2: float, c3: float
+) -> NDArray[np.float64]:
+    """Kanayama's tracking law on the true reference velocities (the basic form).
+
+    ``v = v_r cos(theta_e) + c2 x_e``, ``omega = omega_r + v_r (c3 y_e + c1 sin(theta_e))``.
+
+    Parameters
+    ----------
+    error : array_like, shape (n, 3)
+        Error coordinates ``(x_e, y_e, theta_e)``, m, m, rad.
+    v_ref, omega_ref : array_like, shape () or (n,)
+        Reference speed (m/s, > 0 for the guarantee) and turn rate (rad/s).
+    c1 : float
+        Heading gain, per m (it multiplies ``v_r sin(theta_e)``).
+    c2 : float
+        Along-track gain, 1/s.
+    c3 : float
+        Cross-track gain, 1/m^2 (it multiplies ``v_r y_e``).
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Commands ``(v, omega)``, m/s and rad/s.
+    """
+    error = np.asarray(error, dtype=float)
+    v_ref = np.asarray(v_ref, dtype=float)
+    command = np.empty(error.shape[:-1] + (2,))
+    command[..., 0] = v_ref * np.cos(error[..., 2]) + c2 * error[..., 0]
+    command[..., 1] = omega_ref + v_ref * (c3 * error[..., 1] + c1 * np.sin(error[..., 2]))
+    return command
+
+
+def consensus_kanayama_ftc(
+    error: ArrayLike,
+    refvel_hat: ArrayLike,
+    leader_error: ArrayLike,
+    weight: ArrayLike,
+    follower: ArrayLike,
+    c1: float,
+    c2: float,
+    c3: float,
+    coupling: Coupling,
+) -> NDArray[np.float64]:
+    """Kanayama's law on each follower's estimates, with the coupling terms of (15).
+
+    ``v_i = v_hat_i cos(theta_ei) + c2 x_ei + s sum_j a_ij (x_ej - x_ei)`` and
+    ``omega_i = omega_hat_i + v_hat_i (c3 y_ei + c1 sin(theta_ei)) + s sum_j a_ij (theta_ej - theta_ei)``.
+
+    Parameters
+    ----------
+    error, refvel_hat, leader_error, weight, follower, coupling
+        As for :func:`consensus_ftc`.
+    c1, c2, c3 : float
+        As for :func:`kanayama_ftc`.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Commands ``(v, omega)``, m/s and rad/s.
+    """
+    error = np.asarray(error, dtype=float)
+    refvel_hat = np.asarray(refvel_hat, dtype=float)
+    leader_error = np.asarray(leader_error, dtype=float)
+    weight = np.asarray(weight, dtype=float)
+    follower = np.asarray(follower, dtype=np.intp)
+    coupling_x, coupling_theta = _coupling(error, leader_error, weight, follower, coupling)
+    command = kanayama_ftc(error, refvel_hat[:, 0], refvel_hat[:, 1], c1, c2, c3)
+    command[:, 0] += coupling_x
+    command[:, 1] += coupling_theta
     return command

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet.core.control import Coupling, basic_ftc, consensus_ftc
+from fleet.core.control import Coupling, basic_ftc, consensus_ftc, consensus_kanayama_ftc, kanayama_ftc
 from fleet.core.estimators import Estimator, chained_feedforward_rate, feedforward_rate, first_order_rate
 from fleet.core.formation import tracking_errors
 from fleet.core.kinematics import integrate_unicycle
@@ -47,11 +47,15 @@ class LawParams:
     ----------
     law : {"basic", "consensus"}
     c1, c2 : float
-        Heading and along-track gains, 1/s.
+        Heading and along-track gains (the paper's: 1/s; Kanayama's c1: 1/m).
     coupling : Coupling
     estimator : Estimator
     gamma : float
         Feedforward correction gain, 1/s.
+    tracking : {"paper", "kanayama"}
+        The paper's tracking law (13)/(15), or Kanayama's (:mod:`fleet.core.control`).
+    c3 : float
+        Kanayama's cross-track gain, 1/m^2.
     """
 
     law: str
@@ -60,6 +64,8 @@ class LawParams:
     coupling: Coupling
     estimator: Estimator
     gamma: float
+    tracking: str = "paper"
+    c3: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -289,8 +295,13 @@ def decide_commands(
         leader_error[mask] = np.where(acting.take(rows)[:, None], error.take(rows, axis=0), 0.0)
     if law.law == "basic":
         reference = leader_refvel.take(edges.reference_edge, axis=0)
-        command = basic_ftc(error, reference[:, 0], reference[:, 1], law.c1, law.c2)
+        if law.tracking == "kanayama":
+            command = kanayama_ftc(error, reference[:, 0], reference[:, 1], law.c1, law.c2, law.c3)
+        else:
+            command = basic_ftc(error, reference[:, 0], reference[:, 1], law.c1, law.c2)
         estimate = np.where(acting[:, None], reference, estimate)
+    elif law.tracking == "kanayama":
+        command = consensus_kanayama_ftc(error, estimate, leader_error, edges.weight, follower, law.c1, law.c2, law.c3, law.coupling)
     else:
         command = consensus_ftc(error, estimate, leader_error, edges.weight, follower, law.c1, law.c2, law.coupling)
     if not all_acting:
