@@ -12,7 +12,7 @@ the last messages. Only messages of its own run instance are written.
 
 from __future__ import annotations
 
-from collections import deque
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -54,7 +54,9 @@ class RecorderAgent:
         self.writer.flush()
         # a run has a few keys per process: parse each once (bounded, so that junk keys cannot grow it)
         self._parse_key = lru_cache(maxsize=1 << 16)(keys.parse)
-        self._pending: deque[tuple[str, bytes, int]] = deque()
+        self._lock = threading.Lock()  # the writer and the counts, shared with the bus's callback thread
+        self._closed = False
+        self._next_flush = clock.monotonic() + flush_period
         self.heard: set[str] = set()  # processes whose heartbeats are in the log
         self.stats = RecorderStats()
         sender = Sender(RECORDER_SYSID, COMPID_RECORDER, clock.wall_ns(), instance)
@@ -64,40 +66,48 @@ class RecorderAgent:
         bus.subscribe(keys.everything(config.run.name), self._on_message)
 
     def _on_message(self, key: str, payload: bytes) -> None:
-        # transport thread: only an append (atomic on a deque)
-        self._pending.append((key, payload, self.clock.wall_ns()))
+        """Bus callback: file the message at once.
 
-    def drain(self) -> int:
-        """Write everything received so far; returns how many were written."""
-        written = 0
-        pending = self._pending
-        while pending:
-            key, payload, arrival = pending.popleft()
-            try:
-                topic = self._parse_key(key)
-            except ValueError:
+        zenoh-python runs callbacks on a Python thread of their own, fed by a
+        channel, so the work here does not hold up the network. Handing each
+        message to the main thread instead (as before) cost the loss of bursts
+        at 100 000 msg/s: while the main thread wrote a batch, holding the GIL,
+        the callback thread got it back once per switch interval (5 ms) and
+        the transport's queues overflowed.
+        """
+        arrival = self.clock.wall_ns()
+        try:
+            topic = self._parse_key(key)
+        except ValueError:
+            with self._lock:
                 self.stats.skipped += 1
-                continue
-            try:
-                header = decode_header(payload)
-            except ValidationError:
-                header = None
+            return
+        try:
+            header = decode_header(payload)
+        except ValidationError:
+            header = None
+        with self._lock:
             if header is None or header.instance != self.instance:
                 self.stats.foreign += 1
-                continue
+                return
+            if self._closed:
+                return
             if topic.kind == "heartbeat" and topic.vehicle is not None:
                 self.heard.add(topic.vehicle)
                 if topic.vehicle == keys.WORLD:
                     self.watch.on_payload(key, payload)
             self.writer.write_raw(key, payload, arrival, header.stamp, header.seq)
-            written += 1
-        self.stats.written += written
-        self.heart.rates.rx += written
-        return written
+            self.stats.written += 1
+            self.heart.rates.rx += 1
+            # flushed here, on the thread that writes: from the main thread, the GIL and lock hand-offs
+            # around a flush stalled this thread long enough to lose bursts at 100 000 msg/s
+            now = self.clock.monotonic()
+            if now >= self._next_flush:
+                self.writer.flush()
+                self._next_flush = now + self.flush_period
 
     def run(self, stop: Stop) -> RecorderStats:
         """Record until `stop` is set or :data:`LINGER` s after the run ended; then finalize."""
-        next_flush = self.clock.monotonic() + self.flush_period
         linger_until: float | None = None
         try:
             self.heart.beat(0.0, "recording", self.bus.subscriptions)
@@ -108,17 +118,28 @@ class RecorderAgent:
                 if linger_until is not None and self.clock.monotonic() >= linger_until:
                     break
                 self.clock.sleep(0.02)
-                self.drain()
-                now = self.clock.monotonic()
-                if now >= next_flush:
-                    self.writer.flush()
-                    next_flush = now + self.flush_period
+                if self.clock.monotonic() >= self._next_flush:
+                    self.flush()  # no message has come to do it for a whole period: the tail
                 if self.heart.due():
-                    self.heart.beat(0.0, f"recording: {self.stats.written} messages", self.bus.subscriptions, heard=sorted(self.heard))
+                    with self._lock:
+                        written, heard = self.stats.written, sorted(self.heard)
+                    self.heart.beat(0.0, f"recording: {written} messages", self.bus.subscriptions, heard=heard)
         finally:
-            self.drain()
-            self.writer.close()
+            self.close()
         return self.stats
+
+    def flush(self) -> None:
+        """Close the writer's open chunk: what a kill can lose is what came after."""
+        with self._lock:
+            self.writer.flush()
+            self._next_flush = self.clock.monotonic() + self.flush_period
+
+    def close(self) -> None:
+        """Finish the log; messages arriving later are dropped (safe to call twice)."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self.writer.close()
 
 
 def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, out: str | Path, instance: int = 0) -> RecorderStats:

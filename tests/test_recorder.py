@@ -29,14 +29,13 @@ def _record(path: Path, messages: int, finish: bool, sizes: list[int] | None = N
         sender.publish(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, 10**9 + seq, t, [t, -6.0, 0.0, 0, 0, 0, 0.0, 0.0]))
         sender.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 10**9 + seq, t, [t - 2, -4.0, 0.0, 0, 0, 0, 0.0, 0.0]))
         sender.publish("fleet/triangle/not/a/fleet/key", b"x")
-        recorder.drain()
         if seq % 50 == 49:
-            recorder.writer.flush()  # as the recorder does every flush_period
+            recorder.flush()  # as the recorder does every flush_period
             if sizes is not None:
                 sizes.append(path.stat().st_size)
-    recorder.writer.flush()
+    recorder.flush()
     if finish:
-        recorder.writer.close()
+        recorder.close()
     return recorder
 
 
