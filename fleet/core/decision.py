@@ -247,7 +247,8 @@ def decide_commands(
     mode = np.full(n, TRACK, dtype=np.int8)
     all_heard = bool(samples.heard.all())
     # the common case (every leader heard, nothing late) skips the failsafe's bookkeeping
-    if not (all_heard and float(samples.age.max(initial=0.0)) <= failsafe.max_age):
+    all_tracking = all_heard and float(samples.age.max(initial=0.0)) <= failsafe.max_age
+    if not all_tracking:
         oldest = _per_follower_max(np.where(samples.heard, samples.age, 0.0), follower, n)
         late = oldest > failsafe.max_age
         mode[late] = PREDICT if failsafe.predict else STOP
@@ -256,7 +257,7 @@ def decide_commands(
             mode[np.bincount(follower, samples.heard, minlength=n) < np.bincount(follower, minlength=n)] = WAIT
     leader_pose, leader_refvel, leader_trig = samples.pose, samples.refvel, samples.trig
     predicting = mode == PREDICT
-    if failsafe.compensate or predicting.any():
+    if failsafe.compensate or (not all_tracking and predicting.any()):
         # dead-reckon samples to now with the leader's own v, omega (the core's exact step)
         reckon = np.full(follower.shape, failsafe.compensate) | predicting.take(follower)
         age = np.where(reckon, samples.age, 0.0)
@@ -265,7 +266,7 @@ def decide_commands(
         leader_refvel = leader_refvel + refvel_age[:, None] * samples.refvel_rate
         leader_trig = None
     acting = (mode == TRACK) | predicting
-    all_acting = bool(acting.all())
+    all_acting = all_tracking or bool(acting.all())
     no_estimate = np.isnan(last_t)
     if all_acting and not no_estimate.any():
         # explicit Euler over the time since the last decision

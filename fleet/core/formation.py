@@ -152,6 +152,7 @@ def tracking_errors(
     out = np.empty((n, 3))
     out[:, 0] = cos_t * dx + sin_t * dy
     out[:, 1] = cos_t * dy - sin_t * dx
-    theta_e = np.arctan2(heading_sin * cos_t - heading_cos * sin_t, heading_cos * cos_t + heading_sin * sin_t)
-    out[:, 2] = np.where(theta_e == -np.pi, np.pi, theta_e)  # atan2 can return -pi; keep (-pi, pi]
+    theta_e = out[:, 2]
+    np.arctan2(heading_sin * cos_t - heading_cos * sin_t, heading_cos * cos_t + heading_sin * sin_t, out=theta_e)
+    theta_e[theta_e == -np.pi] = np.pi  # atan2 can return -pi; keep (-pi, pi]
     return out
