@@ -109,30 +109,30 @@ def consensus_ftc(
     ndarray, shape (n, 2)
         Commands ``(v, omega)``, m/s and rad/s.
     """
-    error = np.asarray(error, dtype=float)
-    refvel_hat = np.asarray(refvel_hat, dtype=float)
-    leader_error = np.asarray(leader_error, dtype=float)
-    weight = np.asarray(weight, dtype=float)
-    follower = np.asarray(follower, dtype=np.intp)
-    coupling_x, coupling_theta = _coupling(error, leader_error, weight, follower, coupling)
+    error, refvel_hat, coupling_x, coupling_theta = _consensus_terms(error, refvel_hat, leader_error, weight, follower, coupling)
     command = np.empty((error.shape[0], 2))
     command[:, 0] = refvel_hat[:, 0] + c2 * error[:, 0] + coupling_x
     command[:, 1] = refvel_hat[:, 1] + c1 * error[:, 2] + coupling_theta
     return command
 
 
-def _coupling(
-    error: NDArray[np.float64], leader_error: NDArray[np.float64], weight: NDArray[np.float64], follower: NDArray[np.intp],
-    coupling: Coupling,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``s sum_j a_ij (x_ej - x_ei)`` and the same for ``theta_e``, per follower, shape (n,) each."""
+def _consensus_terms(
+    error: ArrayLike, refvel_hat: ArrayLike, leader_error: ArrayLike, weight: ArrayLike, follower: ArrayLike, coupling: Coupling,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The consensus laws' inputs as arrays, and their coupling terms ``s sum_j a_ij (x_ej - x_ei)``
+    and the same for ``theta_e``, per follower: ``(error, refvel_hat, coupling_x, coupling_theta)``."""
+    error = np.asarray(error, dtype=float)
+    refvel_hat = np.asarray(refvel_hat, dtype=float)
+    leader_error = np.asarray(leader_error, dtype=float)
+    weight = np.asarray(weight, dtype=float)
+    follower = np.asarray(follower, dtype=np.intp)
     n = error.shape[0]
     own_x = error[:, 0].take(follower)
     own_theta = error[:, 2].take(follower)
     sign = coupling.sign
     coupling_x = np.bincount(follower, weight * (leader_error[:, 0] - own_x), minlength=n)
     coupling_theta = np.bincount(follower, weight * (leader_error[:, 2] - own_theta), minlength=n)
-    return sign * coupling_x, sign * coupling_theta
+    return error, refvel_hat, sign * coupling_x, sign * coupling_theta
 
 
 def kanayama_ftc(
@@ -196,12 +196,7 @@ def consensus_kanayama_ftc(
     ndarray, shape (n, 2)
         Commands ``(v, omega)``, m/s and rad/s.
     """
-    error = np.asarray(error, dtype=float)
-    refvel_hat = np.asarray(refvel_hat, dtype=float)
-    leader_error = np.asarray(leader_error, dtype=float)
-    weight = np.asarray(weight, dtype=float)
-    follower = np.asarray(follower, dtype=np.intp)
-    coupling_x, coupling_theta = _coupling(error, leader_error, weight, follower, coupling)
+    error, refvel_hat, coupling_x, coupling_theta = _consensus_terms(error, refvel_hat, leader_error, weight, follower, coupling)
     command = kanayama_ftc(error, refvel_hat[:, 0], refvel_hat[:, 1], c1, c2, c3)
     command[:, 0] += coupling_x
     command[:, 1] += coupling_theta
