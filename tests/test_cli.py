@@ -193,3 +193,23 @@ def test_check_names_kanayamas_law_and_its_condition() -> None:
     assert result.exit_code == 0, result.output
     assert "Kanayama" in result.output and "v_min = 1.5 m/s" in result.output
     assert "not needed by Kanayama's law" in result.output  # omega_r = 0: (8) fails, and does not matter
+
+
+def test_a_big_fleets_report_is_a_summary_and_all_gives_every_row(tmp_path: Path) -> None:
+    from fleet.generate import dump_toml, tree_config_data
+
+    config = tmp_path / "tree30.toml"
+    config.write_text(dump_toml(tree_config_data(30, duration=4.0, dt=0.01, log_rate=2.0)))
+    log = tmp_path / "tree30.mcap"
+    simulated = runner.invoke(app, ["sim", str(config), "-o", str(log), "-q"])
+    assert simulated.exit_code == 0, simulated.output
+    assert "the worst 10 of 30 vehicles" in simulated.output and "over all 30 vehicles" in simulated.output
+    summary = runner.invoke(app, ["report", str(log)])
+    shown = {f"v{k}" for k in range(1, 31) if f" v{k} " in summary.output}
+    assert len(shown) == 10 and "median" in summary.output
+    every = runner.invoke(app, ["report", str(log), "--all"])
+    assert {f"v{k}" for k in range(1, 31) if f" v{k} " in every.output} == {f"v{k}" for k in range(1, 31)}
+    rows = json.loads(runner.invoke(app, ["report", str(log), "--json"]).output)["vehicles"]
+    assert len(rows) == 30
+    worst = sorted(rows, key=lambda r: -r["final_formation_error"])[:10]
+    assert {r["name"] for r in worst} == shown  # the summary's ten are the worst ten

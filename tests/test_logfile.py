@@ -140,3 +140,19 @@ def test_the_run_fleet_sim_reports_from_memory_is_the_one_in_its_log(tmp_path: P
     if faults:
         assert {e.what for e in read.events} >= {"link_lost", "link_restored"}
     assert [r.as_dict() for r in report(logged.run)] == [r.as_dict() for r in report(read)]
+
+
+def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path: Path) -> None:
+    from fleet.chunked_log import ChunkedLogWriter
+    from fleet.logfile import LogLocked
+
+    path = tmp_path / "run.mcap"
+    with ChunkedLogWriter(path) as writer:
+        writer.add_config(_short("triangle"))
+        with pytest.raises(LogLocked, match="being written by another run"):
+            ChunkedLogWriter(path)
+        writer.write_raw("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 0, 5, 0.5, [1.0, 0.0]), 5)
+    assert read_config(path).run.name == "triangle"
+    assert [r.message.v for r in iter_records(path)] == [1.0]
+    with pytest.raises(ValueError, match="compression must be one of"):
+        ChunkedLogWriter(tmp_path / "other.mcap", compression="gzip")
