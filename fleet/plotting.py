@@ -96,8 +96,14 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     ax_v.set_title("forward speed")
     ax_w.set_title("turn rate")
     ctrl = config.controller
-    law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator"
-    fig.suptitle(f"{config.run.name}: {law}, c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}")
+    if ctrl.tracking == "kanayama":
+        law = "Kanayama's law" if ctrl.law == "basic" else (
+            f"Kanayama's law with consensus, {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator")
+        gains = f"c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}, c3 = {ctrl.c3:g}"
+    else:
+        law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator"
+        gains = f"c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}"
+    fig.suptitle(f"{config.run.name}: {law}, {gains}")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
