@@ -49,7 +49,9 @@ class ChunkedLogWriter:
         # the lock (and the truncation) are ours; the SDK then writes the same file
         self._lock = open_exclusive(path)
         self._context = foxglove.Context()
-        options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE)
+        # zstd on the writing thread: by default the SDK starts a worker per core, which on two cores took the
+        # CPU from the recorder's callback thread (130 000 msg/s: 3-8 % lost with workers, 0.03-0.1 % without)
+        options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE, compression_threads=0)
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}
