@@ -28,8 +28,8 @@ MAGIC = b"\x89MCAP0\r\n"
 _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x04, 0x05, 0x06, 0x0C, 0x0F
 _RECORD = struct.Struct("<BQ")  # opcode, content length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHANNEL_HEAD = struct.Struct("<HHI")  # id, schema id, topic length
-_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_CHANNEL_ID = struct.Struct("<H")
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc; then the compression's name
 _U32 = struct.Struct("<I")
 
 
@@ -81,7 +81,6 @@ class _Collector:
 
     def __init__(self, wanted: Callable[[str], bool] | None) -> None:
         self.wanted = wanted
-        self.channel_topic: dict[int, str] = {}
         self.keep: dict[int, int] = {}  # channel id -> index into topics
         self.topics: list[str] = []
         self.channel: list[int] = []
@@ -90,17 +89,15 @@ class _Collector:
         self.data: list[bytes] = []
         self.ended = False  # the data section's end (DataEnd) was reached
 
-    def add_channel(self, view: memoryview, start: int) -> None:
-        channel_id, _schema, length = _CHANNEL_HEAD.unpack_from(view, start)
-        topic = bytes(view[start + 8:start + 8 + length]).decode()
-        self.channel_topic[channel_id] = topic
+    def add_channel(self, buffer: bytes, start: int) -> None:
+        (channel_id,) = _CHANNEL_ID.unpack_from(buffer, start)
+        topic, _ = _string(buffer, start + 4)  # after the id and the schema id
         if channel_id not in self.keep and (self.wanted is None or self.wanted(topic)):
             self.keep[channel_id] = len(self.topics)
             self.topics.append(topic)
 
     def parse(self, buffer: bytes, start: int, end: int) -> bool:
         """Records of ``buffer[start:end]``; False if they were cut off (or the data section ended)."""
-        view = memoryview(buffer)
         keep, channel, log_time, publish_time, data = self.keep, self.channel, self.log_time, self.publish_time, self.data
         record, message = _RECORD.unpack_from, _MESSAGE.unpack_from
         position = start
@@ -119,19 +116,19 @@ class _Collector:
                     publish_time.append(published)
                     data.append(buffer[body + 22:position])
             elif opcode == _OP_CHANNEL:
-                self.add_channel(view, body)
+                self.add_channel(buffer, body)
             elif opcode == _OP_CHUNK:
-                if not self._chunk(view, buffer, body, position):
+                if not self._chunk(buffer, body, position):
                     return False
             elif opcode == _OP_DATA_END:
                 self.ended = True
                 return False
         return position == end
 
-    def _chunk(self, view: memoryview, buffer: bytes, body: int, end: int) -> bool:
-        _start, _end, size, _crc, name_length = _CHUNK_HEAD.unpack_from(buffer, body)
-        compression = bytes(view[body + 32:body + 32 + name_length]).decode()
-        records_at = body + 32 + name_length + 8
+    def _chunk(self, buffer: bytes, body: int, end: int) -> bool:
+        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(buffer, body)
+        compression, at = _string(buffer, body + _CHUNK_HEAD.size)
+        records_at = at + 8  # after the records' byte length
         inner = _decompress(compression, buffer[records_at:end], size)
         return self.parse(inner, 0, len(inner))
 
