@@ -99,11 +99,23 @@ def feedforward_rate(
     leader_rate = np.asarray(leader_rate, dtype=float)
     weight = np.asarray(weight, dtype=float)
     follower = np.asarray(follower, dtype=np.intp)
-    n = own.shape[0]
+    fraction = _fractions(weight, follower, own.shape[0])
+    return _feedforward_sum(own, leader, leader_rate, fraction, follower, gamma)
+
+
+def _fractions(weight: NDArray[np.float64], follower: NDArray[np.intp], n: int) -> NDArray[np.float64]:
+    """Each edge's weight over its follower's weighted in-degree, shape (E,)."""
     # normalise per edge first: one pass of sums instead of a sum and a divide
     in_degree = np.bincount(follower, weight, minlength=n)
-    fraction = (weight / in_degree.take(follower))[:, None]
-    return _weighted_sum(fraction * (leader_rate - gamma * (own.take(follower, axis=0) - leader)), follower, n)
+    return weight / in_degree.take(follower)
+
+
+def _feedforward_sum(
+    own: NDArray[np.float64], leader: NDArray[np.float64], leader_rate: NDArray[np.float64], fraction: NDArray[np.float64],
+    follower: NDArray[np.intp], gamma: float,
+) -> NDArray[np.float64]:
+    """The feedforward law's weighted mean of ``leader_rate - gamma (w_i - w_j)``, shape (n, 2)."""
+    return _weighted_sum(fraction[:, None] * (leader_rate - gamma * (own.take(follower, axis=0) - leader)), follower, own.shape[0])
 
 
 def chained_feedforward_rate(
@@ -128,11 +140,9 @@ def chained_feedforward_rate(
     Shapes and units as for :func:`feedforward_rate`; `chained_leader` has shape (E,).
     """
     n = own.shape[0]
-    in_degree = np.bincount(follower, weight, minlength=n)
-    fraction = weight / in_degree.take(follower)
+    fraction = _fractions(weight, follower, n)
     chained = chained_leader >= 0
-    outside_rate = np.where(chained[:, None], 0.0, leader_rate)
-    base = _weighted_sum(fraction[:, None] * (outside_rate - gamma * (own.take(follower, axis=0) - leader)), follower, n)
+    base = _feedforward_sum(own, leader, np.where(chained[:, None], 0.0, leader_rate), fraction, follower, gamma)
     any_idle = idle is not None and bool(idle.any())
     if any_idle:
         base[idle] = 0.0
