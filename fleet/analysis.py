@@ -111,8 +111,9 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
     ----------
     velocities : bool
         Also read the ``cmd`` and ``refvel`` topics into ``Series.command`` and
-        ``Series.refvel``; without them (what ``fleet report`` needs) those are
-        NaN, and only the poses and the small topics are decoded.
+        ``Series.refvel``; without them (what ``fleet report`` needs) only the
+        poses and the small topics are decoded (and ``refvel`` when the log has
+        link reports, for their sent counts), and the columns not read are NaN.
     """
     config = read_config(path)
     names = set(config.graph.vertex_names)
@@ -126,8 +127,8 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
     has_link_reports = any(topic is not None and topic.kind == "linkreport" for topic in topics)
     # the series' kinds are decoded in bulk (refvel also feeds the link table's sent counts)
     bulk = {"pose"} | ({"cmd", "refvel"} if velocities else set()) | ({"refvel"} if has_link_reports else set())
-    vertex = {name: index for index, name in enumerate(sorted(names))}
     vertex_names = sorted(names)
+    vertex = {name: index for index, name in enumerate(vertex_names)}
     channel_kind = np.array([_SERIES_KINDS.index(t.kind) if t is not None and t.kind in bulk and t.vehicle in names else -1
                              for t in topics], dtype=np.intp)
     channel_vertex = np.array([vertex[t.vehicle] if t is not None and t.vehicle in names else -1 for t in topics], dtype=np.intp)
