@@ -163,9 +163,7 @@ def certify(
     -------
     Certificate
     """
-    if tracking == "kanayama":
-        return _certify_kanayama(graph, law, c1, c2, c3, coupling, v_min)
-    if tracking != "paper":
+    if tracking not in ("paper", "kanayama"):
         raise ValueError(f"unknown tracking law {tracking!r}")
     if not (c1 > 0 and c2 > 0):
         raise ValueError(f"gains must be > 0, got c1 = {c1}, c2 = {c2}")
@@ -173,6 +171,8 @@ def certify(
         raise ValueError(f"unknown law {law!r}")
     if law == "consensus" and coupling is None:
         raise ValueError("the consensus law needs a coupling")
+    if tracking == "kanayama":
+        return _certify_kanayama(graph, law, c1, c2, c3, coupling, v_min)
     degree = graph.in_degree()
     mu = mu2(graph)
     c_min = min(c1, c2)
@@ -219,13 +219,9 @@ def certify(
 def _certify_kanayama(
     graph: FormationGraph, law: str, c1: float, c2: float, c3: float, coupling: Coupling | None, v_min: float | None
 ) -> Certificate:
-    """:func:`certify` for Kanayama's law (the conditions in this module's docstring)."""
-    if not (c1 > 0 and c2 > 0 and c3 > 0):
-        raise ValueError(f"gains must be > 0, got c1 = {c1}, c2 = {c2}, c3 = {c3}")
-    if law not in ("basic", "consensus"):
-        raise ValueError(f"unknown law {law!r}")
-    if law == "consensus" and coupling is None:
-        raise ValueError("the consensus law needs a coupling")
+    """:func:`certify` for Kanayama's law (the conditions in this module's docstring), arguments checked there."""
+    if not c3 > 0:
+        raise ValueError(f"gains must be > 0, got c3 = {c3}")
     if v_min is None:
         raise ValueError("Kanayama's law needs v_min, the least reference speed over the run")
     degree = graph.in_degree()
