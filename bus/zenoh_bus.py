@@ -11,8 +11,6 @@ import zenoh
 from bus.base import BusError, Callback, ReplyCallback, Server
 from bus.settings import BusSettings
 
-import os
-_DIRECT = os.environ.get("FLEET_DIRECT") == "1"
 _IN_USE = re.compile(r"listener bound to (\S+?):\s.*Address already in use")
 _UNREACHABLE = re.compile(r"Unable to connect to any of")
 
@@ -93,9 +91,8 @@ class ZenohBus:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        handler = zenoh.handlers.Callback(on_sample, indirect=False) if _DIRECT else on_sample
         with self._lock:
-            self._subscribers.append(self._session.declare_subscriber(key, handler))
+            self._subscribers.append(self._session.declare_subscriber(key, on_sample))
             self._keys.append(key)
 
     def serve(self, key: str, server: Server) -> None:
