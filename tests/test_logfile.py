@@ -156,3 +156,17 @@ def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path:
     assert [r.message.v for r in iter_records(path)] == [1.0]
     with pytest.raises(ValueError, match="compression must be one of"):
         ChunkedLogWriter(tmp_path / "other.mcap", compression="gzip")
+
+
+def test_the_linear_scan_gives_what_mcaps_reader_gives(tmp_path: Path) -> None:
+    from fleet.mcap_scan import scan
+
+    path = tmp_path / "sim.mcap"
+    simulate_to_log(_short("triangle", duration=5.0), path)
+    found = scan(path.read_bytes())
+    with open(path, "rb") as stream:
+        expected = [(c.topic, m.log_time, m.publish_time, m.data) for _s, c, m in make_reader(stream).iter_messages()]
+    mine = [(found.topics[c], t, p, d) for c, t, p, d in
+            zip(found.channel.tolist(), found.log_time.tolist(), found.publish_time.tolist(), found.data)]
+    assert found.complete and len(mine) > 500
+    assert mine == expected  # the same messages in the same (log-time) order
