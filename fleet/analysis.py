@@ -124,7 +124,7 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
             topics.append(keys.parse(name))
         except ValueError:
             topics.append(None)  # not a fleet key: skipped, as iter_records skips it
-    has_link_reports = any(topic is not None and topic.kind == "linkreport" for topic in topics)
+    has_link_reports = any(topic is not None and topic.kind == LinkReport.kind for topic in topics)
     # the series' kinds are decoded in bulk (refvel also feeds the link table's sent counts)
     bulk = {"pose"} | ({"cmd", "refvel"} if velocities else set()) | ({"refvel"} if has_link_reports else set())
     vertex_names = sorted(names)

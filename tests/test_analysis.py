@@ -1,8 +1,15 @@
 from __future__ import annotations
 
-import numpy as np
+from pathlib import Path
 
-from fleet.analysis import _sent
+import numpy as np
+from conftest import config_dict
+
+from bus import keys
+from bus.messages import encode_fields
+from fleet.analysis import _sent, load_run
+from fleet.config import parse_config
+from fleet.logfile import LogWriter
 
 
 def _parts(heard: list[tuple[int, int, int]]) -> list:
@@ -22,3 +29,22 @@ def test_sent_counts_from_sequence_numbers_across_restarts() -> None:
 def test_sent_is_not_fooled_by_a_late_message_of_the_old_incarnation() -> None:
     heard = [(10, 1, 5), (20, 2, 0), (25, 1, 6), (30, 2, 1)]  # boot 1's last message heard after the restart
     assert _sent(_parts(heard), until=100) == 7 + 2
+
+
+def test_the_link_table_is_the_same_whether_or_not_the_velocities_are_read(tmp_path: Path) -> None:
+    """fleet report reads without velocities; the link table's refvel sent counts must not vanish with them."""
+    config = parse_config(config_dict("triangle"))
+    path = tmp_path / "run.mcap"
+    with LogWriter(path) as writer:
+        writer.add_config(config)
+        for seq in range(20):  # r publishes pose and refvel; v1 reports on both links at the end
+            t, stamp = 0.05 * seq, 10**9 + seq
+            writer.write_raw(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, stamp, t, [t, 0.0, 0.0, 0, 0, 0, 2.4, 0.4]), stamp, stamp)
+            writer.write_raw(keys.refvel("triangle", "r"), encode_fields("refvel", 4, 1, seq, stamp, t, [2.4, 0.4, 0.0, 0.0]), stamp, stamp)
+        entries = [{"leader": "r", "topic": topic, "received": 20, "accepted": 18, "lost": 2, "reordered": 0, "duplicated": 0}
+                   for topic in ("pose", "refvel")]
+        report = encode_fields("link", 1, 1, 0, 2 * 10**9, 1.0, [entries])
+        writer.write_raw(keys.link("triangle", "v1"), report, 2 * 10**9, 2 * 10**9)
+    full, lean = load_run(path).links, load_run(path, velocities=False).links
+    assert {(row.topic, row.sent) for row in full} == {("pose", 20), ("refvel", 20)}
+    assert [row.as_dict() for row in lean] == [row.as_dict() for row in full]
