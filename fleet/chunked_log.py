@@ -50,7 +50,7 @@ class ChunkedLogWriter:
         self._lock = open_exclusive(path)
         self._context = foxglove.Context()
         # zstd on the writing thread: by default the SDK starts a worker per core, which on two cores took the
-        # CPU from the recorder's callback thread (130 000 msg/s: 3-8 % lost with workers, 0.03-0.1 % without)
+        # CPU from the recorder's callback thread (130 000 msg/s: 3-4 % lost with workers, 0.03-0.1 % without)
         options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE, compression_threads=0)
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
