@@ -16,7 +16,7 @@ import numpy as np
 
 from bus.messages import Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
-from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, decide_commands, estimate_rates, next_last_t
+from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,8 @@ class Decision:
         ``(v, omega)``.
     refvel_hat, refvel_rate : tuple of float
         Its estimate of ``(v_r, omega_r)`` and that estimate's rate.
+    command_rate : tuple of float
+        The command's rate since the previous decision (published with the pose).
     used : tuple of (str, int, int, int)
         ``(leader, pose seq, refvel seq, leader boot)`` of the samples it used.
     """
@@ -48,6 +50,7 @@ class Decision:
     used: tuple[tuple[str, int, int, int], ...]
     leader_age: tuple[float, ...] = ()
     mode: str = "track"  # track | predict (a leader dead-reckoned) | stop (failsafe)
+    command_rate: tuple[float, float] = (0.0, 0.0)
 
 
 class VehicleController:
@@ -68,12 +71,14 @@ class VehicleController:
             share=np.array([edge.share for edge in incoming], dtype=float),
             weight=np.array([edge.weight for edge in incoming], dtype=float),
             reference_edge=np.array([reference_edge], dtype=np.intp),
+            body=np.array([edge.frame == "body" for edge in incoming], dtype=bool),
         )
         self._law = config.law
         self._failsafe = config.links.failsafe
         self.refvel_hat = np.array([config.controller.refvel0], dtype=float)
         self.refvel_rate = np.zeros((1, 2))
         self.last_t: float | None = None
+        self.command = np.zeros((1, 2))  # the latest command, for its rate
         self.leader_pose: dict[str, Pose] = {}
         self.leader_refvel: dict[str, RefVel] = {}
         # the latest samples as arrays, one row per leader, updated as they arrive
@@ -83,6 +88,7 @@ class VehicleController:
         self._leader_pose = np.zeros((count, 3))
         self._leader_error = np.zeros((count, 3))
         self._leader_speed = np.zeros((count, 2))
+        self._leader_accel = np.zeros((count, 2))
         self._leader_refvel = np.zeros((count, 2))
         self._leader_rate = np.zeros((count, 2))
         self._pose_t = np.zeros(count)
@@ -108,6 +114,7 @@ class VehicleController:
         self._leader_pose[row] = (message.x, message.y, message.theta)
         self._leader_error[row] = (message.xe, message.ye, message.thetae)
         self._leader_speed[row] = (message.v, message.omega)
+        self._leader_accel[row] = (message.v_rate, message.omega_rate)
         self._pose_t[row] = message.header.t
 
     def on_leader_refvel(self, leader: str, message: RefVel) -> None:
@@ -149,7 +156,7 @@ class VehicleController:
         age = np.maximum(t - self._pose_t, 0.0)
         samples = EdgeSamples(
             self._leader_pose, self._leader_error, self._leader_speed, self._leader_refvel, self._leader_rate,
-            age, np.maximum(t - self._refvel_t, 0.0), np.ones(len(self.leaders), dtype=bool),
+            age, np.maximum(t - self._refvel_t, 0.0), np.ones(len(self.leaders), dtype=bool), accel=self._leader_accel,
         )
         last_t = np.array([np.nan if self.last_t is None else self.last_t])
         pose = np.array([[message.x, message.y, message.theta]])
@@ -163,6 +170,8 @@ class VehicleController:
             return None
         self.refvel_hat = decided.refvel_hat
         self.refvel_rate = rate
+        command_rate = command_rates(t, decided.mode, decided.command, self.command, last_t)
+        self.command = decided.command
         after = next_last_t(t, decided.mode, last_t)[0]
         self.last_t = None if np.isnan(after) else float(after)
         poses = [self.leader_pose[lead] for lead in self.leaders]
@@ -177,4 +186,5 @@ class VehicleController:
             used=tuple((lead, p.header.seq, r.header.seq, p.header.boot) for lead, p, r in zip(self.leaders, poses, refvels)),
             leader_age=tuple(age.tolist()),
             mode=MODE_NAMES[mode],
+            command_rate=(float(command_rate[0, 0]), float(command_rate[0, 1])),
         )

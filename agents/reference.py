@@ -51,7 +51,7 @@ class ReferenceAgent:
         self.t = message.header.t
         state = self.model.state(self.t)
         self.pose.send(self.t, (float(state.x[0]), float(state.y[0]), float(state.theta[0]), 0.0, 0.0, 0.0,
-                                float(state.v[0]), float(state.omega[0])))
+                                float(state.v[0]), float(state.omega[0]), float(state.v_dot[0]), float(state.omega_dot[0])))
         self.refvel.send(self.t, (float(state.v[0]), float(state.omega[0]), float(state.v_dot[0]), float(state.omega_dot[0])))
         self.heart.rates.tx += 2
         self.ticks += 1

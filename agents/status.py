@@ -41,6 +41,7 @@ class StatusBoard:
         self.run = config.run.name
         graph = config.graph
         self._offsets = dict(zip(graph.vehicles, graph.formation_offsets().tolist()))
+        self._body_frame = graph.has_body_frame
         self.vehicles = {name: VehicleStatus() for name in graph.vehicles}
         self.world_t = 0.0
         self.world_finished = False
@@ -67,9 +68,13 @@ class StatusBoard:
                 return
             if isinstance(message, Pose):
                 ref = self.config.reference_model.state(message.header.t)
-                ox, oy = self._offsets[topic.vehicle]  # type: ignore[index]
                 status.t = message.header.t
-                status.formation_error = float(np.hypot(ref.x[0] + ox - message.x, ref.y[0] + oy - message.y))
+                if self._body_frame:  # the formation turns: compose it for this instant
+                    place = self.config.graph.formation_positions(ref.pose, ref.refvel)[0, self.config.graph.index(topic.vehicle)]
+                    status.formation_error = float(np.hypot(place[0] - message.x, place[1] - message.y))
+                else:
+                    ox, oy = self._offsets[topic.vehicle]  # type: ignore[index]
+                    status.formation_error = float(np.hypot(ref.x[0] + ox - message.x, ref.y[0] + oy - message.y))
             elif isinstance(message, Command):
                 status.command = (message.v, message.omega)
             elif isinstance(message, Heartbeat):

@@ -290,7 +290,7 @@ class VehicleAgent:
             self.heart.rates.tx += 2
             return None
         t = decision.t
-        self.pose.send(t, decision.pose + decision.error + decision.command)
+        self.pose.send(t, decision.pose + decision.error + decision.command + decision.command_rate)
         self.refvel.send(t, decision.refvel_hat + decision.refvel_rate)
         self.decision_out.send_message(
             {"world_seq": message.header.seq, "mode": decision.mode,

@@ -58,7 +58,7 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
             count = int(rate * seconds)
             keys_ = [f"fleet/bench/v{k + 1}/pose" for k in range(TOPICS)]
             payloads = [
-                (keys_[i % TOPICS], encode_fields("pose", i % TOPICS + 1, 1, i // TOPICS, 0, 0.0, [1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+                (keys_[i % TOPICS], encode_fields("pose", i % TOPICS + 1, 1, i // TOPICS, 0, 0.0, [1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                                                    instance=1))
                 for i in range(count)
             ]

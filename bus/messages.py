@@ -75,9 +75,10 @@ class Message(BaseModel):
 
 
 class Pose(Message):
-    """A vehicle's broadcast state: posture (m, m, rad), own errors, and the
+    """A vehicle's broadcast state: posture (m, m, rad), own errors, the
     velocities it is moving with (m/s, rad/s; the reference: v_r, omega_r),
-    which let a follower extrapolate a late or lost sample."""
+    which let a follower extrapolate a late or lost sample, and their rates
+    (m/s^2, rad/s^2), which a body-frame follower's setpoint motion needs."""
 
     kind: ClassVar[str] = "pose"
     x: Finite
@@ -88,6 +89,8 @@ class Pose(Message):
     thetae: Finite
     v: Finite = 0.0
     omega: Finite = 0.0
+    v_rate: Finite = 0.0
+    omega_rate: Finite = 0.0
 
 
 class RefVel(Message):

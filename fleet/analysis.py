@@ -75,7 +75,9 @@ class RunLog:
 
         ``|| p_ref(t) + o_i - p_i(t) ||`` with ``o_i`` from
         :meth:`~fleet.core.graph.FormationGraph.formation_offsets` and the
-        reference evaluated exactly at the vehicle's own sample times.
+        reference evaluated exactly at the vehicle's own sample times; with
+        body-frame edges, the turning formation of
+        :meth:`~fleet.core.graph.FormationGraph.formation_positions`.
 
         Returns
         -------
@@ -83,9 +85,12 @@ class RunLog:
             Times (s) and errors (m).
         """
         graph = self.config.graph
-        offset = graph.formation_offsets()[graph.index(vehicle)]
         s = self.series[vehicle]
         ref = self.config.reference_model.state(s.t)
+        if graph.has_body_frame:
+            place = graph.formation_positions(ref.pose, ref.refvel)[:, graph.index(vehicle)]
+            return s.t, np.hypot(place[:, 0] - s.pose[:, 0], place[:, 1] - s.pose[:, 1])
+        offset = graph.formation_offsets()[graph.index(vehicle)]
         return s.t, np.hypot(ref.x + offset[0] - s.pose[:, 0], ref.y + offset[1] - s.pose[:, 1])
 
 

@@ -193,6 +193,9 @@ class ControllerConfig(_Strict):
     estimator: Estimator = Estimator.FEEDFORWARD
     gamma: Positive = 1.0
     refvel0: Vec2 = (0.0, 0.0)
+    # the tracking law's feedforward: the consensus estimate of (v_r, omega_r) (the paper), or each setpoint's own
+    # motion from the leaders' published v, omega and rates; unset: "setpoint" if an edge has frame = "body"
+    feedforward: Optional[Literal["estimate", "setpoint"]] = None
 
 
 class VehicleConfig(_Strict):
@@ -213,6 +216,7 @@ class EdgeConfig(_Strict):
     d: Vec2 = (0.0, 0.0)
     weight: Positive = 1.0
     share: ShareConfig = ShareConfig()
+    frame: Literal["world", "body"] = "world"  # body: d in the leader's frame (x ahead, y left), turning with it
 
 
 class LinksConfig(_Strict):
@@ -302,6 +306,13 @@ class FleetConfig(_Strict):
                     f"basic FTC (13) needs an edge from the reference '{self.reference.name}' to every vehicle; "
                     f"missing for {', '.join(missing)} (use law = \"consensus\")",
                 )
+        if self.controller.feedforward == "estimate" and graph.has_body_frame:
+            body = [e.label for e in graph.edges if e.frame == "body"]
+            raise GraphError(
+                "controller.feedforward",
+                f"body-frame edges ({', '.join(body)}) move their followers' setpoints with the leaders' own motion, "
+                "which the estimate of (v_r, omega_r) does not give: use feedforward = \"setpoint\" (or leave it unset)",
+            )
         for k, fault in enumerate(self.faults):
             if fault.leader != "*" and fault.leader not in graph.vertex_names:
                 raise GraphError(f"faults[{k}].link", f"unknown leader '{fault.leader}'")
@@ -317,7 +328,7 @@ class FleetConfig(_Strict):
     @cached_property
     def graph(self) -> FormationGraph:
         edges = [
-            Edge(e.leader, e.follower, e.d, e.weight, (e.share.x, e.share.y, e.share.theta)) for e in self.edges
+            Edge(e.leader, e.follower, e.d, e.weight, (e.share.x, e.share.y, e.share.theta), e.frame) for e in self.edges
         ]
         return FormationGraph.build(self.reference.name, [v.name for v in self.vehicles], edges)
 
@@ -325,7 +336,14 @@ class FleetConfig(_Strict):
     def law(self) -> LawParams:
         """The decision pipeline's law parameters."""
         c = self.controller
-        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma, c.tracking, c.c3)
+        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma, c.tracking, c.c3, self.feedforward)
+
+    @property
+    def feedforward(self) -> str:
+        """``controller.feedforward``, or its default: ``"setpoint"`` with body-frame edges, else ``"estimate"``."""
+        if self.controller.feedforward is not None:
+            return self.controller.feedforward
+        return "setpoint" if self.graph.has_body_frame else "estimate"
 
     @cached_property
     def reference_model(self) -> Reference:

@@ -1,4 +1,5 @@
-"""What the in-process simulator's vehicles hear of each other, under ``[[faults]]``.
+"""What the in-process simulator's vehicles hear of each other, under ``[[faults]]``
+(and, without faults, whenever followers need their leaders' commands of the instant).
 
 The runtime's link semantics, in simulated time and vectorised over edges:
 
@@ -97,6 +98,7 @@ class SimulatedLinks:
         self.pose = np.zeros((m, vertices, 3))
         self.error = np.zeros((m, vertices, 3))
         self.speed = np.zeros((m, vertices, 2))
+        self.accel = np.zeros((m, vertices, 2))
         self.refvel = np.zeros((m, vertices, 2))
         self.rate = np.zeros((m, vertices, 2))
         self.slot_tick = np.full(m, -1, dtype=np.int64)
@@ -107,6 +109,7 @@ class SimulatedLinks:
         self.held_pose = np.zeros((self.n_edges, 3))
         self.held_error = np.zeros((self.n_edges, 3))
         self.held_speed = np.zeros((self.n_edges, 2))
+        self.held_accel = np.zeros((self.n_edges, 2))
         self.held_refvel = np.zeros((self.n_edges, 2))
         self.held_rate = np.zeros((self.n_edges, 2))
         self.lost = np.zeros(self.n_edges, dtype=bool)
@@ -164,6 +167,7 @@ class SimulatedLinks:
                     self.held_pose[moved] = self.pose[slot, lead]
                     self.held_error[moved] = self.error[slot, lead]
                     self.held_speed[moved] = self.speed[slot, lead]
+                    self.held_accel[moved] = self.accel[slot, lead]
                 else:
                     self.held_refvel[moved] = self.refvel[slot, lead]
                     self.held_rate[moved] = self.rate[slot, lead]
@@ -179,6 +183,7 @@ class SimulatedLinks:
             age=np.where(pose_tick >= 0, t - pose_tick * self.period, 0.0),
             refvel_age=np.where(refvel_tick >= 0, t - refvel_tick * self.period, 0.0),
             heard=(pose_tick >= 0) & (refvel_tick >= 0),
+            accel=self.held_accel[edges],
         )
 
     def _watch(self, t: float, edges: NDArray[np.intp], newest: NDArray[np.int64]) -> None:

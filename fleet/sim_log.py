@@ -73,13 +73,14 @@ class SnapshotLogger:
         stamp = int(round(t * 1e9))  # no wall clock in a simulation: stamps are simulated time
         pose, error = snap.pose.tolist(), snap.error.tolist()
         command, refvel, rate = snap.command.tolist(), snap.refvel_hat.tolist(), snap.refvel_rate.tolist()
+        command_rate = snap.command_rate.tolist()
         for i, (sysid, pose_key, refvel_key, cmd_key) in enumerate(self._vehicles):
-            write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, pose[i] + error[i] + command[i]), stamp, stamp, seq)
+            write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, pose[i] + error[i] + command[i] + command_rate[i]), stamp, stamp, seq)
             write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, refvel[i] + rate[i]), stamp, stamp, seq)
             write(cmd_key, encode_fields("cmd", sysid, COMPID_CONTROLLER, seq, stamp, t, command[i]), stamp, stamp, seq)
         sysid, pose_key, refvel_key = self._reference
         ref = snap.reference.tolist()  # x, y, theta, v, omega, v_dot, omega_dot
-        write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[:3] + [0.0, 0.0, 0.0] + ref[3:5]), stamp, stamp, seq)
+        write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[:3] + [0.0, 0.0, 0.0] + ref[3:7]), stamp, stamp, seq)
         write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[3:7]), stamp, stamp, seq)
         self._seq += 1
 

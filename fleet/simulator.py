@@ -8,7 +8,9 @@ level's vehicles. Leaders decide before their followers, so a follower uses
 its leaders' samples of the same instant, as a vehicle process does when they
 arrive in time.
 
-With ``[[faults]]`` the samples go through :class:`fleet.sim_links.SimulatedLinks`:
+With ``[[faults]]``, or with the setpoint feedforward (body-frame formations:
+a follower needs its leaders' commands of the instant, so levels decide in
+turn), the samples go through :class:`fleet.sim_links.SimulatedLinks`:
 the runtime's delays, jitter, drops and blackouts, in simulated time and with
 the same draws; the failsafes (``[links]``) then act as they do in the
 runtime. It hands a :class:`Snapshot` to a caller-supplied sink every
@@ -24,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet.config import FleetConfig
-from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, decide_commands, estimate_rates, next_last_t
+from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
 from fleet.core.kinematics import integrate_unicycle
 from fleet.core.reference import ReferenceState
 from fleet.sim_links import LinkEvent, SimulatedLinks
@@ -48,6 +50,9 @@ class Snapshot:
         Error coordinates ``(x_e, y_e, theta_e)``.
     command : ndarray, shape (N, 2)
         Commands ``(v, omega)`` applied over the next step.
+    command_rate : ndarray, shape (N, 2)
+        Their rates as the vehicles publish them
+        (:func:`fleet.core.decision.command_rates`), m/s^2, rad/s^2.
     refvel_hat, refvel_rate : ndarray, shape (N, 2)
         Reference-velocity estimates and their rates.
     reference : ndarray, shape (7,)
@@ -63,6 +68,7 @@ class Snapshot:
     pose: Array
     error: Array
     command: Array
+    command_rate: Array
     refvel_hat: Array
     refvel_rate: Array
     reference: Array
@@ -120,6 +126,7 @@ class Simulation:
         self._last_t = np.full(n, np.nan)
         self._error = np.zeros((n, 3))
         self._command = np.zeros((n, 2))
+        self._command_rate = np.zeros((n, 2))
         self._mode = np.full(n, WAIT, dtype=np.int8)
         self._levels = []
         for vehicles in graph.levels():
@@ -129,11 +136,12 @@ class Simulation:
             reference_edges = np.flatnonzero(edges.leader[edge_ids] == n)
             from_reference[local[reference_edges]] = reference_edges
             self._levels.append(_Level(vehicles, edge_ids, edges.leader[edge_ids], EdgeSet(
-                local.astype(np.intp), edges.offset[edge_ids], edges.share[edge_ids], edges.weight[edge_ids], from_reference)))
+                local.astype(np.intp), edges.offset[edge_ids], edges.share[edge_ids], edges.weight[edge_ids], from_reference,
+                edges.body[edge_ids])))
         # the latest sample of every vertex (rows 0..N-1 the vehicles, row N the reference),
         # in a ring of recent ticks when faults delay them
         sources = [np.array([n], dtype=np.intp)] + [level.vehicles for level in self._levels]
-        self._links = SimulatedLinks(config, sources) if config.faults else None
+        self._links = SimulatedLinks(config, sources) if config.faults or self._law.feedforward == "setpoint" else None
         # without faults every follower hears its leaders' samples of the instant: the whole fleet
         # decides in one call, leaders' results resolved within it (decided_here)
         from_reference = np.full(n, -1, dtype=np.intp)
@@ -176,6 +184,7 @@ class Simulation:
 
     def _store(self, vehicles: NDArray[np.intp] | slice, decided, rate: Array, last_t: Array) -> None:
         self._error[vehicles] = decided.error
+        self._command_rate[vehicles] = command_rates(self.t, decided.mode, decided.command, self._command[vehicles], last_t)
         self._command[vehicles] = decided.command
         self._refvel[vehicles] = decided.refvel_hat
         self._rate[vehicles] = rate
@@ -210,9 +219,10 @@ class Simulation:
         tick = k // self.control_every
         slot = links.begin_tick(tick)
         vertex_pose, vertex_error, vertex_speed = links.pose[slot], links.error[slot], links.speed[slot]
-        vertex_refvel, vertex_rate = links.refvel[slot], links.rate[slot]
+        vertex_refvel, vertex_rate, vertex_accel = links.refvel[slot], links.rate[slot], links.accel[slot]
         vertex_pose[:n] = self._pose
         vertex_pose[n], vertex_refvel[n], vertex_rate[n], vertex_speed[n] = self._reference_row()
+        vertex_accel[n] = vertex_rate[n]  # the reference's velocities change at the true derivatives
         vertex_error[n] = 0.0
         sent = np.ones(n + 1, dtype=bool)
         links.publish(tick, 0, sent)
@@ -227,6 +237,7 @@ class Simulation:
             # this level's samples of the instant, for the levels below and for later ticks
             vertex_error[vehicles] = decided.error
             vertex_speed[vehicles] = decided.command
+            vertex_accel[vehicles] = self._command_rate.take(vehicles, axis=0)
             vertex_refvel[vehicles] = decided.refvel_hat
             vertex_rate[vehicles] = rate
             sent[vehicles] = decided.mode != WAIT  # a waiting vehicle publishes nothing
@@ -245,7 +256,7 @@ class Simulation:
         if self._links is not None and len(self._links.events) > self._events_seen:
             events = tuple(self._links.events[self._events_seen:])
             self._events_seen = len(self._links.events)
-        return Snapshot(k, self.t, self._pose.copy(), self._error.copy(), self._command.copy(), self._refvel.copy(),
+        return Snapshot(k, self.t, self._pose.copy(), self._error.copy(), self._command.copy(), self._command_rate.copy(), self._refvel.copy(),
                         self._rate.copy(), reference, self._mode.copy(), events)
 
     def step(self) -> Snapshot | None:

@@ -132,3 +132,103 @@ def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
                              np.tile(ctrl.get("refvel0", (0.0, 0.0)), n)])
     sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), state0, t_eval=t_eval, method="DOP853", rtol=1e-10, atol=1e-10)
     return sol.y[: 3 * n].T.reshape(len(t_eval), n, 3)
+
+
+def simulate_moving(config: dict, t_eval: np.ndarray, h: float = 1e-4) -> np.ndarray:
+    """The closed loop of a config with the setpoint feedforward (body-frame edges).
+
+    Each setpoint is its leaders' poses less their offsets (turned by the
+    leader's heading on ``frame = "body"`` edges); it heads along its own
+    velocity, and that velocity's speed and turn rate are the feedforward.
+    The leaders' accelerations it needs are the time derivatives of their
+    commands along the flow, by central differences (nested down the graph),
+    not the backward differences of the simulator. Coupling terms as in (15).
+
+    Returns vehicle postures at `t_eval`, shape (len(t_eval), N, 3).
+    """
+    names = [v["name"] for v in config["vehicles"]]
+    ref_name = config["reference"].get("name", "r")
+    kind = config["reference"]["kind"]
+    ctrl = config["controller"]
+    c1, c2, c3 = ctrl["c1"], ctrl["c2"], ctrl.get("c3", 1.0)
+    kanayama = ctrl.get("tracking", "paper") == "kanayama"
+    consensus = ctrl.get("law", "consensus") == "consensus"
+    sign = 1.0 if ctrl.get("coupling", "diffusive") == "paper" else -1.0
+    n = len(names)
+    edges = []
+    for e in config["edges"]:
+        share = e.get("share", {})
+        edges.append((e["leader"], names.index(e["follower"]), e.get("d", (0.0, 0.0)), e.get("weight", 1.0),
+                      (share.get("x", 1.0), share.get("y", 1.0), share.get("theta", 1.0)), e.get("frame", "world") == "body"))
+    depth = [0] * n
+    for _ in range(n):
+        for l, f, *_ in edges:
+            depth[f] = max(depth[f], 1 if l == ref_name else depth[names.index(l)] + 1)
+    levels = max(depth)
+
+    def flow(pose: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.stack([u[:, 0] * np.cos(pose[:, 2]), u[:, 0] * np.sin(pose[:, 2]), u[:, 1]], axis=1)
+
+    def commands(pose: np.ndarray, t: float, level: int) -> np.ndarray:
+        """Commands of the vehicles of depth <= level (NaN for the others), shape (n, 2)."""
+        r = _ref(kind, t, config["reference"])
+        u = np.full((n, 2), np.nan)
+        err = np.zeros((n, 3))
+        accel = np.zeros((n, 2))
+        if level > 1:  # the leaders' accelerations: d/dt of their commands along the flow
+            inner = commands(pose, t, level - 1)
+            step = flow(pose, np.nan_to_num(inner))
+            accel = (commands(pose + h * step, t + h, level - 1) - commands(pose - h * step, t - h, level - 1)) / (2 * h)
+        for i in sorted(range(n), key=lambda k: depth[k]):
+            if depth[i] > level:
+                continue
+            px = py = hx = hy = 0.0
+            ux = uy = ax = ay = 0.0
+            om_mean = 0.0
+            for l, f, d, a, s, body in edges:
+                if f != i:
+                    continue
+                if l == ref_name:
+                    lp, (lv, lw), (lvd, lwd) = r[:3], r[3:5], r[5:7]
+                else:
+                    k = names.index(l)
+                    lp, (lv, lw), (lvd, lwd) = pose[k], u[k], accel[k]
+                c, sn = math.cos(lp[2]), math.sin(lp[2])
+                rx, ry = (c * d[0] - sn * d[1], sn * d[0] + c * d[1]) if body else (d[0], d[1])
+                b = 1.0 if body else 0.0
+                px += s[0] * (lp[0] - rx)
+                py += s[1] * (lp[1] - ry)
+                ux += s[0] * (lv * c + b * lw * ry)
+                uy += s[1] * (lv * sn - b * lw * rx)
+                ax += s[0] * (lvd * c - lv * lw * sn + b * (lwd * ry + lw * lw * rx))
+                ay += s[1] * (lvd * sn + lv * lw * c + b * (lw * lw * ry - lwd * rx))
+                hx += s[2] * c
+                hy += s[2] * sn
+                om_mean += s[2] * lw
+            speed = math.hypot(ux, uy)
+            flip = -1.0 if ux * hx + uy * hy < 0 else 1.0
+            heading, v_ff, w_ff = math.atan2(flip * uy, flip * ux), flip * speed, (ux * ay - uy * ax) / speed**2
+            th = pose[i, 2]
+            dx, dy = px - pose[i, 0], py - pose[i, 1]
+            err[i] = (math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy, _wrap(heading - th))
+            cx = ct = 0.0
+            if consensus:
+                for l, f, d, a, *_ in edges:
+                    if f == i:
+                        le = np.zeros(3) if l == ref_name else err[names.index(l)]
+                        cx += a * (le[0] - err[i, 0])
+                        ct += a * (le[2] - err[i, 2])
+            if kanayama:
+                u[i] = (v_ff * math.cos(err[i, 2]) + c2 * err[i, 0] + sign * cx,
+                        w_ff + v_ff * (c3 * err[i, 1] + c1 * math.sin(err[i, 2])) + sign * ct)
+            else:
+                u[i] = (v_ff + c2 * err[i, 0] + sign * cx, w_ff + c1 * err[i, 2] + sign * ct)
+        return u
+
+    def rhs(t: float, state: np.ndarray) -> np.ndarray:
+        pose = state.reshape(n, 3)
+        return flow(pose, commands(pose, t, levels)).ravel()
+
+    state0 = np.array([v["pose"] for v in config["vehicles"]], float).ravel()
+    sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), state0, t_eval=t_eval, method="DOP853", rtol=1e-9, atol=1e-9)
+    return sol.y.T.reshape(len(t_eval), n, 3)

@@ -15,7 +15,9 @@ def run(data: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, list[Snapshot]]:
     config = parse_config(data)
     snaps: list[Snapshot] = []
     Simulation(config).run(snaps.append)
-    offsets = config.graph.formation_offsets()
     t = np.array([s.t for s in snaps])
-    err = np.array([np.hypot(*(s.reference[None, :2] + offsets - s.pose[:, :2]).T) for s in snaps])
+    reference = np.array([s.reference for s in snaps])
+    places = config.graph.formation_positions(reference[:, :3], reference[:, 3:5])
+    pose = np.array([s.pose for s in snaps])
+    err = np.hypot(*(places - pose[:, :, :2]).transpose(2, 0, 1))
     return t, err, snaps

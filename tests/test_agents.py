@@ -79,7 +79,7 @@ def _feed_leaders(bus: MemoryBus, config, leaders: dict[str, tuple[float, float,
     run = config.run.name
     for name, (x, y, theta) in leaders.items():
         sysid = config.sysids[name]
-        bus.publish(keys.pose(run, name), encode_fields("pose", sysid, 1, seq, 0, t, [x, y, theta, 0.1, 0.0, 0.05, 0.0, 0.0]))
+        bus.publish(keys.pose(run, name), encode_fields("pose", sysid, 1, seq, 0, t, [x, y, theta, 0.1, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0]))
         bus.publish(keys.refvel(run, name), encode_fields("refvel", sysid, 1, seq, 0, t, [2.4, 0.4, 0.0, 0.0]))
 
 
@@ -97,9 +97,9 @@ def _v1_commands(noise: bool, ticks: int = 5) -> list[tuple[float, float]]:
         if noise:  # v2, v3 and an impostor on v1's own pose key: none of them is v1's leader
             for name in ("v2", "v3"):
                 sysid = config.sysids[name]
-                others.publish(keys.pose("triangle", name), encode_fields("pose", sysid, 1, seq, 0, t, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0]))
+                others.publish(keys.pose("triangle", name), encode_fields("pose", sysid, 1, seq, 0, t, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0, 0.0, 0.0]))
                 others.publish(keys.refvel("triangle", name), encode_fields("refvel", sysid, 1, seq, 0, t, [9.0, 3.0, 1.0, 1.0]))
-            others.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 0, t, [99.0, 0, 0, 0, 0, 0, 0.0, 0.0]))
+            others.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 0, t, [99.0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]))
             others.publish(keys.cmd("triangle", "v2"), encode_fields("cmd", 2, 1, seq, 0, t, [7.0, 1.0]))
         world.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, seq, 0, t, [-2.0 + 0.1 * seq, -4.0, 0.1]))
     del agent  # (the memory bus delivered every message synchronously)
@@ -116,7 +116,7 @@ def test_foreign_keys_handed_to_a_vehicle_are_ignored() -> None:
     config = _triangle()
     agent = VehicleAgent(config, "v1", MemoryBus(), ManualClock())
     before = dict(agent.controller.leader_pose)
-    assert agent.handle(keys.pose("triangle", "v2"), encode_fields("pose", 2, 1, 0, 0, 0.0, [1, 2, 3, 0, 0, 0, 0.0, 0.0])) is None
+    assert agent.handle(keys.pose("triangle", "v2"), encode_fields("pose", 2, 1, 0, 0, 0.0, [1, 2, 3, 0, 0, 0, 0.0, 0.0, 0.0, 0.0])) is None
     assert agent.controller.leader_pose == before
 
 
@@ -125,7 +125,7 @@ def test_bad_payloads_are_counted_and_the_vehicle_keeps_running() -> None:
     bus = MemoryBus()
     agent = VehicleAgent(config, "v1", bus, ManualClock())
     key = keys.pose("triangle", "r")
-    for payload in (b"junk", b"{}", encode_fields("pose", 99, 1, 0, 0, 0.0, [0, 0, 0, 0, 0, 0, 0.0, 0.0])):
+    for payload in (b"junk", b"{}", encode_fields("pose", 99, 1, 0, 0, 0.0, [0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0])):
         agent.handle(key, payload)
     receiver = agent.receivers[key][0]
     assert receiver.dropped == {"malformed": 1, "schema": 1, "sysid": 1}

@@ -39,7 +39,7 @@ def test_the_link_table_is_the_same_whether_or_not_the_velocities_are_read(tmp_p
         writer.add_config(config)
         for seq in range(20):  # r publishes pose and refvel; v1 reports on both links at the end
             t, stamp = 0.05 * seq, 10**9 + seq
-            writer.write_raw(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, stamp, t, [t, 0.0, 0.0, 0, 0, 0, 2.4, 0.4]), stamp, stamp)
+            writer.write_raw(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, stamp, t, [t, 0.0, 0.0, 0, 0, 0, 2.4, 0.4, 0.0, 0.0]), stamp, stamp)
             writer.write_raw(keys.refvel("triangle", "r"), encode_fields("refvel", 4, 1, seq, stamp, t, [2.4, 0.4, 0.0, 0.0]), stamp, stamp)
         entries = [{"leader": "r", "topic": topic, "received": 20, "accepted": 18, "lost": 2, "reordered": 0, "duplicated": 0}
                    for topic in ("pose", "refvel")]

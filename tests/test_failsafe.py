@@ -85,7 +85,7 @@ def test_vehicle_delays_injected_messages_and_declares_lost_links() -> None:
     feeder = network.sibling()
     events: list[dict] = []
     feeder.subscribe(keys.event("triangle", "v1"), lambda k, p: events.append(decode("event", p).model_dump()))
-    feeder.publish(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, 0, clock.wall_ns(), 0.0, [0, -6, 0, 0, 0, 0, 2.4, 0.4]))
+    feeder.publish(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, 0, clock.wall_ns(), 0.0, [0, -6, 0, 0, 0, 0, 2.4, 0.4, 0.0, 0.0]))
     assert "r" not in agent.controller.leader_pose  # held back by the injected delay
     clock.advance(0.29)
     agent.release_delayed()

@@ -14,7 +14,7 @@ from fleet.config import FaultConfig
 
 
 def _payload(seq: int, t: float) -> bytes:
-    return encode_fields("pose", 2, 1, seq, 0, t, [0.0] * 8)
+    return encode_fields("pose", 2, 1, seq, 0, t, [0.0] * 10)
 
 
 def test_fates_are_deterministic_and_at_the_asked_rates() -> None:

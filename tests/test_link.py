@@ -14,7 +14,7 @@ from bus.messages import Pose, encode_fields
 
 
 def _pose(sysid: int, seq: int, x: float = 1.0) -> bytes:
-    return encode_fields("pose", sysid, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    return encode_fields("pose", sysid, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def test_publisher_numbers_and_stamps_every_message() -> None:
@@ -44,7 +44,7 @@ def test_receiver_accepts_in_order_and_counts_gaps() -> None:
         (b"\x00\xff garbage", "malformed"),
         (b'{"header": {"sysid": 2', "malformed"),
         (b'{"header":{"sysid":2,"compid":1,"seq":9,"stamp":1,"t":0},"v":1.0,"omega":0.0}', "schema"),
-        (encode_fields("pose", 2, 1, 9, 1, 0.0, [float("inf"), 0, 0, 0, 0, 0, 0.0, 0.0]), "non_finite"),
+        (encode_fields("pose", 2, 1, 9, 1, 0.0, [float("inf"), 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]), "non_finite"),
         (b'{"header":{"sysid":2,"compid":1,"seq":9,"stamp":1,"t":0},"x":NaN,"y":0,"theta":0,"xe":0,"ye":0,"thetae":0}', "non_finite"),
         (_pose(3, 9), "sysid"),
         (_pose(2, 0), "duplicate"),
@@ -88,15 +88,15 @@ def test_reordered_duplicated_and_replayed_messages_are_told_apart() -> None:
 def test_stamps_far_in_the_future_are_rejected_and_latency_is_measured() -> None:
     receiver = LinkReceiver("fleet/x/v2/pose", "pose", sysid=2, future_tolerance_ns=2_000_000_000)
     now = 10**18
-    ahead = encode_fields("pose", 2, 1, 0, now + 5 * 10**9, 0.0, [0.0] * 8)
+    ahead = encode_fields("pose", 2, 1, 0, now + 5 * 10**9, 0.0, [0.0] * 10)
     assert receiver.accept(ahead, arrival_ns=now) is None and receiver.dropped == {"future": 1}
-    fine = encode_fields("pose", 2, 1, 1, now - 3_000_000, 0.0, [0.0] * 8)
+    fine = encode_fields("pose", 2, 1, 1, now - 3_000_000, 0.0, [0.0] * 10)
     assert receiver.accept(fine, arrival_ns=now) is not None
     assert receiver.last_latency_ms == 3.0 and receiver.latency_ms.count == 1
 
 
 def _from(boot: int, seq: int, x: float = 1.0, instance: int = 0) -> bytes:
-    return encode_fields("pose", 2, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0], boot=boot, instance=instance)
+    return encode_fields("pose", 2, 1, seq, 123, 0.1 * seq, [x, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], boot=boot, instance=instance)
 
 
 def test_a_restarted_sender_is_accepted_at_once_and_counted() -> None:
@@ -151,7 +151,7 @@ def test_another_run_instance_is_dropped_and_counted() -> None:
 
 
 def test_encode_fields_refuses_a_short_or_long_body() -> None:
-    with pytest.raises(ValueError, match="6 values for 8 fields"):
+    with pytest.raises(ValueError, match="6 values for 10 fields"):
         encode_fields("pose", 2, 1, 0, 0, 0.0, [0.0] * 6)
     with pytest.raises(ValueError, match="3 values for 2 fields"):
         encode_fields("cmd", 2, 1, 0, 0, 0.0, [0.0] * 3)

@@ -104,17 +104,17 @@ key = "fleet/triangle/v1/pose"  # a leader topic of v3
 now = time.time_ns()
 run = dict(instance=instance)  # the run's own instance: else every message is dropped as another run's
 real = dict(run, boot=boots[1])  # v1's own incarnation, read off its pose
-good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 8, **run).decode()
+good = encode_fields("pose", 1, 1, 5, now, 0.0, [0.0] * 10, **run).decode()
 kinds = {
     "malformed": [b"\\x00\\x01garbage", good[: len(good) // 2].encode()],
     "oversized": [b'{"pad": "' + b"x" * 70000 + b'"}'],
     "schema": [encode_fields("cmd", 1, 1, 10**9, now, 0.0, [1.0, 2.0], **run)],
     "non_finite": [good.replace('"x":0.0', '"x":NaN').replace('"seq":5', '"seq":999999999').encode(),
                    good.replace('"y":0.0', '"y":Infinity').replace('"seq":5', '"seq":999999998').encode()],
-    "sysid": [encode_fields("pose", 7, 1, 10**9, now, 0.0, [9.0] * 8, **run)],
-    "instance": [encode_fields("pose", 1, 1, 10**9, now, 0.0, [9.0] * 8, instance=instance + 1)],
-    "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 8, **real)],
-    "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 8, **run)],
+    "sysid": [encode_fields("pose", 7, 1, 10**9, now, 0.0, [9.0] * 10, **run)],
+    "instance": [encode_fields("pose", 1, 1, 10**9, now, 0.0, [9.0] * 10, instance=instance + 1)],
+    "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 10, **real)],
+    "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 10, **run)],
 }
 for _ in range(3):
     for payloads in kinds.values():
@@ -198,7 +198,7 @@ bus.close()
 FORGER = """
 now, same = time.time_ns(), dict(instance=instance, boot=boots[1])  # as v1 itself: only the seq is forged
 t = _seen["t"]
-bus.publish("fleet/triangle/v1/pose", encode_fields("pose", 1, 1, 10**15, now, t, [50.0, 50.0, 1.0, 0, 0, 0, 2.0, 0.0], **same))
+bus.publish("fleet/triangle/v1/pose", encode_fields("pose", 1, 1, 10**15, now, t, [50.0, 50.0, 1.0, 0, 0, 0, 2.0, 0.0, 0.0, 0.0], **same))
 bus.publish("fleet/triangle/v1/refvel", encode_fields("refvel", 1, 1, 10**15, now, t, [9.0, 3.0, 0.0, 0.0], **same))
 bus.publish("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 10**15, now, t, [0.0, 0.0], **same))
 time.sleep(1.0)

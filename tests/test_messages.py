@@ -7,7 +7,7 @@ from pydantic import ValidationError
 
 from bus.messages import Envelope, decode_header, encode_fields
 
-GOOD = encode_fields("pose", 3, 1, 12345, 1_765_000_000_000_000_000, 12.5, [1.0, 2.0, 0.5, 0.1, 0.2, 0.3, 1.0, 0.1],
+GOOD = encode_fields("pose", 3, 1, 12345, 1_765_000_000_000_000_000, 12.5, [1.0, 2.0, 0.5, 0.1, 0.2, 0.3, 1.0, 0.1, 0.0, 0.0],
                      boot=1_765_000_000_000_000_000, instance=7)
 
 

@@ -26,8 +26,8 @@ def _record(path: Path, messages: int, finish: bool, sizes: list[int] | None = N
     sender = network.sibling()
     for seq in range(messages):
         t = 0.05 * seq
-        sender.publish(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, 10**9 + seq, t, [t, -6.0, 0.0, 0, 0, 0, 0.0, 0.0]))
-        sender.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 10**9 + seq, t, [t - 2, -4.0, 0.0, 0, 0, 0, 0.0, 0.0]))
+        sender.publish(keys.pose("triangle", "r"), encode_fields("pose", 4, 1, seq, 10**9 + seq, t, [t, -6.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]))
+        sender.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 10**9 + seq, t, [t - 2, -4.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]))
         sender.publish("fleet/triangle/not/a/fleet/key", b"x")
         if seq % 50 == 49:
             recorder.flush()  # as the recorder does every flush_period

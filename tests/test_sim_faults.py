@@ -98,7 +98,7 @@ def test_the_sim_and_the_runtime_draw_the_same_fates() -> None:
     params = (FaultParams(200.0, 30.0, 0.25, (), 11),)
     dropped, delay = fates(params, (stream_key(11, "v1->v3", "pose"),), np.arange(500), 1.0)
     for seq in range(500):
-        fate = runtime.fate(encode_fields("pose", 1, 1, seq, 0, 1.0, [0.0] * 8))
+        fate = runtime.fate(encode_fields("pose", 1, 1, seq, 0, 1.0, [0.0] * 10))
         assert fate.dropped == dropped[seq] and fate.delay == pytest.approx(delay[seq], abs=1e-12)
 
 

@@ -86,7 +86,7 @@ end = time.monotonic() + 25
 while time.monotonic() < end:
     for name, sysid in (("v2", 2), ("v3", 3)):
         same = dict(instance=instance, boot=boots.get(sysid, 1))
-        bus.publish(f"fleet/triangle/{name}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0], **same))
+        bus.publish(f"fleet/triangle/{name}/pose", encode_fields("pose", sysid, 1, seq, 0, 0.0, [50.0, 50.0, 1.0, 9.0, 9.0, 1.0, 0.0, 0.0, 0.0, 0.0], **same))
         bus.publish(f"fleet/triangle/{name}/refvel", encode_fields("refvel", sysid, 1, seq, 0, 0.0, [9.0, 3.0, 1.0, 1.0], **same))
     bus.publish("fleet/triangle/v1/pose", b"garbage from an impostor")
     seq += 1

@@ -30,7 +30,8 @@ from numpy.typing import NDArray
 
 from fleet.core.control import Coupling, basic_ftc, consensus_ftc, consensus_kanayama_ftc, kanayama_ftc
 from fleet.core.estimators import Estimator, chained_feedforward_rate, feedforward_rate, first_order_rate
-from fleet.core.formation import tracking_errors
+from fleet.core.error_coordinates import error_coordinates
+from fleet.core.formation import moving_setpoints, tracking_errors
 from fleet.core.kinematics import integrate_unicycle
 
 Array = NDArray[np.float64]
@@ -56,6 +57,12 @@ class LawParams:
         The paper's tracking law (13)/(15), or Kanayama's (:mod:`fleet.core.control`).
     c3 : float
         Kanayama's cross-track gain, 1/m^2.
+    feedforward : {"estimate", "setpoint"}
+        What the tracking law feeds forward: the estimate of ``(v_r, omega_r)``
+        (the paper; the basic law: the reference's true values), or each
+        setpoint's own motion from the leaders' ``(v, omega)`` and rates
+        (:func:`fleet.core.formation.moving_setpoints`; needed by body-frame
+        edges). The estimator runs either way: followers use it.
     """
 
     law: str
@@ -66,6 +73,7 @@ class LawParams:
     gamma: float
     tracking: str = "paper"
     c3: float = 1.0
+    feedforward: str = "estimate"
 
 
 @dataclass(frozen=True)
@@ -106,6 +114,8 @@ class EdgeSet:
         Edge weights ``a_ij``.
     reference_edge : ndarray of int, shape (n,)
         For the basic law: each follower's edge from the reference (-1: none).
+    body : ndarray of bool, shape (E,), optional
+        Edges whose offset is in the leader's body frame (``None``: none).
     """
 
     follower: NDArray[np.intp]
@@ -113,6 +123,7 @@ class EdgeSet:
     share: Array
     weight: Array
     reference_edge: NDArray[np.intp]
+    body: NDArray[np.bool_] | None = None
 
     @property
     def n(self) -> int:
@@ -152,6 +163,9 @@ class EdgeSamples:
         no such edge (a vehicle process).
     depth : int
         With `decided_here`: the longest chain of such edges (the graph's depth).
+    accel : ndarray, shape (E, 2), optional
+        The rates ``(dv/dt, domega/dt)`` of `speed` (the setpoint feedforward
+        needs them); ``None``: zeros.
     """
 
     pose: Array
@@ -165,6 +179,7 @@ class EdgeSamples:
     trig: tuple[Array, Array] | None = None
     decided_here: NDArray[np.intp] | None = None
     depth: int = 1
+    accel: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -288,7 +303,19 @@ def decide_commands(
         rows, mask = here
         leader_refvel = leader_refvel.copy()
         leader_refvel[mask] = estimate.take(rows, axis=0)
-    error = tracking_errors(pose, leader_pose, edges.offset, edges.share, follower, pose_trig=pose_trig, leader_trig=leader_trig)
+    setpoint_feedforward = law.feedforward == "setpoint"
+    if setpoint_feedforward:
+        if here is not None:
+            raise ValueError("the setpoint feedforward needs every leader's command of the instant: decide level by level")
+        speed = samples.speed
+        accel = samples.accel if samples.accel is not None else np.zeros_like(speed)
+        if failsafe.compensate or (not all_tracking and predicting.any()):
+            speed = speed + age[:, None] * accel
+        body = edges.body if edges.body is not None else np.zeros(follower.shape, dtype=bool)
+        setpoint, motion = moving_setpoints(leader_pose, speed, accel, edges.offset, edges.share, body, follower, n)
+        error = error_coordinates(pose, setpoint)
+    else:
+        error = tracking_errors(pose, leader_pose, edges.offset, edges.share, follower, pose_trig=pose_trig, leader_trig=leader_trig)
     leader_error = samples.error
     if here is not None:
         rows, mask = here
@@ -296,15 +323,18 @@ def decide_commands(
         leader_error[mask] = np.where(acting.take(rows)[:, None], error.take(rows, axis=0), 0.0)
     if law.law == "basic":
         reference = leader_refvel.take(edges.reference_edge, axis=0)
+        feedforward = motion if setpoint_feedforward else reference
         if law.tracking == "kanayama":
-            command = kanayama_ftc(error, reference[:, 0], reference[:, 1], law.c1, law.c2, law.c3)
+            command = kanayama_ftc(error, feedforward[:, 0], feedforward[:, 1], law.c1, law.c2, law.c3)
         else:
-            command = basic_ftc(error, reference[:, 0], reference[:, 1], law.c1, law.c2)
+            command = basic_ftc(error, feedforward[:, 0], feedforward[:, 1], law.c1, law.c2)
         estimate = np.where(acting[:, None], reference, estimate)
-    elif law.tracking == "kanayama":
-        command = consensus_kanayama_ftc(error, estimate, leader_error, edges.weight, follower, law.c1, law.c2, law.c3, law.coupling)
     else:
-        command = consensus_ftc(error, estimate, leader_error, edges.weight, follower, law.c1, law.c2, law.coupling)
+        feedforward = motion if setpoint_feedforward else estimate
+        if law.tracking == "kanayama":
+            command = consensus_kanayama_ftc(error, feedforward, leader_error, edges.weight, follower, law.c1, law.c2, law.c3, law.coupling)
+        else:
+            command = consensus_ftc(error, feedforward, leader_error, edges.weight, follower, law.c1, law.c2, law.coupling)
     if not all_acting:
         idle = ~acting
         command[idle] = 0.0
@@ -337,6 +367,23 @@ def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law
     if idle_any:
         rate[idle] = 0.0
     return rate
+
+
+def command_rates(t: float, mode: NDArray[np.int8], command: Array, previous_command: Array, last_t: Array) -> Array:
+    """Rates ``(dv/dt, domega/dt)`` of the followers' commands, shape (n, 2): what a
+    vehicle publishes with its velocities, for followers whose setpoints move with it.
+
+    A backward difference over the time since the previous decision that
+    acted (`last_t` as before this decision); zero for a follower not acting,
+    or acting for the first time since it waited or stopped.
+    """
+    acting = (mode == TRACK) | (mode == PREDICT)
+    span = t - last_t
+    valid = acting & (span > 0.0)  # NaN last_t compares False
+    out = np.zeros(command.shape)
+    if valid.any():
+        out[valid] = (command[valid] - previous_command[valid]) / span[valid, None]
+    return out
 
 
 def next_last_t(t: float, mode: NDArray[np.int8], last_t: Array) -> Array:

@@ -156,3 +156,166 @@ def tracking_errors(
     np.arctan2(heading_sin * cos_t - heading_cos * sin_t, heading_cos * cos_t + heading_sin * sin_t, out=theta_e)
     theta_e[theta_e == -np.pi] = np.pi  # atan2 can return -pi; keep (-pi, pi]
     return out
+
+
+def moving_setpoints(
+    leader_pose: ArrayLike,
+    leader_speed: ArrayLike,
+    leader_accel: ArrayLike,
+    offset: ArrayLike,
+    share: ArrayLike,
+    body: ArrayLike,
+    follower: ArrayLike,
+    n_followers: int,
+    min_speed: float = 1e-3,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Setpoints that move with their leaders, and how they move (body-frame formations).
+
+    Each edge places the follower at ``p_k - R(theta_k)^b d`` (``b = 1``: the
+    offset in the leader's body frame, x ahead and y left, so it turns with
+    the leader; ``b = 0``: the world frame, as in (10)); the position setpoint
+    is the share-weighted sum. It moves with
+    ``U = sum S (v_k e(theta_k) - b omega_k J R d)`` and accelerates with
+    ``A = dU/dt`` (``J`` the rotation by +90 deg, ``e`` the unit heading), so
+    it is a unicycle's path only if it heads along ``U``: the heading setpoint
+    is the direction of ``U`` (turned by pi when ``U`` points against the
+    leaders' mean heading: reversing), its speed ``|U|`` and its turn rate
+    ``(U x A) / |U|^2``. On a turn the outer vehicles thus go faster, and a
+    vehicle behind its leader heads along the chord it must drive.
+
+    Below `min_speed` the direction of ``U`` means nothing: the heading is the
+    leaders' share-weighted circular mean (as in (10)) and the turn rate their
+    share-weighted mean. With world-frame edges and one leader this is the
+    leader's own heading and velocities: (10) with the leader's motion.
+
+    Parameters
+    ----------
+    leader_pose : array_like, shape (E, 3)
+        Posture of each edge's leader, m, m, rad.
+    leader_speed : array_like, shape (E, 2)
+        Its ``(v, omega)``, m/s, rad/s.
+    leader_accel : array_like, shape (E, 2)
+        Their rates ``(dv/dt, domega/dt)``, m/s^2, rad/s^2.
+    offset : array_like, shape (E, 2)
+        ``d`` of each edge (leader minus follower), m, in the frame `body` says.
+    share : array_like, shape (E, 3)
+        Shares in x, y and heading, as in :func:`setpoints`.
+    body : array_like of bool, shape (E,)
+        Whether each edge's offset is in the leader's body frame.
+    follower : array_like of int, shape (E,)
+        Follower of each edge, in ``[0, n_followers)``.
+    n_followers : int
+    min_speed : float
+        Speed (m/s) below which the heading falls back to the leaders'.
+
+    Returns
+    -------
+    setpoint : ndarray, shape (n_followers, 3)
+        ``(x^r, y^r, theta^r)``, m, m, rad.
+    motion : ndarray, shape (n_followers, 2)
+        The setpoint's own ``(v^r, omega^r)``, m/s, rad/s: the feedforward of
+        a tracking law.
+    """
+    leader_pose = np.asarray(leader_pose, dtype=float)
+    v, omega = np.asarray(leader_speed, dtype=float).T
+    v_dot, omega_dot = np.asarray(leader_accel, dtype=float).T
+    offset = np.asarray(offset, dtype=float)
+    share = np.asarray(share, dtype=float)
+    b = np.asarray(body, dtype=bool).astype(float)
+    follower = np.asarray(follower, dtype=np.intp)
+    n = n_followers
+    cos_k, sin_k = np.cos(leader_pose[:, 2]), np.sin(leader_pose[:, 2])
+    # the offset in the world frame: rotated by the leader's heading on body edges
+    rot_x = np.where(b > 0, cos_k * offset[:, 0] - sin_k * offset[:, 1], offset[:, 0])
+    rot_y = np.where(b > 0, sin_k * offset[:, 0] + cos_k * offset[:, 1], offset[:, 1])
+    # d/dt R d = omega J R d: the rotating offset's velocity and acceleration
+    u_x = v * cos_k + b * omega * rot_y
+    u_y = v * sin_k - b * omega * rot_x
+    a_x = v_dot * cos_k - v * omega * sin_k + b * (omega_dot * rot_y + omega * omega * rot_x)
+    a_y = v_dot * sin_k + v * omega * cos_k + b * (omega * omega * rot_y - omega_dot * rot_x)
+
+    def total(values: NDArray[np.float64], column: int) -> NDArray[np.float64]:
+        return np.bincount(follower, share[:, column] * values, minlength=n)
+
+    setpoint = np.empty((n, 3))
+    setpoint[:, 0] = total(leader_pose[:, 0] - rot_x, 0)
+    setpoint[:, 1] = total(leader_pose[:, 1] - rot_y, 1)
+    velocity_x, velocity_y = total(u_x, 0), total(u_y, 1)
+    accel_x, accel_y = total(a_x, 0), total(a_y, 1)
+    mean_heading = np.arctan2(total(sin_k, 2), total(cos_k, 2))
+    mean_omega = total(omega, 2)
+    speed = np.hypot(velocity_x, velocity_y)
+    along = velocity_x * np.cos(mean_heading) + velocity_y * np.sin(mean_heading)
+    sign = np.where(along < 0.0, -1.0, 1.0)
+    moving = speed >= min_speed
+    safe = np.where(moving, speed, 1.0)
+    setpoint[:, 2] = np.where(moving, np.arctan2(sign * velocity_y, sign * velocity_x), mean_heading)
+    motion = np.empty((n, 2))
+    motion[:, 0] = np.where(moving, sign * speed, along)
+    motion[:, 1] = np.where(moving, (velocity_x * accel_y - velocity_y * accel_x) / (safe * safe), mean_omega)
+    return setpoint, motion
+
+
+def steady_formation(
+    reference_pose: ArrayLike,
+    reference_speed: ArrayLike,
+    offset: ArrayLike,
+    share: ArrayLike,
+    body: ArrayLike,
+    leader: ArrayLike,
+    follower: ArrayLike,
+    levels: list[NDArray[np.intp]],
+    n_followers: int,
+) -> NDArray[np.float64]:
+    """Where a moving formation puts every vehicle, at K instants of the reference.
+
+    The formation with every vehicle at its :func:`moving_setpoints` setpoint
+    and moving with it, composed from the reference down the graph's levels,
+    with the velocities' rates taken as zero: the shape a fleet settles into
+    while ``v_r`` and ``omega_r`` are constant (lines, circles), and the
+    instantaneous such shape where they change.
+
+    Parameters
+    ----------
+    reference_pose : array_like, shape (K, 3)
+        The reference's postures, m, m, rad.
+    reference_speed : array_like, shape (K, 2)
+        Its ``(v_r, omega_r)``, m/s, rad/s.
+    offset, share, body, leader, follower
+        The graph's edges (``leader == n_followers``: the reference).
+    levels : list of ndarray of int
+        The vehicles by depth, leaders' levels first.
+    n_followers : int
+
+    Returns
+    -------
+    ndarray, shape (K, n_followers, 3)
+        Ideal postures, m, m, rad.
+    """
+    reference_pose = np.asarray(reference_pose, dtype=float)
+    reference_speed = np.asarray(reference_speed, dtype=float)
+    offset = np.asarray(offset, dtype=float)
+    share = np.asarray(share, dtype=float)
+    body = np.asarray(body, dtype=bool)
+    leader = np.asarray(leader, dtype=np.intp)
+    follower = np.asarray(follower, dtype=np.intp)
+    k = reference_pose.shape[0]
+    pose = np.zeros((k, n_followers + 1, 3))
+    speed = np.zeros((k, n_followers + 1, 2))
+    pose[:, n_followers] = reference_pose
+    speed[:, n_followers] = reference_speed
+    for level in levels:
+        edge_ids = np.flatnonzero(np.isin(follower, level))
+        local = np.searchsorted(level, follower[edge_ids])
+        count = len(level)
+        # all K instants at once: instant j's edges are numbered j * E_level + e
+        lead = leader[edge_ids]
+        instants = np.repeat(np.arange(k), len(edge_ids))
+        setpoint, motion = moving_setpoints(
+            pose[:, lead].reshape(-1, 3), speed[:, lead].reshape(-1, 2), np.zeros((k * len(edge_ids), 2)),
+            np.tile(offset[edge_ids], (k, 1)), np.tile(share[edge_ids], (k, 1)), np.tile(body[edge_ids], k),
+            instants * count + np.tile(local, k), k * count,
+        )
+        pose[:, level] = setpoint.reshape(k, count, 3)
+        speed[:, level] = motion.reshape(k, count, 2)
+    return pose[:, :n_followers]

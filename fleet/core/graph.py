@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet.core.formation import formation_offsets
+from fleet.core.formation import formation_offsets, steady_formation
 
 SHARE_TOLERANCE = 1e-9
 COMPONENTS = ("x", "y", "theta")
@@ -37,11 +37,15 @@ class Edge:
     leader, follower : str
         Vertex names; the leader may be the reference vehicle.
     offset : tuple of float, shape (2,)
-        ``d`` = leader position minus follower position, world frame, m.
+        ``d`` = leader position minus follower position, m, in the frame `frame` says.
     weight : float
         Coupling and consensus weight ``a_ij`` > 0, 1/s.
     share : tuple of float, shape (3,)
         Share of this edge in the follower's x, y and heading setpoints.
+    frame : {"world", "body"}
+        Frame of ``offset``: the world's, or the leader's body frame (x ahead,
+        y left), turning with the leader
+        (:func:`fleet.core.formation.moving_setpoints`).
     """
 
     leader: str
@@ -49,6 +53,7 @@ class Edge:
     offset: tuple[float, float] = (0.0, 0.0)
     weight: float = 1.0
     share: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    frame: str = "world"
 
     @property
     def label(self) -> str:
@@ -71,6 +76,8 @@ class EdgeArrays:
         Weights ``a_ij``.
     share : ndarray, shape (E, 3)
         Setpoint shares of x, y, heading.
+    body : ndarray of bool, shape (E,)
+        Whether each offset is in the leader's body frame.
     """
 
     leader: NDArray[np.intp]
@@ -78,6 +85,7 @@ class EdgeArrays:
     offset: NDArray[np.float64]
     weight: NDArray[np.float64]
     share: NDArray[np.float64]
+    body: NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -106,12 +114,16 @@ class FormationGraph:
         _check_cycles(vehicles, edges)
         _check_reachable(reference, vehicles, edges)
         _check_shares(vehicles, edges)
+        for k, e in enumerate(edges):
+            if e.frame not in ("world", "body"):
+                raise GraphError(f"edges[{k}].frame", f"'{e.frame}' is not 'world' or 'body'")
         arrays = EdgeArrays(
             leader=np.array([vertex[e.leader] for e in edges], dtype=np.intp),
             follower=np.array([vertex[e.follower] for e in edges], dtype=np.intp),
             offset=np.array([e.offset for e in edges], dtype=float).reshape(-1, 2),
             weight=np.array([e.weight for e in edges], dtype=float),
             share=np.array([e.share for e in edges], dtype=float).reshape(-1, 3),
+            body=np.array([e.frame == "body" for e in edges], dtype=bool),
         )
         return cls(reference, vehicles, edges, arrays, _depths(reference, vehicles, edges))
 
@@ -162,6 +174,11 @@ class FormationGraph:
         lap[np.arange(n), np.arange(n)] += self.in_degree()
         return lap
 
+    @property
+    def has_body_frame(self) -> bool:
+        """Whether any edge's offset is in its leader's body frame."""
+        return bool(self.arrays.body.any())
+
     def formation_offsets(self) -> NDArray[np.float64]:
         """Ideal position of each vehicle relative to the reference, shape (N, 2), m (a copy)."""
         return self._formation_offsets.copy()
@@ -172,6 +189,22 @@ class FormationGraph:
         a = self.arrays
         order = np.argsort(self.depth, kind="stable")
         return formation_offsets(a.offset, a.share, a.leader, a.follower, order, self.n_vehicles)
+
+    def formation_positions(self, reference_pose: NDArray[np.float64], reference_speed: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where the formation puts each vehicle at K instants of the reference, shape (K, N, 2), m.
+
+        World-frame offsets only: the reference's position plus
+        :meth:`formation_offsets`. With body-frame edges the formation turns:
+        :func:`fleet.core.formation.steady_formation` composes it from the
+        reference's posture (K, 3) and ``(v_r, omega_r)`` (K, 2).
+        """
+        reference_pose = np.asarray(reference_pose, dtype=float).reshape(-1, 3)
+        if not self.has_body_frame:
+            return reference_pose[:, None, :2] + self._formation_offsets[None, :, :]
+        a = self.arrays
+        poses = steady_formation(reference_pose, np.asarray(reference_speed, dtype=float).reshape(-1, 2), a.offset, a.share,
+                                 a.body, a.leader, a.follower, self.levels(), self.n_vehicles)
+        return poses[:, :, :2]
 
     def levels(self) -> list[NDArray[np.intp]]:
         """Vehicle indices grouped by depth (1 = hears only the reference)."""
