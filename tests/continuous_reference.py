@@ -134,7 +134,7 @@ def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
     return sol.y[: 3 * n].T.reshape(len(t_eval), n, 3)
 
 
-def simulate_moving(config: dict, t_eval: np.ndarray, h: float = 1e-4) -> np.ndarray:
+def simulate_moving(config: dict, t_eval: np.ndarray, h: float = 1e-4, start: tuple[float, np.ndarray] | None = None) -> np.ndarray:
     """The closed loop of a config with the setpoint feedforward (body-frame edges).
 
     Each setpoint is its leaders' poses less their offsets (turned by the
@@ -143,6 +143,10 @@ def simulate_moving(config: dict, t_eval: np.ndarray, h: float = 1e-4) -> np.nda
     The leaders' accelerations it needs are the time derivatives of their
     commands along the flow, by central differences (nested down the graph),
     not the backward differences of the simulator. Coupling terms as in (15).
+
+    `start` = ``(t0, postures (N, 3))`` starts the integration at ``t0`` from
+    those postures (the law has no memory in this form) instead of at 0 from
+    the config's.
 
     Returns vehicle postures at `t_eval`, shape (len(t_eval), N, 3).
     """
@@ -229,6 +233,7 @@ def simulate_moving(config: dict, t_eval: np.ndarray, h: float = 1e-4) -> np.nda
         pose = state.reshape(n, 3)
         return flow(pose, commands(pose, t, levels)).ravel()
 
-    state0 = np.array([v["pose"] for v in config["vehicles"]], float).ravel()
-    sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), state0, t_eval=t_eval, method="DOP853", rtol=1e-9, atol=1e-9)
+    t0, state0 = (0.0, np.array([v["pose"] for v in config["vehicles"]], float).ravel()) if start is None else (
+        float(start[0]), np.asarray(start[1], float).ravel())
+    sol = solve_ivp(rhs, (t0, float(t_eval[-1])), state0, t_eval=t_eval, method="DOP853", rtol=1e-9, atol=1e-9)
     return sol.y.T.reshape(len(t_eval), n, 3)
