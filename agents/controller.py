@@ -17,6 +17,7 @@ import numpy as np
 from bus.messages import Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
+from fleet.core.safety import Neighbours
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class VehicleController:
         )
         self._law = config.law
         self._failsafe = config.links.failsafe
+        self._safety = config.safety.params if config.safety is not None else None
         self.refvel_hat = np.array([config.controller.refvel0], dtype=float)
         self.refvel_rate = np.zeros((1, 2))
         self.last_t: float | None = None
@@ -160,7 +162,12 @@ class VehicleController:
         )
         last_t = np.array([np.nan if self.last_t is None else self.last_t])
         pose = np.array([[message.x, message.y, message.theta]])
-        decided = decide_commands(t, pose, self.refvel_hat, self.refvel_rate, last_t, self._edges, samples, self._law, self._failsafe)
+        neighbours = None
+        if self._safety is not None:  # what the world's range sensor saw at this measurement
+            seen = np.array(message.neighbours, dtype=float).reshape(-1, 5)
+            neighbours = Neighbours(np.zeros(len(seen), dtype=np.intp), seen[:, :2], seen[:, 2], seen[:, 3:5])
+        decided = decide_commands(t, pose, self.refvel_hat, self.refvel_rate, last_t, self._edges, samples, self._law, self._failsafe,
+                                  safety=self._safety, neighbours=neighbours)
         command = (float(decided.command[0, 0]), float(decided.command[0, 1]))
         if on_command is not None:
             on_command(t, command)

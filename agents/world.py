@@ -22,6 +22,7 @@ from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat, decode
 from fleet.config import FleetConfig
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.safety import sense
 
 
 @dataclass
@@ -71,6 +72,7 @@ class WorldAgent:
         self.recorder_heard: set[str] | None = None  # what a recorder says it has recorded, once it speaks
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
         sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
+        self._safety = config.safety.params if config.safety is not None else None
         self.pose_out = [LinkPublisher(bus, keys.world_pose(run, name), "world_pose", sender, clock) for name in self.names]
         self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
         self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
@@ -149,9 +151,22 @@ class WorldAgent:
     def publish(self) -> None:
         """Publish the clock and every measured pose at the current time."""
         self.clock_out.send_message({"speed": self.speed, "running": True}, self.t)
-        for publisher, pose in zip(self.pose_out, self.pose.tolist()):
-            publisher.send(self.t, pose)
+        sensed = self._sensed()
+        for publisher, pose, seen in zip(self.pose_out, self.pose.tolist(), sensed):
+            publisher.send(self.t, pose + [seen])
         self.heart.rates.tx += 1 + len(self.pose_out)
+
+    def _sensed(self) -> list[list[list[float]]]:
+        """Per vehicle, what its range sensor sees (``[safety]``; empty lists without it)."""
+        sensed: list[list[list[float]]] = [[] for _ in self.names]
+        if self._safety is None:
+            return sensed
+        moving = np.where(self.stopped[:, None], 0.0, self.command)
+        seen = sense(self.pose, moving, self._safety.sensing_range)
+        rows = np.concatenate([seen.offset, seen.heading[:, None], seen.speed], axis=1).tolist()
+        for owner, row in zip(seen.owner.tolist(), rows):
+            sensed[owner].append(row)
+        return sensed
 
     def run(self, stop: Stop, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
         """Wait for the fleet, then run to ``duration`` (or until `stop`)."""

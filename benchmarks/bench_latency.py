@@ -133,7 +133,7 @@ def fleet_round_trip(rate: float, seconds: float) -> tuple[list[float], int]:
                     ref_pose.send(t, (float(s.x[0]), float(s.y[0]), float(s.theta[0]), 0.0, 0.0, 0.0, float(s.v[0]), float(s.omega[0]), float(s.v_dot[0]), float(s.omega_dot[0])))
                     ref_vel.send(t, (float(s.v[0]), float(s.omega[0]), 0.0, 0.0))
                     start = time.perf_counter()
-                    world.send(t, (float(s.x[0]) - 1.0, float(s.y[0]), float(s.theta[0])))
+                    world.send(t, (float(s.x[0]) - 1.0, float(s.y[0]), float(s.theta[0]), []))
                     if k >= warmup:
                         sent[t] = start
                     time.sleep(max(0.0, start + 1.0 / rate - time.perf_counter()))

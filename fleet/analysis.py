@@ -408,3 +408,39 @@ def link_lost_intervals(run_log: RunLog) -> list[tuple[str, float, float]]:
             intervals.append((link, open_since.pop(link), event.header.t))
     intervals += [(link, start, end) for link, start in open_since.items()]
     return sorted(intervals, key=lambda item: item[1])
+
+
+@dataclass(frozen=True)
+class Approach:
+    """How close two vehicles came over a run (at the logged instants)."""
+
+    a: str
+    b: str
+    distance: float  # m
+    t: float  # s, when
+
+    def as_dict(self) -> dict[str, object]:
+        return {"pair": f"{self.a}-{self.b}", "distance": self.distance, "t": self.t}
+
+
+def closest_approaches(run: RunLog) -> list[Approach]:
+    """Every pair's least distance at the logged instants, closest first.
+
+    Vehicles are compared at the first vehicle's logged times (the others'
+    positions interpolated linearly onto them); between logged instants two
+    vehicles may come closer, by up to their speed times the log period.
+    """
+    names = run.vehicles
+    if len(names) < 2:
+        return []
+    base = run.series[names[0]].t
+    position = np.stack([
+        np.stack([np.interp(base, run.series[name].t, run.series[name].pose[:, k]) for k in (0, 1)], axis=1) for name in names
+    ])  # (N, K, 2)
+    out = []
+    for i in range(len(names)):
+        gap = np.hypot(*(position[i + 1:] - position[i][None]).transpose(2, 0, 1))  # (N - i - 1, K)
+        for j, row in enumerate(gap, start=i + 1):
+            k = int(np.argmin(row))
+            out.append(Approach(names[i], names[j], float(row[k]), float(base[k])))
+    return sorted(out, key=lambda approach: approach.distance)

@@ -16,6 +16,32 @@ PE_SAMPLE_DT = 0.01  # s
 class CheckResult:
     certificate: Certificate
     excitation: Excitation
+    formation_spacing: float | None = None  # m: the formation's closest pair over the run (with [safety])
+    safety_conflict: str = ""  # why the safety filter and the formation conflict, if they do
+
+    @property
+    def warnings(self) -> list[str]:
+        return [self.safety_conflict] if self.safety_conflict else []
+
+
+def _safety_conflict(config: FleetConfig, times: np.ndarray) -> tuple[float | None, str]:
+    """The formation's own closest pair over the run, and a warning if the filter cannot let it form."""
+    if config.safety is None or config.graph.n_vehicles < 2:
+        return None, ""
+    params = config.safety.params
+    sample = config.reference_model.state(times[::100])  # every second
+    places = config.graph.formation_positions(sample.pose, sample.refvel)  # (K, N, 2)
+    gap = np.hypot(*(places[:, :, None, :] - places[:, None, :, :]).transpose(3, 0, 1, 2))
+    n = places.shape[1]
+    gap[:, np.arange(n), np.arange(n)] = np.inf
+    spacing = float(gap.min())
+    if spacing >= params.barrier_distance:
+        return spacing, ""
+    k, i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
+    names = config.graph.vehicles
+    return spacing, (
+        f"the formation puts {names[i]} and {names[j]} {spacing:.3g} m apart (t = {float(times[::100][k]):g} s), closer than the safety "
+        f"filter allows (min_distance + 2 lookahead = {params.barrier_distance:g} m): they will hold off their places")
 
 
 def check_config(config: FleetConfig) -> CheckResult:
@@ -26,4 +52,5 @@ def check_config(config: FleetConfig) -> CheckResult:
     certificate = certify(config.graph, ctrl.law, ctrl.c1, ctrl.c2, ctrl.coupling, ctrl.tracking, ctrl.c3, float(reference.v.min()))
     omega = reference.omega
     excitation = persistence_of_excitation(omega, PE_SAMPLE_DT, config.check.pe_window, config.check.pe_threshold)
-    return CheckResult(certificate, excitation)
+    spacing, conflict = _safety_conflict(config, times)
+    return CheckResult(certificate, excitation, spacing, conflict)

@@ -124,6 +124,12 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
         f"persistence of excitation (8): min over the run of ∫ω_r² over {pe.window:g} s windows = {pe.min_integral:.4g} rad²/s "
         f"(k = {pe.threshold:g}): {verdict}"
     )
+    if result.formation_spacing is not None:
+        safety = config.safety.params
+        console.print(f"safety: min_distance R = {safety.min_distance:g} m, look-ahead {safety.lookahead:g} m, sensing range "
+                      f"{safety.sensing_range:g} m; the formation's closest pair: {result.formation_spacing:.4g} m", highlight=False)
+    for warning in result.warnings:
+        errors.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
     if not cert.certified:
         names = ", ".join(v.name for v in cert.failing)
         errors.print(f"[bold red]not certified:[/] {names}", highlight=False)
@@ -156,6 +162,8 @@ def sim(
     if not result.excitation.holds and config.controller.tracking == "paper":
         errors.print("[yellow]warning:[/] ω_r is not persistently exciting (8): y_e need not converge "
                      "(tracking = \"kanayama\" does not need it)", highlight=False)
+    for warning in result.warnings:
+        errors.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
     try:
         with Progress(TextColumn("simulating"), BarColumn(), TextColumn("{task.fields[t]} s"), TimeRemainingColumn(),
                       console=errors, disable=quiet, transient=True) as bar:
@@ -204,6 +212,23 @@ def _secured_line(secured: dict[str, bool]) -> str:
     return f"secured: partly: {', '.join(plain)} did not authenticate"
 
 
+def _print_approaches(run, show_all: bool) -> None:  # run: RunLog
+    from fleet.analysis import closest_approaches
+
+    safety = run.config.safety
+    approaches = closest_approaches(run)
+    below = sum(a.distance < safety.min_distance for a in approaches)
+    shown = approaches if show_all else approaches[:WORST]
+    title = (f"closest approach of {'every pair' if len(shown) == len(approaches) else f'the closest {len(shown)} of {len(approaches)} pairs'}"
+             f", min_distance R = {safety.min_distance:g} m: {below} below R")
+    table = Table(title=title)
+    for column in ("pair", "distance [m]", "distance / R", "at t [s]"):
+        table.add_column(column, justify="right")
+    for a in shown:
+        table.add_row(f"{a.a}-{a.b}", f"{a.distance:.4g}", f"{a.distance / safety.min_distance:.3f}", f"{a.t:.4g}")
+    console.print(table)
+
+
 def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunLog
     from fleet.analysis import fault_windows
     from fleet.analysis import report as run_report
@@ -231,6 +256,8 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
                              ("p95", np.percentile(matrix, 95, axis=0)), ("max", np.max(matrix, axis=0))):
             table.add_row(name, *(f"{value:.4g}" for value in figure))
         console.print(table)
+    if run.config.safety is not None:
+        _print_approaches(run, show_all)
     _print_links(run.links, show_all)
     for window in fault_windows(run):
         during = ", ".join(f"{k} {v:.3g}" for k, v in window.during_max.items())
@@ -273,13 +300,14 @@ def report(
 
     run = _load(log, velocities=False)
     if as_json:
-        from fleet.analysis import fault_windows
+        from fleet.analysis import closest_approaches, fault_windows
 
         rows = run_report(run)
         typer.echo(json.dumps({
             "run": run.config.run.name, "log": str(log), "secured": bool(run.secured) and all(run.secured.values()),
             "vehicles": [r.as_dict() for r in rows],
             "links": [r.as_dict() for r in run.links], "faults": [w.as_dict() for w in fault_windows(run)],
+            **({"closest_approach": [a.as_dict() for a in closest_approaches(run)]} if run.config.safety is not None else {}),
         }, indent=2))
         return
     _print_report(run, str(log), show_all)

@@ -21,6 +21,7 @@ from fleet.core.estimators import Estimator
 from fleet.core.graph import Edge, FormationGraph, GraphError
 from fleet.core.links import FaultParams
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
+from fleet.core.safety import SafetyParams
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -273,6 +274,30 @@ class FaultConfig(_Strict):
         return FaultParams(self.delay_ms, self.jitter_ms, self.drop, tuple(self.blackout), self.seed)
 
 
+class SafetyConfig(_Strict):
+    """Collision avoidance (:mod:`fleet.core.safety`): every pair kept ``min_distance`` apart."""
+
+    min_distance: Positive  # R, m
+    sensing_range: Optional[Positive] = None  # m; default 4 (R + 2 lookahead)
+    lookahead: Optional[Positive] = None  # m; default R / 4
+    gain: Positive = 1.0  # alpha, 1/s
+
+    @property
+    def params(self) -> SafetyParams:
+        lookahead = self.lookahead if self.lookahead is not None else self.min_distance / 4.0
+        barrier = self.min_distance + 2.0 * lookahead
+        sensing = self.sensing_range if self.sensing_range is not None else 4.0 * barrier
+        return SafetyParams(self.min_distance, sensing, lookahead, self.gain)
+
+    @model_validator(mode="after")
+    def _sees_far_enough(self) -> SafetyConfig:
+        params = self.params
+        if params.sensing_range <= params.barrier_distance:
+            raise GraphError("safety.sensing_range", f"{params.sensing_range:g} m must exceed min_distance + 2 lookahead "
+                             f"= {params.barrier_distance:g} m, or neighbours are seen only once too close")
+        return self
+
+
 class CheckConfig(_Strict):
     """Settings of the persistence-of-excitation check (8)."""
 
@@ -294,6 +319,7 @@ class FleetConfig(_Strict):
     bus: BusConfig = BusConfig()
     links: LinksConfig = LinksConfig()
     faults: list[FaultConfig] = []
+    safety: Optional[SafetyConfig] = None
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:

@@ -34,8 +34,12 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     config = run.config
     vehicles = run.vehicles[:max_vehicles_drawn]
     ref = run.series[run.reference]
-    fig, axes = plt.subplots(2, 2, figsize=(13, 9.5))
+    safety = config.safety
+    fig, axes = plt.subplots(3 if safety is not None else 2, 2, figsize=(13, 14 if safety is not None else 9.5))
     ax_traj, ax_err, ax_v, ax_w = axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]
+    if safety is not None:
+        _plot_distances(run, axes[2, 0], safety.min_distance)
+        axes[2, 1].axis("off")
     ax_traj.plot(ref.pose[:, 0], ref.pose[:, 1], "k-", lw=1.5, label=f"reference {run.reference}")
     for i, name in enumerate(vehicles):
         s = run.series[name]
@@ -108,6 +112,22 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _plot_distances(run: RunLog, ax: plt.Axes, min_distance: float, pairs: int = 10) -> None:
+    """The closest pairs' distances over the run, against the safety filter's R."""
+    from fleet.analysis import closest_approaches
+
+    for approach in closest_approaches(run)[:pairs]:
+        a, b = run.series[approach.a], run.series[approach.b]
+        xb, yb = np.interp(a.t, b.t, b.pose[:, 0]), np.interp(a.t, b.t, b.pose[:, 1])
+        ax.plot(a.t, np.hypot(a.pose[:, 0] - xb, a.pose[:, 1] - yb), lw=1, label=f"{approach.a}-{approach.b}: min {approach.distance:.3g} m")
+    ax.axhline(min_distance, color="tab:red", ls="--", lw=1.2, label=f"R = {min_distance:g} m")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("distance [m]")
+    ax.set_title("closest pairs' distances against min_distance R")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
 
 
 def plot_formats() -> tuple[str, ...]:

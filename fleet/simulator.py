@@ -29,6 +29,7 @@ from fleet.config import FleetConfig
 from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
 from fleet.core.kinematics import integrate_unicycle
 from fleet.core.reference import ReferenceState
+from fleet.core.safety import sense
 from fleet.sim_links import LinkEvent, SimulatedLinks
 
 Array = NDArray[np.float64]
@@ -154,6 +155,7 @@ class Simulation:
         self._edge_zeros = np.zeros(len(edges.leader))
         self._edge_errors = np.zeros((len(edges.leader), 3))  # the pipeline resolves (and copies) the vehicles' rows
         self._edge_heard = np.ones(len(edges.leader), dtype=bool)
+        self._safety = config.safety.params if config.safety is not None else None
         self._events_seen = 0
         self._decided_at = -1  # step of the latest decision
         self.k = 0
@@ -208,8 +210,9 @@ class Simulation:
             trig=(vertex_cos.take(leader), vertex_sin.take(leader)), decided_here=self._decided_here, depth=self._depth,
         )
         last_t = self._last_t
+        neighbours = sense(self._pose, self._command, self._safety.sensing_range) if self._safety is not None else None
         decided = decide_commands(self.t, self._pose, self._refvel, self._rate, last_t, self._all, samples, self._law,
-                                  self._failsafe, pose_trig=(vertex_cos[:n], vertex_sin[:n]))
+                                  self._failsafe, pose_trig=(vertex_cos[:n], vertex_sin[:n]), safety=self._safety, neighbours=neighbours)
         rate = estimate_rates(decided, self._all, samples, self._law)
         self._store(slice(None), decided, rate, last_t.copy())
 
@@ -226,12 +229,15 @@ class Simulation:
         vertex_error[n] = 0.0
         sent = np.ones(n + 1, dtype=bool)
         links.publish(tick, 0, sent)
+        # what each vehicle's range sensor sees at this tick (the world's measurement, as the runtime's world sends it)
+        sensed = sense(self._pose, self._command, self._safety.sensing_range) if self._safety is not None else None
         for source, level in enumerate(self._levels, start=1):
             vehicles = level.vehicles
             samples = links.samples(tick, level.edge_ids)
             last_t = self._last_t.take(vehicles)
             decided = decide_commands(t, self._pose.take(vehicles, axis=0), self._refvel.take(vehicles, axis=0),
-                                      self._rate.take(vehicles, axis=0), last_t, level.edges, samples, self._law, self._failsafe)
+                                      self._rate.take(vehicles, axis=0), last_t, level.edges, samples, self._law, self._failsafe,
+                                      safety=self._safety, neighbours=sensed.of(vehicles) if sensed is not None else None)
             rate = estimate_rates(decided, level.edges, samples, self._law)
             self._store(vehicles, decided, rate, last_t)
             # this level's samples of the instant, for the levels below and for later ticks

@@ -101,7 +101,7 @@ def _v1_commands(noise: bool, ticks: int = 5) -> list[tuple[float, float]]:
                 others.publish(keys.refvel("triangle", name), encode_fields("refvel", sysid, 1, seq, 0, t, [9.0, 3.0, 1.0, 1.0]))
             others.publish(keys.pose("triangle", "v1"), encode_fields("pose", 1, 1, seq, 0, t, [99.0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]))
             others.publish(keys.cmd("triangle", "v2"), encode_fields("cmd", 2, 1, seq, 0, t, [7.0, 1.0]))
-        world.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, seq, 0, t, [-2.0 + 0.1 * seq, -4.0, 0.1]))
+        world.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, seq, 0, t, [-2.0 + 0.1 * seq, -4.0, 0.1, []]))
     del agent  # (the memory bus delivered every message synchronously)
     return commands
 
@@ -138,13 +138,13 @@ def test_vehicle_waits_for_leaders_then_decides_on_fresh_samples() -> None:
     clock = ManualClock()
     agent = VehicleAgent(config, "v1", network.sibling(), clock)
     feeder = network.sibling()
-    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1]))
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1, []]))
     assert agent.pending is not None  # waits for its leader
     assert agent.decide() is None  # the wait ran out with no leader heard: stand still
     assert decode("cmd", [p for k, p in agent.bus.published if k.endswith("/cmd")][-1]).v == 0.0
     # a measurement at t = 0.05 with the leader's sample still at t = 0: wait, then decide when it arrives
     _feed_leaders(feeder, config, {"r": (0.0, -6.0, 0.0)}, 0, 0.0)
-    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 1, 0, 0.05, [-2.0, -4.0, 0.1]))
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 1, 0, 0.05, [-2.0, -4.0, 0.1, []]))
     assert agent.pending is not None and agent.stats.decisions == 0  # its leader's sample is from t = 0: wait
     _feed_leaders(feeder, config, {"r": (0.12, -6.0, 0.02)}, 1, 0.05)
     assert agent.pending is None and agent.stats.decisions == 1

@@ -33,6 +33,7 @@ from fleet.core.estimators import Estimator, chained_feedforward_rate, feedforwa
 from fleet.core.error_coordinates import error_coordinates
 from fleet.core.formation import moving_setpoints, tracking_errors
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.safety import Neighbours, SafetyParams, safety_filter
 
 Array = NDArray[np.float64]
 
@@ -232,6 +233,8 @@ def decide_commands(
     law: LawParams,
     failsafe: FailsafeParams,
     pose_trig: tuple[Array, Array] | None = None,
+    safety: SafetyParams | None = None,
+    neighbours: Neighbours | None = None,
 ) -> Commands:
     """Modes, errors and commands of n followers at time `t`.
 
@@ -252,6 +255,9 @@ def decide_commands(
         Law and failsafe parameters.
     pose_trig : tuple of ndarray, shape (n,) each, optional
         ``(cos, sin)`` of the followers' headings, if the caller has them.
+    safety, neighbours : optional
+        With both, the commands (in every mode: a vehicle standing still
+        also steps aside) go through :func:`fleet.core.safety.safety_filter`.
 
     Returns
     -------
@@ -340,6 +346,8 @@ def decide_commands(
         command[idle] = 0.0
         error[idle] = 0.0
         estimate[idle] = refvel_hat[idle]
+    if safety is not None and neighbours is not None:
+        command, _changed = safety_filter(pose, command, neighbours, safety)
     return Commands(mode, error, command, estimate, leader_refvel)
 
 

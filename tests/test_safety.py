@@ -1,0 +1,117 @@
+"""Collision avoidance: the safety filter keeps every pair apart and the formation still forms."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import CONFIGS
+from e2e import fleet_argv, free_port, launched
+from simhelp import run
+from typer.testing import CliRunner
+
+from fleet.analysis import closest_approaches, load_run
+from fleet.checking import check_config
+from fleet.cli import app
+from fleet.config import ConfigError, parse_config
+from fleet.core.safety import Neighbours, SafetyParams, safety_filter, sense
+from fleet.replay import check
+
+SWAP = CONFIGS / "swap_safety.toml"
+
+
+def _swap(safety: bool = True) -> dict[str, Any]:
+    data = tomllib.loads(SWAP.read_text())
+    if not safety:
+        del data["safety"]
+    return data
+
+
+def _closest(snaps: list) -> float:
+    pose = np.array([s.pose[:, :2] for s in snaps])
+    return min(float(np.hypot(*(pose[:, a] - pose[:, b]).T).min()) for a, b in itertools.combinations(range(pose.shape[1]), 2))
+
+
+def test_a_fleet_that_collides_without_the_filter_keeps_its_distance_with_it_and_still_converges() -> None:
+    _, err_without, snaps_without = run(_swap(safety=False))
+    assert _closest(snaps_without) < 0.1  # two vehicles pass within 10 cm of each other
+    assert err_without[-1].max() < 1e-6
+    _, err, snaps = run(_swap())
+    assert _closest(snaps) >= 0.95 * 1.0
+    assert err[-1].max() < 1e-6  # and every vehicle reaches its place
+
+
+def test_the_filter_leaves_safe_commands_alone_and_meets_every_barrier_condition() -> None:
+    params = SafetyParams(min_distance=1.0, sensing_range=6.0, lookahead=0.25, gain=1.0)
+    # two vehicles 2 m apart driving at each other at 1 m/s
+    pose = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, np.pi]])
+    command = np.array([[1.0, 0.0], [1.0, 0.0]])
+    seen = sense(pose, command, 6.0)
+    filtered, changed = safety_filter(pose, command, seen, params)
+    assert changed.all()
+    for i in range(2):  # (q_i - q_j) . u_i >= (q_i - q_j) . u_j - alpha h / 2, for the filtered commands
+        j = 1 - i
+        q = pose[:, :2] + 0.25 * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=1)
+        u = np.stack([np.cos(pose[:, 2]) * filtered[:, 0] - 0.25 * np.sin(pose[:, 2]) * filtered[:, 1],
+                      np.sin(pose[:, 2]) * filtered[:, 0] + 0.25 * np.cos(pose[:, 2]) * filtered[:, 1]], axis=1)
+        u_other = np.array([np.cos(pose[j, 2]) * command[j, 0], np.sin(pose[j, 2]) * command[j, 0]])
+        rel = q[i] - q[j]
+        h = rel @ rel - params.barrier_distance**2
+        assert rel @ u[i] >= rel @ u_other - params.gain * h / 2 - 1e-9
+    # far apart, or moving apart: the formation's command as it is
+    away = np.array([[-1.0, 0.0], [-1.0, 0.0]])
+    same, changed = safety_filter(pose, away, sense(pose, away, 6.0), params)
+    assert not changed.any() and np.array_equal(same, away)
+    alone, changed = safety_filter(pose, command, Neighbours.none(), params)
+    assert not changed.any() and np.array_equal(alone, command)
+
+
+def test_fleet_check_warns_when_the_formation_is_tighter_than_the_filter_allows(tmp_path: Path) -> None:
+    data = _swap()
+    assert check_config(parse_config(data)).warnings == []
+    data["safety"]["min_distance"] = 3.8  # R + 2 l = 5.7 m > the formation's 4 m
+    result = check_config(parse_config(data))
+    assert result.formation_spacing == pytest.approx(4.0)
+    assert len(result.warnings) == 1 and "closer than the safety filter allows" in result.warnings[0]
+    tight = tmp_path / "tight.toml"
+    tight.write_text(SWAP.read_text().replace("min_distance = 1.0", "min_distance = 3.8"))
+    outcome = CliRunner().invoke(app, ["check", str(tight)])
+    assert "closer than the safety filter allows" in outcome.output
+
+
+def test_a_sensing_range_within_the_barrier_is_refused_naming_the_field() -> None:
+    data = _swap()
+    data["safety"]["sensing_range"] = 1.2
+    with pytest.raises(ConfigError, match="safety.sensing_range"):
+        parse_config(data)
+
+
+def test_fleet_report_gives_every_pairs_closest_approach(tmp_path: Path) -> None:
+    out = tmp_path / "swap.mcap"
+    runner = CliRunner()
+    assert runner.invoke(app, ["sim", str(SWAP), "--out", str(out), "-q"]).exit_code == 0
+    doc = json.loads(runner.invoke(app, ["report", str(out), "--json"]).output)
+    pairs = {a["pair"]: a["distance"] for a in doc["closest_approach"]}
+    assert len(pairs) == 6 and min(pairs.values()) >= 0.95
+    text = runner.invoke(app, ["report", str(out)]).output
+    assert "closest approach of every pair" in text and "0 below R" in text
+    assert runner.invoke(app, ["plot", str(out), "--out", str(tmp_path / "swap.png")]).exit_code == 0
+
+
+@pytest.mark.slow
+def test_fleet_up_keeps_the_distance_through_the_world_and_replays_exactly(tmp_path: Path) -> None:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "swap.mcap"
+    argv = fleet_argv("up", str(SWAP), "--duration", "30", "--speed", "2", "--out", str(out), "--hub", hub, "-q")
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=240)
+    assert process.returncode == 0, output.decode(errors="replace")
+    closest = closest_approaches(load_run(out))
+    assert len(closest) == 6 and closest[0].distance >= 0.95 * 1.0, closest[0]
+    checks = check(out)  # the neighbours the world sent are in the log: decisions re-execute exactly
+    assert all(c.checked > 100 and c.max_deviation == 0.0 for c in checks), checks
