@@ -5,11 +5,14 @@ in-process simulator, the distributed agents and the replay checker:
 
 - :mod:`fleet.core.kinematics` -- unicycle model (1) and its exact step.
 - :mod:`fleet.core.error_coordinates` -- tracking errors (3)/(14).
-- :mod:`fleet.core.formation` -- setpoints from several leaders (10).
+- :mod:`fleet.core.formation` -- setpoints from several leaders (10), and
+  body-frame setpoints that move with their leaders.
 - :mod:`fleet.core.control` -- basic FTC (13) and consensus FTC (15).
 - :mod:`fleet.core.estimators` -- reference-velocity consensus estimators.
 - :mod:`fleet.core.decision` -- the one decision pipeline (failsafe mode,
   errors, command, estimate) that the simulator and every vehicle run.
+- :mod:`fleet.core.safety` -- the collision-avoidance filter (a CBF on
+  look-ahead points).
 - :mod:`fleet.core.links` -- the link fault model (drops, delays, blackouts).
 - :mod:`fleet.core.graph` -- formation graph, validation, Laplacian.
 - :mod:`fleet.core.certificate` -- stability certificate (Theorem 4, corrected)
