@@ -8,6 +8,8 @@ every ``flush_period`` seconds, so a SIGKILL loses at most about that much;
 SIGINT/SIGTERM finalize the log, and so
 does the end of the run (the world's ``finished``), after :data:`LINGER` s for
 the last messages. Only messages of its own run instance are written.
+Ten times a second it also writes the fleet's frames and 3D scene in
+Foxglove's own schemas (:mod:`fleet.foxglove_scene`) from the latest poses.
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ from bus.link import Sender
 from bus.messages import COMPID_RECORDER, RECORDER_SYSID, decode_header
 from fleet.config import FleetConfig
 from fleet.chunked_log import ChunkedLogWriter
+from fleet.foxglove_scene import SceneBuilder
 
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
+SCENE_PERIOD = 0.1  # s of wall time between two Foxglove frames-and-scene messages
 
 
 @dataclass
@@ -63,6 +67,10 @@ class RecorderAgent:
         self.heart: Heartbeater = heartbeater(bus, config.run.name, keys.RECORDER, "recorder", sender, clock)
         self.watch = RunWatch(config.run.name, clock, instance)
         self.ended = ""
+        # Foxglove's own schemas, from the latest pose of each vertex (kept raw here, decoded 10 times a second)
+        self.scene = SceneBuilder(config)
+        self._latest_pose: dict[str, bytes] = {}
+        self._next_scene = clock.monotonic() + SCENE_PERIOD
         bus.subscribe(keys.everything(config.run.name), self._on_message)
 
     def _on_message(self, key: str, payload: bytes) -> None:
@@ -97,6 +105,8 @@ class RecorderAgent:
                 if topic.vehicle == keys.WORLD:
                     self.watch.on_payload(key, payload)
             self.writer.write_raw(key, payload, arrival, header.stamp, header.seq)
+            if topic.kind == "pose" and topic.vehicle is not None:
+                self._latest_pose[topic.vehicle] = payload
             self.stats.written += 1
             self.heart.rates.rx += 1
             # flushed here, on the thread that writes: from the main thread, the GIL and lock hand-offs
@@ -118,6 +128,8 @@ class RecorderAgent:
                 if linger_until is not None and self.clock.monotonic() >= linger_until:
                     break
                 self.clock.sleep(0.02)
+                if self.clock.monotonic() >= self._next_scene:
+                    self.write_scene()
                 if self.clock.monotonic() >= self._next_flush:
                     self.flush()  # no message has come to do it for a whole period: the tail
                 if self.heart.due():
@@ -127,6 +139,19 @@ class RecorderAgent:
         finally:
             self.close()
         return self.stats
+
+    def write_scene(self) -> None:
+        """The fleet's frames and 3D scene as of the latest poses, at the current wall time."""
+        with self._lock:
+            latest, self._latest_pose = self._latest_pose, {}
+            if self._closed:
+                return
+            for name, payload in latest.items():
+                self.scene.update_from_pose(name, payload)
+            now = self.clock.wall_ns()
+            for topic, message in self.scene.messages(now):
+                self.writer.write_foxglove(topic, message, now)
+            self._next_scene = self.clock.monotonic() + SCENE_PERIOD
 
     def flush(self) -> None:
         """Close the writer's open chunk: what a kill can lose is what came after."""

@@ -15,6 +15,11 @@ Layout (``run`` is ``[run].name`` of the config)::
     fleet/{run}/world/event             what the world did (stopped a vehicle, ...)
     fleet/{run}/recorder/heartbeat      the recorder's liveness
 
+Logs and the live view (never the bus) also carry Foxglove's own schemas::
+
+    foxglove/{run}/transforms           foxglove.FrameTransforms: world -> each vehicle's frame
+    foxglove/{run}/scene                foxglove.SceneUpdate: bodies, setpoints, trails, graph edges
+
 The reference vehicle publishes ``pose`` and ``refvel`` under its own name.
 """
 
@@ -107,6 +112,21 @@ def of_kind(run: str, kind: str) -> str:
 def everything(run: str) -> str:
     """Wildcard over a whole run (the recorder's subscription)."""
     return f"fleet/{run}/**"
+
+
+def foxglove_transforms(run: str) -> str:
+    """The run's frames in Foxglove's schema (logs and the live view only)."""
+    return f"foxglove/{check_name(run)}/transforms"
+
+
+def foxglove_scene(run: str) -> str:
+    """The run's 3D scene in Foxglove's schema (logs and the live view only)."""
+    return f"foxglove/{check_name(run)}/scene"
+
+
+def is_foxglove(key: str) -> bool:
+    """Whether `key` is one of the Foxglove-schema topics (not a fleet message)."""
+    return key.startswith("foxglove/")
 
 
 @dataclass(frozen=True)

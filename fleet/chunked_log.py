@@ -82,6 +82,15 @@ class ChunkedLogWriter:
         self._channel(topic).log(payload, log_time=log_time)
         self.count += 1
 
+    def write_foxglove(self, topic: str, message: object, log_time: int) -> None:
+        """Write a message of Foxglove's own schemas (``foxglove.messages``), protobuf-encoded with the SDK's schema."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channels[topic] = foxglove.Channel(topic, message_encoding="protobuf", schema=message.get_schema(),  # type: ignore[attr-defined]
+                                                               context=self._context)
+        channel.log(message.encode(), log_time=log_time)  # type: ignore[attr-defined]
+        self.count += 1
+
     def flush(self) -> None:
         """Close the open chunk and push everything written to the operating system."""
         self._writer.flush()

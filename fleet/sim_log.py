@@ -22,6 +22,7 @@ from fleet.analysis import RunLog, Series
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
 from fleet.chunked_log import ChunkedLogWriter
+from fleet.foxglove_scene import SceneBuilder
 from fleet.logfile import LogWriter
 from fleet.simulator import Simulation, Snapshot
 
@@ -51,6 +52,8 @@ class SnapshotLogger:
         self._event_seq = {name: 0 for name in self._names}
         self._mode = [TRACK] * len(self._names)
         self._seq = 0
+        # Foxglove's own schemas, for its 3D panel (the streaming LogWriter of tests has no such channels)
+        self._scene = SceneBuilder(config) if isinstance(writer, ChunkedLogWriter) else None
 
     def _event(self, vehicle: str, t: float, leader: str, what: str, detail: str) -> None:
         sysid, key = self._event_keys[vehicle]
@@ -83,6 +86,13 @@ class SnapshotLogger:
         write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[:3] + [0.0, 0.0, 0.0] + ref[3:7]), stamp, stamp, seq)
         write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[3:7]), stamp, stamp, seq)
         self._seq += 1
+        if self._scene is not None:
+            scene = self._scene
+            for i, name in enumerate(self._names):
+                scene.update(name, tuple(pose[i]), tuple(error[i]))  # type: ignore[arg-type]
+            scene.update(self._config.reference.name, tuple(ref[:3]))  # type: ignore[arg-type]
+            for topic, message in scene.messages(stamp):
+                self._writer.write_foxglove(topic, message, stamp)  # type: ignore[union-attr]
 
     def run_log(self) -> RunLog:
         """The logged run as :func:`fleet.analysis.load_run` reads it from the file (the same numbers)."""

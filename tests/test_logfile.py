@@ -42,24 +42,28 @@ def test_round_trip_of_messages_and_config(tmp_path: Path) -> None:
     assert read_config(path) == config
 
 
-def test_one_json_schema_channel_per_topic(tmp_path: Path) -> None:
+def test_one_json_schema_channel_per_topic_and_foxgloves_own_channels(tmp_path: Path) -> None:
     path = tmp_path / "sim.mcap"
     simulate_to_log(_short("triangle"), path)
     with open(path, "rb") as stream:
         summary = make_reader(stream).get_summary()
-    topics = sorted(c.topic for c in summary.channels.values())
+    fleet_channels = [c for c in summary.channels.values() if not keys.is_foxglove(c.topic)]
+    topics = sorted(c.topic for c in fleet_channels)
     expected = sorted(
         [keys.pose("triangle", v) for v in ("v1", "v2", "v3", "r")]
         + [keys.refvel("triangle", v) for v in ("v1", "v2", "v3", "r")]
         + [keys.cmd("triangle", v) for v in ("v1", "v2", "v3")]
     )
     assert topics == expected
-    assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-    for schema in summary.schemas.values():
+    assert {c.message_encoding for c in fleet_channels} == {"json"}
+    for channel in fleet_channels:
+        schema = summary.schemas[channel.schema_id]
         assert schema.encoding == "jsonschema"
         doc = json.loads(schema.data)
         assert doc["type"] == "object" and "header" in doc["properties"]
-    assert summary.statistics.message_count == 21 * 11  # 2 s at 10 Hz, both ends: 21 instants
+    foxglove = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values() if keys.is_foxglove(c.topic)}
+    assert foxglove == {keys.foxglove_transforms("triangle"): "foxglove.FrameTransforms", keys.foxglove_scene("triangle"): "foxglove.SceneUpdate"}
+    assert summary.statistics.message_count == 21 * 13  # 2 s at 10 Hz, both ends: 21 instants
 
 
 def test_every_logged_payload_validates_against_its_schema(tmp_path: Path) -> None:
@@ -69,6 +73,8 @@ def test_every_logged_payload_validates_against_its_schema(tmp_path: Path) -> No
     with open(path, "rb") as stream:
         reader = make_reader(stream)
         for schema, channel, message in reader.iter_messages():
+            if keys.is_foxglove(channel.topic):
+                continue  # Foxglove's own schemas: tests/test_foxglove.py
             kind = keys.parse(channel.topic).kind
             cls = MESSAGE_TYPES[kind]
             decoded = decode(kind, message.data)
