@@ -37,7 +37,7 @@ STOP_GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 END_GRACE = 5.0  # s the processes get to end by themselves once the run is over
 RESTART_DELAY = 2.0  # s before a crashed vehicle is started again (no restart storms)
 ROUTER_RESTART_DELAY = 0.5  # s before a crashed router is started again: the whole fleet waits on it
-ROLE_ORDER = ("router", "recorder", "reference", "vehicle", "world")
+ROLE_ORDER = ("router", "recorder", "foxglove", "reference", "vehicle", "world")
 
 
 class LaunchRefused(RuntimeError):
@@ -124,8 +124,12 @@ def plan(
     instance: int | None = None,
     start_timeout: float | None = None,
     secrets: Path | None = None,
+    foxglove: str | None = None,
 ) -> list[Child]:
     """The processes to start, in start order. `only` holds roles and/or vehicle names.
+
+    With `foxglove` (``HOST:PORT``) a ``foxglove`` process serves the run live
+    to Foxglove (:mod:`agents.foxglove_view`).
 
     `instance` is the run instance every process gets (None: the world makes
     one and the others take it, for a subset of a run started elsewhere).
@@ -159,6 +163,8 @@ def plan(
         if only is None or "router" in only or "world" in only:
             children.append(Child("router", "router", router, log_dir / "router.log"))
     add("recorder", "recorder", ["--out", str(out)])
+    if foxglove is not None:
+        add("foxglove", "foxglove", ["--foxglove", foxglove])
     add(config.reference.name, "reference", [])
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])

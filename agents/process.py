@@ -24,7 +24,7 @@ from bus.messages import WORLD_SYSID, Heartbeat, decode
 from bus.settings import BusSettings
 from fleet.config import FleetConfig
 
-ROLES = ("world", "reference", "vehicle", "recorder")
+ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
 
 
 @dataclass(frozen=True)
@@ -71,6 +71,7 @@ def run_role(
     wait_for_recorder: bool = False,
     instance: int | None = None,
     clock_offset: float = 0.0,
+    foxglove_address: tuple[str, int] | None = None,
 ) -> RoleResult:
     """Open the bus, run `role` until the run ends or a signal stops it.
 
@@ -108,6 +109,12 @@ def run_role(
             if ticks == 0 and not stop.is_set() and _failed(agent.watch):
                 return RoleResult(1, f"reference: never heard the world's clock ({agent.ended or 'stopped'})")
             return RoleResult(0, f"reference: {ticks} ticks ({agent.ended or 'stopped'})")
+        if role == "foxglove":
+            from agents import foxglove_view  # only this process serves Foxglove: the others never load the SDK's server
+
+            host, port = foxglove_address if foxglove_address is not None else (foxglove_view.DEFAULT_HOST, foxglove_view.DEFAULT_PORT)
+            view = foxglove_view.run(config, bus, clock, stop, host, port, instance)
+            return RoleResult(0, f"foxglove: served {view.served} messages and {view.scenes} scenes at ws://{host}:{port}")
         if role == "recorder":
             rec = recorder.RecorderAgent(config, bus, clock, out, instance=instance)
             stats = rec.run(stop)

@@ -203,6 +203,29 @@ def _reading(path: Path, read: Callable[[], T]) -> T:
         raise _fail(text if text.startswith(str(path)) else f"{path}: {text}") from None
 
 
+def _foxglove_address(text: str) -> tuple[str, int]:
+    from agents.foxglove_view import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as error:
+        raise _fail(str(error)) from None
+
+
+def _port_free(host: str, port: int) -> None:
+    """Refuse, naming it, an address something already listens on (else its process would fail later)."""
+    import socket
+
+    if port == 0:
+        return
+    with socket.socket() as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as error:
+            raise _fail(f"--foxglove {host}:{port}: cannot listen there ({error.strerror})") from None
+
+
 def _secured_line(secured: dict[str, bool]) -> str:
     plain = sorted(name for name, ok in secured.items() if not ok)
     if not plain:
@@ -370,9 +393,27 @@ def replay(
     speed: float = typer.Option(1.0, "--speed", help="Replay pace (republishing)."),
     topics: Optional[str] = typer.Option(None, "--topics", help="Key expressions to republish, comma-separated (e.g. 'fleet/*/r/**')."),
     hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint to listen on for agents (default: the log's bus.hub)."),
+    foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT",
+                                           help="Serve the log to Foxglove (WebSocket) at [HOST:]PORT instead of the bus."),
 ) -> None:
-    """Republish a log on the bus with its timing, or (--check) re-execute its decisions."""
+    """Republish a log on the bus with its timing, or (--check) re-execute its decisions, or (--foxglove) serve it to Foxglove."""
     from fleet.replay import check, republish
+
+    if foxglove is not None and not check_only:
+        from agents.foxglove_view import serve_log
+
+        host, port = _foxglove_address(foxglove)
+        if speed <= 0:
+            raise _fail(f"--speed must be > 0, got {speed}")
+        _log_config(log)  # a fleet log, readable
+        _port_free(host, port)
+        try:
+            count = serve_log(log, host, port, speed, on_started=lambda bound: console.print(
+                f"serving {log} to Foxglove at ws://{host}:{bound} (open it in Foxglove: Open connection, Foxglove WebSocket)"))
+        except ValueError as error:
+            raise _fail(str(error)) from None
+        console.print(f"served {count} messages from {log}")
+        return
 
     if check_only:
         try:
@@ -421,7 +462,7 @@ def _bus_options(config: FleetConfig, role: str, hub: Optional[str], connect: li
 
 @app.command()
 def agent(
-    role: str = typer.Argument(..., help="world | reference | vehicle | recorder"),
+    role: str = typer.Argument(..., help="world | reference | vehicle | recorder | foxglove"),
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
     vehicle: Optional[str] = typer.Option(None, "--vehicle", help="Which vehicle (role vehicle)."),
     hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint of the world (peers) or router (clients); default bus.hub."),
@@ -440,11 +481,13 @@ def agent(
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
+    foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT", help="Where to serve (role foxglove; default 127.0.0.1:8765)."),
 ) -> None:
     """Run one process of the fleet by hand, on this or any host."""
     from agents.process import run_role
 
     config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
+    foxglove_address = _foxglove_address(foxglove) if foxglove is not None else None
     if speed <= 0:
         raise _fail(f"--speed must be > 0, got {speed}")
     if mode not in (None, "peer", "client"):
@@ -464,7 +507,7 @@ def agent(
         else:
             settings = _bus_options(config, role, hub, connect, listen, mode)
         result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance,
-                          clock_offset)
+                          clock_offset, foxglove_address)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
         raise _fail(str(error)) from None
     errors.print(result.summary, highlight=False)
@@ -523,6 +566,8 @@ def up(
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
     clock_offset: list[str] = typer.Option([], "--clock-offset", hidden=True, help="Test only: NAME=S shifts that process's wall clock by S seconds."),
     secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: a router with its access-control list, every process with its own credentials."),
+    foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT",
+                                           help="Serve the run live to Foxglove (WebSocket) at [HOST:]PORT, e.g. 8765 (host 127.0.0.1)."),
 ) -> None:
     """Start the fleet as separate OS processes over Zenoh, with a live status table."""
     from rich.live import Live
@@ -533,6 +578,14 @@ def up(
     from bus.zenoh_bus import ZenohBus
 
     config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
+    foxglove_at = None
+    if foxglove is not None:
+        host, port = _foxglove_address(foxglove)
+        if secrets_dir is not None:
+            raise _fail("--foxglove with --secrets: the access-control list has no foxglove process (serve a secured run's log with "
+                        "fleet replay RUN.mcap --foxglove)")
+        _port_free(host, port)
+        foxglove_at = f"{host}:{port}"
     watcher_settings = None
     if secrets_dir is not None:  # through the router of the secrets folder, each process with its own file
         from bus.settings import from_secrets
@@ -568,7 +621,7 @@ def up(
     roles = None
     if only:
         roles = {part.strip() for part in only.split(",") if part.strip()}
-        known = {"router", "recorder", "reference", "vehicle", "world", config.reference.name, *config.graph.vehicles}
+        known = {"router", "recorder", "foxglove", "reference", "vehicle", "world", config.reference.name, *config.graph.vehicles}
         unknown = sorted(roles - known)
         if unknown:
             raise _fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
@@ -581,7 +634,7 @@ def up(
     if start_timeout is not None and not start_timeout > 0:
         raise _fail(f"--start-timeout must be > 0, got {start_timeout}")
     children = plan(config, config_path, out, log_dir, speed, config.run.duration, hub, roles, tuple(connect), tuple(fault_args),
-                    instance, start_timeout, secrets_dir)
+                    instance, start_timeout, secrets_dir, foxglove_at)
     for child in children:
         if child.name in offsets and child.role != "router":
             child.argv += ["--clock-offset", repr(offsets[child.name])]

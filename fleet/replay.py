@@ -134,6 +134,8 @@ def republish(
     start_wall = clock()
     count = 0
     for topic, payload, log_time, _publish_time in iter_raw(path):
+        if keys.is_foxglove(topic):  # Foxglove's own channels are for Foxglove, not the bus (fleet replay --foxglove)
+            continue
         if patterns and not any(key_matches(p, topic) for p in patterns):
             continue
         if start_log is None:

@@ -1,0 +1,197 @@
+"""The live view: a run served to Foxglove over its WebSocket protocol.
+
+``fleet up CONFIG --foxglove [HOST:]PORT`` starts this as a process of its own
+(role ``foxglove``), so that its work never competes with a vehicle's thread:
+it hears the whole run (``fleet/{run}/**``, as the recorder does) and serves,
+through foxglove-sdk's WebSocket server (not a hand-made one):
+
+- every fleet topic as it is, JSON with the message's JSON Schema (the log's
+  channels);
+- ten times a second, the frames and the 3D scene in Foxglove's own schemas
+  (:mod:`fleet.foxglove_scene`), from the latest poses.
+
+``fleet replay RUN.mcap --foxglove`` serves a log the same way
+(:func:`serve_log`): every channel of the log with its own schema, at the
+log's pace. Messages of other run instances are not served.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import foxglove
+from pydantic import ValidationError
+
+from agents.common import RunWatch, Stop
+from bus import keys
+from bus.base import Bus
+from bus.clock import Clock
+from bus.messages import MESSAGE_TYPES, decode_header, json_schema, schema_name
+from fleet.config import FleetConfig
+from fleet.foxglove_scene import SceneBuilder
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+SCENE_PERIOD = 0.1  # s of wall time between two scene messages
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` as ``(host, port)`` (host 127.0.0.1 when left out); ValueError names what is wrong."""
+    host, _, port_text = text.rpartition(":")
+    host = host.strip("[]") or DEFAULT_HOST
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"--foxglove: '{text}' is not [HOST:]PORT (e.g. 8765 or 0.0.0.0:8765)") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"--foxglove: port {port} is not in 0..65535")
+    return host, port
+
+
+@dataclass
+class ViewStats:
+    served: int = 0  # fleet messages passed on
+    scenes: int = 0  # frames-and-scene pairs sent
+    foreign: int = 0  # other runs' messages, or no readable header
+    skipped: int = 0  # keys that are not fleet keys
+
+
+class FoxgloveView:
+    """Serves what it hears on a foxglove-sdk WebSocket server at ``host:port``."""
+
+    def __init__(self, config: FleetConfig, clock: Clock, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, instance: int = 0) -> None:
+        self.config = config
+        self.clock = clock
+        self.instance = instance
+        self.context = foxglove.Context()
+        self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context)
+        self.port = self.server.port
+        self.scene = SceneBuilder(config)
+        self.stats = ViewStats()
+        self._channels: dict[str, foxglove.Channel] = {}
+        self._schemas: dict[str, foxglove.Schema] = {}
+        self._latest_pose: dict[str, bytes] = {}
+        self._lock = threading.Lock()
+        self._next_scene = clock.monotonic() + SCENE_PERIOD
+
+    def _json_channel(self, key: str, kind: str) -> foxglove.Channel:
+        channel = self._channels.get(key)
+        if channel is None:
+            cls = MESSAGE_TYPES[kind]
+            name = schema_name(cls)
+            schema = self._schemas.get(name)
+            if schema is None:
+                schema = self._schemas[name] = foxglove.Schema(name=name, encoding="jsonschema", data=json_schema(cls))
+            channel = self._channels[key] = foxglove.Channel(key, message_encoding="json", schema=schema, context=self.context)
+        return channel
+
+    def on_message(self, key: str, payload: bytes) -> None:
+        """Bus callback: pass a fleet message on (thread-safe)."""
+        try:
+            topic = keys.parse(key)
+        except ValueError:
+            self.stats.skipped += 1
+            return
+        try:
+            header = decode_header(payload)
+        except ValidationError:
+            header = None
+        with self._lock:
+            if header is None or header.instance != self.instance:
+                self.stats.foreign += 1
+                return
+            self._json_channel(key, topic.kind).log(payload, log_time=self.clock.wall_ns())
+            self.stats.served += 1
+            if topic.kind == "pose" and topic.vehicle is not None:
+                self._latest_pose[topic.vehicle] = payload
+
+    def send_scene(self) -> None:
+        """The frames and scene as of the latest poses."""
+        with self._lock:
+            latest, self._latest_pose = self._latest_pose, {}
+            for name, payload in latest.items():
+                self.scene.update_from_pose(name, payload)
+            now = self.clock.wall_ns()
+            messages = self.scene.messages(now)
+            for topic, message in messages:
+                channel = self._channels.get(topic)
+                if channel is None:
+                    channel = self._channels[topic] = foxglove.Channel(topic, message_encoding="protobuf", schema=message.get_schema(),
+                                                                       context=self.context)
+                channel.log(message.encode(), log_time=now)
+            self.stats.scenes += bool(messages)
+            self._next_scene = self.clock.monotonic() + SCENE_PERIOD
+
+    def due(self) -> bool:
+        return self.clock.monotonic() >= self._next_scene
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+        instance: int = 0) -> ViewStats:
+    """Serve the run at ``host:port`` until `stop` is set or the run ends."""
+    view = FoxgloveView(config, clock, host, port, instance)
+    watch = RunWatch(config.run.name, clock, instance)
+    bus.subscribe(keys.everything(config.run.name), view.on_message)
+    bus.subscribe(watch.key, watch.on_payload)
+    try:
+        while not stop.is_set() and not watch.ended():
+            stop.wait(timeout=max(0.0, min(0.2, view._next_scene - clock.monotonic())))
+            if view.due():
+                view.send_scene()
+    finally:
+        view.close()
+    return view.stats
+
+
+def serve_log(path: str | Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, speed: float = 1.0,
+              sleep: Callable[[float], None] = time.sleep, on_started: Callable[[int], None] | None = None) -> int:
+    """Serve every channel of the log at `path` (its own schemas) with its recorded timing; returns the count.
+
+    `on_started(port)` is called once the server listens (the port is the one
+    bound, for ``port = 0``).
+    """
+    from mcap.reader import make_reader
+
+    from fleet.logfile import iter_raw
+
+    if not speed > 0:
+        raise ValueError(f"speed must be > 0, got {speed}")
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    if summary is None:
+        raise ValueError(f"{path}: no summary section (a log cut short, e.g. by a killed recorder): its channels' schemas are unknown")
+    context = foxglove.Context()
+    channels = {}
+    for channel in summary.channels.values():
+        schema = summary.schemas.get(channel.schema_id)
+        fox_schema = foxglove.Schema(name=schema.name, encoding=schema.encoding, data=schema.data) if schema is not None else None
+        channels[channel.topic] = foxglove.Channel(channel.topic, message_encoding=channel.message_encoding, schema=fox_schema,
+                                                   context=context)
+    server = foxglove.start_server(name=f"fleet replay {Path(path).name}", host=host, port=port, context=context)
+    if on_started is not None:
+        on_started(server.port)
+    count = 0
+    start_log: int | None = None
+    start_wall = time.monotonic()
+    try:
+        for topic, payload, log_time, _publish_time in iter_raw(path):
+            channel = channels.get(topic)
+            if channel is None:
+                continue
+            if start_log is None:
+                start_log = log_time
+            ahead = start_wall + (log_time - start_log) / 1e9 / speed - time.monotonic()
+            if ahead > 0:
+                sleep(ahead)
+            channel.log(payload, log_time=log_time)
+            count += 1
+    finally:
+        server.stop()
+    return count

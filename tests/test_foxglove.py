@@ -1,0 +1,153 @@
+"""Foxglove sees the fleet: its own schemas in every log, a live view of fleet up, a log served again."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIGS, config_dict
+from e2e import fleet_argv, free_port, launched
+from foxglove.messages import FrameTransforms, SceneUpdate
+from foxglove_client import advertised_schema, collect, protobuf_class
+from google.protobuf import unknown_fields
+from mcap.reader import make_reader
+from typer.testing import CliRunner
+
+from agents.foxglove_view import parse_address, serve_log
+from bus import keys
+from fleet.cli import app
+from fleet.config import parse_config
+from fleet.sim_log import simulate_to_log
+
+OFFICIAL = {"foxglove.FrameTransforms": FrameTransforms.get_schema(), "foxglove.SceneUpdate": SceneUpdate.get_schema()}
+
+
+def _valid(schema_name: str, schema: bytes, payload: bytes):
+    """Decode `payload` with the schema, refusing anything the schema does not define."""
+    message = protobuf_class(schema_name, schema).FromString(payload)
+    assert len(unknown_fields.UnknownFieldSet(message)) == 0
+    return message
+
+
+def _check_scene(transforms, scene, vertices: set[str], edges: int, poses: dict[str, tuple[float, float, float]] | None) -> None:
+    frames = {t.child_frame_id: t for t in transforms.transforms}
+    assert set(frames) == vertices and {t.parent_frame_id for t in transforms.transforms} == {"world"}
+    for name, (x, y, theta) in (poses or {}).items():
+        t = frames[name]
+        assert (t.translation.x, t.translation.y) == pytest.approx((x, y))
+        assert 2 * math.atan2(t.rotation.z, t.rotation.w) == pytest.approx(math.remainder(theta, 2 * math.pi) if abs(theta) > math.pi else theta)
+    ids = {e.id for e in scene.entities}
+    assert vertices <= ids and "graph" in ids
+    assert {f"{v}/setpoint" for v in vertices - {"r"}} <= ids
+    graph = next(e for e in scene.entities if e.id == "graph")
+    assert len(graph.lines[0].points) == 2 * edges  # a line from each leader to its follower
+    body = next(e for e in scene.entities if e.id == "v1")
+    assert body.frame_id == "v1" and body.cubes and body.texts[0].text == "v1"
+
+
+def test_every_foxglove_message_of_a_sim_log_validates_and_shows_the_fleet(tmp_path: Path) -> None:
+    data = config_dict("triangle")
+    data["run"].update(duration=5.0, log_rate=2.0)
+    config = parse_config(data)
+    out = tmp_path / "sim.mcap"
+    simulate_to_log(config, out)
+    poses: dict[int, dict[str, tuple[float, float, float]]] = {}
+    foxglove: list[tuple[str, bytes, bytes, int]] = []
+    with open(out, "rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            if keys.is_foxglove(channel.topic):
+                assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
+                assert schema.data == OFFICIAL[schema.name].data  # foxglove-sdk's own schema
+                foxglove.append((schema.name, schema.data, message.data, message.log_time))
+            elif keys.parse(channel.topic).kind == "pose":
+                body = json.loads(message.data)
+                poses.setdefault(message.log_time, {})[keys.parse(channel.topic).vehicle] = (body["x"], body["y"], body["theta"])
+    assert len(foxglove) == 2 * 11  # transforms and scene at each of the 11 logged instants
+    by_time: dict[int, dict[str, object]] = {}
+    for name, schema, payload, log_time in foxglove:
+        by_time.setdefault(log_time, {})[name] = _valid(name, schema, payload)
+    for log_time, pair in by_time.items():
+        _check_scene(pair["foxglove.FrameTransforms"], pair["foxglove.SceneUpdate"], {"v1", "v2", "v3", "r"}, len(config.edges),
+                     poses[log_time])
+
+
+def test_parse_address_takes_a_port_or_host_and_port() -> None:
+    assert parse_address("8765") == ("127.0.0.1", 8765)
+    assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
+    assert parse_address("[::1]:9000") == ("::1", 9000)
+    for bad in ("", "localhost", "x:y", "1:99999"):
+        with pytest.raises(ValueError, match="--foxglove"):
+            parse_address(bad)
+
+
+def test_a_bad_foxglove_address_exits_2_naming_the_option(tmp_path: Path) -> None:
+    outcome = CliRunner().invoke(app, ["up", str(CONFIGS / "triangle.toml"), "--foxglove", "host:port", "-q"])
+    assert outcome.exit_code == 2 and "--foxglove" in outcome.output
+
+
+def test_fleet_replay_serves_a_log_to_a_foxglove_client(tmp_path: Path) -> None:
+    data = config_dict("triangle")
+    data["run"].update(duration=3.0, log_rate=5.0)
+    out = tmp_path / "sim.mcap"
+    simulate_to_log(parse_config(data), out)
+    port = free_port()
+    served: list[int] = []
+    server = threading.Thread(target=lambda: served.append(serve_log(out, "127.0.0.1", port, speed=1.0)), daemon=True)
+    server.start()
+    wanted = {keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle"), keys.pose("triangle", "v1")}
+    got = collect(f"ws://127.0.0.1:{port}", wanted, count=5, timeout=20.0)
+    server.join(timeout=30)
+    with open(out, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert set(got.topic_channels()) == {c.topic for c in summary.channels.values()}  # every channel of the log
+    for topic in wanted:
+        assert len(got.messages.get(topic, [])) >= 5, topic
+    channels = got.topic_channels()
+    scene_channel = channels[keys.foxglove_scene("triangle")]
+    for _stamp, payload in got.messages[keys.foxglove_scene("triangle")]:
+        _valid(scene_channel["schemaName"], advertised_schema(scene_channel), payload)
+    pose = json.loads(got.messages[keys.pose("triangle", "v1")][0][1])
+    assert {"x", "y", "theta", "header"} <= set(pose) and channels[keys.pose("triangle", "v1")]["encoding"] == "json"
+    assert served == [summary.statistics.message_count]
+
+
+@pytest.mark.slow
+def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_channels(tmp_path: Path) -> None:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    out = tmp_path / "run.mcap"
+    argv = fleet_argv("up", str(CONFIGS / "triangle.toml"), "--duration", "40", "--speed", "2", "--out", str(out), "--hub", hub, "-q",
+                      "--foxglove", f"127.0.0.1:{port}")
+    wanted = {keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle"), keys.pose("triangle", "v3"),
+              keys.link("triangle", "v3")}
+    with launched(argv, hub) as process:
+        got = collect(f"ws://127.0.0.1:{port}", wanted, count=5, timeout=60.0, connect_timeout=60.0)
+        output, _ = process.communicate(timeout=240)
+    assert process.returncode == 0, output.decode(errors="replace")
+    channels = got.topic_channels()
+    # the raw topics of every process, and Foxglove's own
+    assert {keys.pose("triangle", v) for v in ("v1", "v2", "v3", "r")} <= set(channels)
+    assert {keys.cmd("triangle", v) for v in ("v1", "v2", "v3")} <= set(channels)
+    for topic in wanted:
+        assert len(got.messages.get(topic, [])) >= 5, (topic, {t: len(m) for t, m in got.messages.items()})
+    for name in (keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle")):
+        channel = channels[name]
+        assert advertised_schema(channel) == OFFICIAL[channel["schemaName"]].data
+    transforms_channel, scene_channel = channels[keys.foxglove_transforms("triangle")], channels[keys.foxglove_scene("triangle")]
+    transforms = _valid("foxglove.FrameTransforms", advertised_schema(transforms_channel), got.messages[keys.foxglove_transforms("triangle")][-1][1])
+    scene = _valid("foxglove.SceneUpdate", advertised_schema(scene_channel), got.messages[keys.foxglove_scene("triangle")][-1][1])
+    _check_scene(transforms, scene, {"v1", "v2", "v3", "r"}, 4, None)
+    # the recorder's log has the same channels, every message valid
+    counts = {"foxglove.FrameTransforms": 0, "foxglove.SceneUpdate": 0}
+    with open(out, "rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages():
+            if keys.is_foxglove(channel.topic):
+                assert schema.data == OFFICIAL[schema.name].data
+                _valid(schema.name, schema.data, message.data)
+                counts[schema.name] += 1
+    assert min(counts.values()) > 100  # 10 a second over a 20 s run
