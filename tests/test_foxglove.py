@@ -5,10 +5,8 @@ from __future__ import annotations
 import json
 import math
 import threading
-import tomllib
 from pathlib import Path
 
-import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
 from e2e import fleet_argv, free_port, launched
