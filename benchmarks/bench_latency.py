@@ -89,7 +89,50 @@ def raw_ping_pong(rate: float, seconds: float) -> list[float]:
     return [arrivals[k] - sent[k] for k in sent if k in arrivals]
 
 
-def fleet_round_trip(rate: float, seconds: float) -> tuple[list[float], int]:
+VIEWER = """
+import json, sys, time
+from websockets.sync.client import connect
+# as Foxglove would: subscribe to every channel the live view advertises; print the count when stdin closes
+deadline = time.monotonic() + 30
+while True:
+    try:
+        ws = connect(sys.argv[1], subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2.0, max_size=None)
+        break
+    except OSError:
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.2)
+import threading
+done = threading.Event()
+threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+subscribed, received = set(), 0
+with ws:
+    while not done.is_set():
+        try:
+            frame = ws.recv(timeout=0.2)
+        except TimeoutError:
+            continue
+        except Exception:
+            break
+        if isinstance(frame, str):
+            message = json.loads(frame)
+            if message.get("op") == "advertise":
+                fresh = [c["id"] for c in message["channels"] if c["id"] not in subscribed]
+                subscribed.update(fresh)
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in fresh]}))
+        else:
+            received += 1
+print(received, flush=True)
+"""
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a live process (Linux /proc), s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def fleet_round_trip(rate: float, seconds: float, foxglove: bool = False) -> tuple[list[float], int, int, dict[str, float]]:
     hub = f"tcp/127.0.0.1:{free_port()}"
     data = {
         "run": {"name": "latency", "duration": 3600.0, "dt": 0.01, "control_rate": 100.0},
@@ -116,6 +159,16 @@ def fleet_round_trip(rate: float, seconds: float) -> tuple[list[float], int]:
                 [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )
+            view = client = None
+            received = 0
+            if foxglove:  # the live view of fleet up --foxglove, and a client (its own process) taking everything it serves
+                port = free_port()
+                view = subprocess.Popen(
+                    [sys.executable, "-m", "fleet", "agent", "foxglove", str(path), "--hub", hub, "--instance", "1",
+                     "--foxglove", f"127.0.0.1:{port}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                client = subprocess.Popen([sys.executable, "-c", VIEWER, f"ws://127.0.0.1:{port}"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, text=True)
+            cpu: dict[str, float] = {}
             try:
                 heard.wait(timeout=30)
                 # the vehicle's run instance is given (--instance 1): it takes no world heartbeat to find it
@@ -138,20 +191,30 @@ def fleet_round_trip(rate: float, seconds: float) -> tuple[list[float], int]:
                         sent[t] = start
                     time.sleep(max(0.0, start + 1.0 / rate - time.perf_counter()))
                 time.sleep(0.3)
+                cpu["vehicle"] = cpu_seconds(vehicle.pid)
+                if view is not None and client is not None:
+                    cpu["view"], cpu["client"] = cpu_seconds(view.pid), cpu_seconds(client.pid)
             finally:
                 vehicle.terminate()
                 vehicle.wait(timeout=10)
+                if client is not None:
+                    output, _ = client.communicate(input="", timeout=20)  # closing its stdin ends it
+                    received = int(output.split()[-1]) if output.split() else 0
+                if view is not None:
+                    view.terminate()
+                    view.wait(timeout=10)
     samples = [arrivals[t] - sent[t] for t in sent if t in arrivals]
-    return samples, len(sent) - len(samples)
+    return samples, len(sent) - len(samples), received, cpu
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rate", type=float, default=100.0, help="messages per second, both measurements")
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--foxglove", action="store_true", help="also measure with the live view (fleet up --foxglove) serving a client")
     args = parser.parse_args()
     raw = percentiles(raw_ping_pong(args.rate, args.seconds))
-    fleet_samples, missing = fleet_round_trip(args.rate, args.seconds)
+    fleet_samples, missing, _, _ = fleet_round_trip(args.rate, args.seconds)
     fleet = percentiles(fleet_samples)
     figures = {
         "rate_hz": args.rate,
@@ -162,6 +225,19 @@ def main() -> None:
         "p99_ratio_fleet_to_raw": fleet["p99_us"] / raw["p99_us"],
         "cpu_count": os.cpu_count(),
     }
+    if args.foxglove:
+        viewed_samples, viewed_missing, served, cpu = fleet_round_trip(args.rate, args.seconds, foxglove=True)
+        viewed = percentiles(viewed_samples)
+        figures.update({
+            "foxglove_pose_to_cmd_p50_us": viewed["p50_us"], "foxglove_pose_to_cmd_p99_us": viewed["p99_us"],
+            "foxglove_missing_commands": viewed_missing, "foxglove_messages_to_client": served,
+            "p50_ratio_foxglove_to_raw": viewed["p50_us"] / raw["p50_us"],
+            "p50_ratio_foxglove_to_fleet": viewed["p50_us"] / fleet["p50_us"],
+            "foxglove_view_cpu_s": cpu.get("view", 0.0), "foxglove_client_cpu_s": cpu.get("client", 0.0),
+            "vehicle_cpu_s": cpu.get("vehicle", 0.0),
+        })
+        print(f"with the Foxglove view      p50 {viewed['p50_us']:8.0f} us  p99 {viewed['p99_us']:8.0f} us  ({viewed['n']} samples, "
+              f"{viewed_missing} missing; {served} messages to the client)")
     print(f"raw zenoh ping-pong        p50 {raw['p50_us']:8.0f} us  p99 {raw['p99_us']:8.0f} us  ({raw['n']} samples)")
     print(f"fleet world pose -> cmd     p50 {fleet['p50_us']:8.0f} us  p99 {fleet['p99_us']:8.0f} us  ({fleet['n']} samples, {missing} missing)")
     print(f"ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 2)")

@@ -359,16 +359,33 @@ def export(
 def plot(
     log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
     out: Path = typer.Option(Path("run.png"), "--out", "-o", help="Figure to write (.png, .svg, .pdf)."),
+    scene: bool = typer.Option(False, "--scene", help="Instead: the Foxglove 3D panel's view from above (bodies, setpoints, trails, edges)."),
+    at: Optional[float] = typer.Option(None, "--at", help="With --scene: the instant (simulated s; default the end)."),
 ) -> None:
-    """The paper's figures: trajectories and formation, v and ω, formation error."""
-    from fleet.plotting import plot_formats, plot_run
+    """The paper's figures: trajectories and formation, v and ω, formation error (or --scene: what Foxglove shows)."""
+    from fleet.plotting import plot_formats, plot_run, plot_scene
 
     formats = plot_formats()
     if out.suffix.lstrip(".").lower() not in formats:
         raise _fail(f"--out {out}: unknown figure format '{out.suffix}' (use one of {', '.join('.' + f for f in formats)})")
     run = _load(log)
-    plot_run(run, out)
+    if scene:
+        plot_scene(run, out, at)
+    else:
+        plot_run(run, out)
     console.print(f"wrote {out}")
+
+
+@app.command("foxglove-layout")
+def foxglove_layout(
+    config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
+    out: Path = typer.Option(Path("foxglove-layout.json"), "--out", "-o", help="Layout file to write."),
+) -> None:
+    """A Foxglove layout for this config's runs: the 3D panel, error, latency and loss plots (import it in Foxglove)."""
+    from fleet.foxglove_layout import layout_json
+
+    out.write_text(layout_json(_config(config_path)))
+    console.print(f"wrote {out} (Foxglove: Layouts, Import from file)")
 
 
 def _with_fault_flags(config: FleetConfig, delay: list[str], jitter: list[str], drop: list[str], blackout: list[str]) -> FleetConfig:

@@ -130,6 +130,60 @@ def _plot_distances(run: RunLog, ax: plt.Axes, min_distance: float, pairs: int =
     ax.legend(fontsize=8)
 
 
+def plot_scene(run: RunLog, out: str | Path, at: float | None = None) -> Path:
+    """What Foxglove's 3D panel shows of `run` at time `at` (default: the end), seen from above.
+
+    Drawn from the same :class:`fleet.foxglove_scene.SceneBuilder` state that
+    the log's ``foxglove.SceneUpdate`` messages are made of: bodies in their
+    frames, setpoint ghosts, trails, and the graph's edges.
+    """
+    from matplotlib.patches import Polygon
+
+    from fleet.foxglove_scene import BODY_SIZE, SceneBuilder, setpoint_of
+
+    out = Path(out)
+    builder = SceneBuilder(run.config)
+    names = (run.reference,) + run.vehicles
+    end = max(run.series[name].t[-1] for name in names) if at is None else at
+    for name in names:  # the trail up to `end`, then the pose at `end`
+        s = run.series[name]
+        for k in np.flatnonzero(s.t <= end + 1e-9).tolist():
+            builder.update(name, tuple(s.pose[k]), tuple(s.error[k]))  # type: ignore[arg-type]
+    fig, ax = plt.subplots(figsize=(9, 8))
+    ax.set_facecolor("#15171a")
+    palette = {name: f"C{k % 10}" for k, name in enumerate(run.vehicles)}
+    palette[run.reference] = "0.85"
+    for leader, follower in builder.edges:
+        if leader in builder.pose and follower in builder.pose:
+            (lx, ly, _), (fx, fy, _) = builder.pose[leader], builder.pose[follower]
+            ax.plot([lx, fx], [ly, fy], color="0.55", lw=1, alpha=0.8, zorder=1)
+    length, width, _ = BODY_SIZE
+    for name, (x, y, theta) in builder.pose.items():
+        color = palette[name]
+        trail = np.array(builder.trails[name])
+        if len(trail) >= 2:
+            ax.plot(trail[:, 0], trail[:, 1], color=color, lw=1.2, alpha=0.35, zorder=2)
+        c, s = np.cos(theta), np.sin(theta)
+        corners = np.array([[length / 2, width / 2], [-length / 2, width / 2], [-length / 2, -width / 2], [length / 2, -width / 2]])
+        ax.add_patch(Polygon(np.array([x, y]) + corners @ np.array([[c, s], [-s, c]]), closed=True, color=color, zorder=4))
+        ax.annotate("", xy=(x + 0.9 * c, y + 0.9 * s), xytext=(x, y), arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.5}, zorder=5)
+        ax.text(x, y + 0.9, name, color=color, ha="center", fontsize=9, zorder=6)
+        if name != run.reference:
+            sx, sy, stheta = setpoint_of((x, y, theta), builder.error[name])
+            ax.annotate("", xy=(sx + 0.9 * np.cos(stheta), sy + 0.9 * np.sin(stheta)), xytext=(sx, sy),
+                        arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.5, "alpha": 0.35}, zorder=3)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, color="0.3", lw=0.5)
+    ax.set_xlabel("x [m] (world frame)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{run.config.run.name} at t = {end:.1f} s: bodies, setpoint ghosts, trails and the graph's edges "
+                 f"({builder.scene_topic})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def plot_formats() -> tuple[str, ...]:
     """File formats a figure can be written in (file suffixes without the dot)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg

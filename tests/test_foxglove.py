@@ -149,3 +149,53 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
                 _valid(schema.name, schema.data, message.data)
                 counts[schema.name] += 1
     assert min(counts.values()) > 100  # 10 a second over a 20 s run
+
+
+def test_the_shipped_layout_is_the_triangles_and_names_only_real_topics(tmp_path: Path) -> None:
+    import re
+
+    from fleet.foxglove_layout import layout_json
+
+    config = parse_config(config_dict("triangle"))
+    shipped = (Path(__file__).parent.parent / "docs" / "foxglove-layout.json").read_text()
+    assert shipped == layout_json(config)  # regenerate with: fleet foxglove-layout configs/triangle.toml -o docs/foxglove-layout.json
+    layout = json.loads(shipped)
+    three_d = layout["content"]["items"][0]["content"]
+    assert three_d["panelType"] == "ThreeDee" and three_d["config"]["fixedFrame"] == "world"
+    assert set(three_d["config"]["topics"]) == {keys.foxglove_scene("triangle")}
+    paths = re.findall(r'"value": "\\"([^"\\]+)\\"\.([^"]+)"', shipped)
+    assert len(paths) == 3 * 2 + 3 + 4 + 4  # x_e, y_e and theta_e per vehicle; latency and loss per edge
+    for topic, field in paths:
+        parsed = keys.parse(topic)
+        assert parsed.run == "triangle" and parsed.vehicle in config.graph.vehicles and parsed.kind in ("pose", "link")
+        assert field.split("[")[0].split(".")[0] in ("xe", "ye", "thetae", "links")
+    out = tmp_path / "layout.json"
+    assert CliRunner().invoke(app, ["foxglove-layout", str(CONFIGS / "triangle.toml"), "--out", str(out)]).exit_code == 0
+    assert out.read_text() == shipped
+
+
+def test_fleet_plot_scene_draws_what_the_3d_panel_shows(tmp_path: Path) -> None:
+    data = config_dict("triangle")
+    data["run"].update(duration=4.0, log_rate=5.0)
+    out = tmp_path / "sim.mcap"
+    simulate_to_log(parse_config(data), out)
+    figure = tmp_path / "scene.png"
+    outcome = CliRunner().invoke(app, ["plot", str(out), "--scene", "--at", "2", "--out", str(figure)])
+    assert outcome.exit_code == 0, outcome.output
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 20_000
+
+
+def test_the_scene_ignores_what_is_not_a_pose_and_caps_big_fleets() -> None:
+    from fleet.foxglove_scene import SCENE_MAX_VEHICLES, SceneBuilder
+    from fleet.generate import tree_config
+
+    builder = SceneBuilder(parse_config(config_dict("triangle")))
+    for junk in (b"junk", b"{}", b'{"x": 1, "y": 2, "theta": "a", "xe": 0, "ye": 0, "thetae": 0}',
+                 b'{"x": NaN, "y": 2, "theta": 0, "xe": 0, "ye": 0, "thetae": 0}'):
+        assert not builder.update_from_pose("v1", junk)
+    assert builder.messages(0) == []  # nothing heard yet: nothing to show
+    assert builder.update_from_pose("v1", b'{"x": 1, "y": 2, "theta": 0.5, "xe": 0.1, "ye": 0, "thetae": 0}')
+    assert [topic for topic, _ in builder.messages(10)] == [keys.foxglove_transforms("triangle"), keys.foxglove_scene("triangle")]
+    big = SceneBuilder(tree_config(SCENE_MAX_VEHICLES + 1))
+    big.update("v1", (0.0, 0.0, 0.0))
+    assert [topic for topic, _ in big.messages(0)] == [big.transforms_topic]  # only the frames above the cap
