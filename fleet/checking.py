@@ -8,6 +8,7 @@ import numpy as np
 
 from fleet.config import FleetConfig
 from fleet.core.certificate import Certificate, Excitation, certify, persistence_of_excitation
+from fleet.core.formation import steady_formation
 
 PE_SAMPLE_DT = 0.01  # s
 
@@ -22,6 +23,16 @@ class CheckResult:
     @property
     def warnings(self) -> list[str]:
         return [self.safety_conflict] if self.safety_conflict else []
+
+
+def _slowest_place(config: FleetConfig, times: np.ndarray) -> float:
+    """The least speed of any place of a body-frame formation over the run (sampled every 0.1 s), m/s."""
+    graph = config.graph
+    a = graph.arrays
+    sample = config.reference_model.state(times[::10])
+    _poses, motion = steady_formation(sample.pose, sample.refvel, a.offset, a.share, a.body, a.leader, a.follower,
+                                      graph.levels(), graph.n_vehicles, with_motion=True)
+    return float(motion[:, :, 0].min())
 
 
 def _safety_conflict(config: FleetConfig, times: np.ndarray) -> tuple[float | None, str]:
@@ -49,7 +60,10 @@ def check_config(config: FleetConfig) -> CheckResult:
     ctrl = config.controller
     times = np.arange(0.0, config.run.duration + 0.5 * PE_SAMPLE_DT, PE_SAMPLE_DT)
     reference = config.reference_model.state(times)
-    certificate = certify(config.graph, ctrl.law, ctrl.c1, ctrl.c2, ctrl.coupling, ctrl.tracking, ctrl.c3, float(reference.v.min()))
+    v_min = float(reference.v.min())
+    if config.graph.has_body_frame:  # each follower tracks its own place, which on the inner side of a turn is slower
+        v_min = min(v_min, _slowest_place(config, times))
+    certificate = certify(config.graph, ctrl.law, ctrl.c1, ctrl.c2, ctrl.coupling, ctrl.tracking, ctrl.c3, v_min)
     omega = reference.omega
     excitation = persistence_of_excitation(omega, PE_SAMPLE_DT, config.check.pe_window, config.check.pe_threshold)
     spacing, conflict = _safety_conflict(config, times)

@@ -82,6 +82,8 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
     console.print(f"[bold]{config.run.name}[/]: {graph.n_vehicles} vehicles, {len(graph.edges)} edges, reference '{graph.reference}' ({config.reference.kind})")
     law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), coupling = {ctrl.coupling.value}, estimator = {ctrl.estimator.value}"
     console.print(f"law: {law}; c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}")
+    if config.feedforward == "setpoint":
+        console.print("feedforward: each setpoint's own motion (body-frame edges: the places turn with their leaders)", highlight=False)
     table = Table(title="formation graph")
     for column in ("vehicle", "leaders", "depth", "in-degree d_i"):
         table.add_column(column)
@@ -97,7 +99,8 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
     if kanayama:
         console.print(
             f"tracking law: Kanayama et al. (1990), {ctrl.law} form: needs v_r >= v_min > 0 over the run "
-            f"(here v_min = {cert.v_min:g} m/s), not omega_r persistently exciting", highlight=False)
+            f"(here v_min = {cert.v_min:g} m/s{', the slowest place of the turning formation' if config.graph.has_body_frame else ''}), "
+            "not omega_r persistently exciting", highlight=False)
     elif ctrl.law == "consensus":
         c_min = min(ctrl.c1, ctrl.c2)
         console.print(

@@ -176,3 +176,16 @@ def test_fleet_up_runs_a_body_frame_formation_and_replays_exactly(tmp_path: Path
     assert max(r.final_formation_error for r in rows.values()) < 0.05, rows
     checks = check(out)
     assert all(c.checked > 100 and c.max_deviation == 0.0 for c in checks), checks
+
+
+def test_fleet_check_takes_the_slowest_place_of_the_turning_formation_as_v_min() -> None:
+    from fleet.checking import check_config
+
+    _, _, snaps = run(_wedge())
+    slowest = float(snaps[-1].command[:, 0].min())  # v3's steady speed, two levels in on the inner side
+    assert check_config(parse_config(_wedge())).certificate.v_min == pytest.approx(slowest, abs=1e-6)
+    inside = _wedge()
+    inside["edges"][0]["d"] = [0.0, -25.0]  # 25 m to the left of the reference on a 20 m circle: past the centre, moving backwards
+    result = check_config(parse_config(inside))
+    assert result.certificate.v_min <= 2.0 - 0.1 * 25.0 + 1e-9  # v1's place at -0.5 m/s (and v3's, behind it, slower still)
+    assert not result.certificate.certified

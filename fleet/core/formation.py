@@ -266,7 +266,8 @@ def steady_formation(
     follower: ArrayLike,
     levels: list[NDArray[np.intp]],
     n_followers: int,
-) -> NDArray[np.float64]:
+    with_motion: bool = False,
+) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Where a moving formation puts every vehicle, at K instants of the reference.
 
     The formation with every vehicle at its :func:`moving_setpoints` setpoint
@@ -286,11 +287,15 @@ def steady_formation(
     levels : list of ndarray of int
         The vehicles by depth, leaders' levels first.
     n_followers : int
+    with_motion : bool
+        Also return how each place moves.
 
     Returns
     -------
     ndarray, shape (K, n_followers, 3)
         Ideal postures, m, m, rad.
+    motion : ndarray, shape (K, n_followers, 2)
+        With `with_motion`: each place's ``(v^r, omega^r)``, m/s, rad/s.
     """
     reference_pose = np.asarray(reference_pose, dtype=float)
     reference_speed = np.asarray(reference_speed, dtype=float)
@@ -318,4 +323,6 @@ def steady_formation(
         )
         pose[:, level] = setpoint.reshape(k, count, 3)
         speed[:, level] = motion.reshape(k, count, 2)
+    if with_motion:
+        return pose[:, :n_followers], speed[:, :n_followers]
     return pose[:, :n_followers]

@@ -204,7 +204,7 @@ class FormationGraph:
         a = self.arrays
         poses = steady_formation(reference_pose, np.asarray(reference_speed, dtype=float).reshape(-1, 2), a.offset, a.share,
                                  a.body, a.leader, a.follower, self.levels(), self.n_vehicles)
-        return poses[:, :, :2]
+        return poses[:, :, :2]  # type: ignore[index]
 
     def levels(self) -> list[NDArray[np.intp]]:
         """Vehicle indices grouped by depth (1 = hears only the reference)."""
