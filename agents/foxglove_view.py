@@ -21,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import foxglove
@@ -77,6 +78,9 @@ class FoxgloveView:
         self._latest_pose: dict[str, bytes] = {}
         self._lock = threading.Lock()
         self._next_scene = clock.monotonic() + SCENE_PERIOD
+        self._parse_key = lru_cache(maxsize=1 << 16)(keys.parse)  # a run has a few keys per process
+        # fleet's encoders end the header with the instance: one bytes search instead of a parse, for the common case
+        self._own_instance = b'"instance":%d}' % instance
 
     def _json_channel(self, key: str, kind: str) -> foxglove.Channel:
         channel = self._channels.get(key)
@@ -92,18 +96,20 @@ class FoxgloveView:
     def on_message(self, key: str, payload: bytes) -> None:
         """Bus callback: pass a fleet message on (thread-safe)."""
         try:
-            topic = keys.parse(key)
+            topic = self._parse_key(key)
         except ValueError:
             self.stats.skipped += 1
             return
-        try:
-            header = decode_header(payload)
-        except ValidationError:
-            header = None
-        with self._lock:
+        if self._own_instance not in payload[:256]:  # another writer's layout, or another run: look properly
+            try:
+                header = decode_header(payload)
+            except ValidationError:
+                header = None
             if header is None or header.instance != self.instance:
-                self.stats.foreign += 1
+                with self._lock:
+                    self.stats.foreign += 1
                 return
+        with self._lock:
             self._json_channel(key, topic.kind).log(payload, log_time=self.clock.wall_ns())
             self.stats.served += 1
             if topic.kind == "pose" and topic.vehicle is not None:
