@@ -25,6 +25,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import foxglove
+from foxglove.messages import FrameTransforms, SceneUpdate
 from pydantic import ValidationError
 
 from agents.common import RunWatch, Stop
@@ -69,8 +70,6 @@ class FoxgloveView:
         self.clock = clock
         self.instance = instance
         self.context = foxglove.Context()
-        self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context)
-        self.port = self.server.port
         self.scene = SceneBuilder(config)
         self.stats = ViewStats()
         self._channels: dict[str, foxglove.Channel] = {}
@@ -79,6 +78,16 @@ class FoxgloveView:
         self._lock = threading.Lock()
         self._next_scene = clock.monotonic() + SCENE_PERIOD
         self._parse_key = lru_cache(maxsize=1 << 16)(keys.parse)  # a run has a few keys per process
+        # every channel the run will have, advertised before any client connects: foxglove-sdk 0.30 can answer a
+        # subscription that follows a late advertisement at once with "Unknown channel ID" (3 runs in about 15
+        # on a loaded machine, before this), and the client then never gets that channel
+        graph = config.graph
+        for key in keys.run_topics(config.run.name, graph.vehicles, graph.reference):
+            self._json_channel(key, keys.parse(key).kind)
+        for topic, cls in ((self.scene.transforms_topic, FrameTransforms), (self.scene.scene_topic, SceneUpdate)):
+            self._channels[topic] = foxglove.Channel(topic, message_encoding="protobuf", schema=cls.get_schema(), context=self.context)
+        self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context)
+        self.port = self.server.port
         # fleet's encoders end the header with the instance: one bytes search instead of a parse, for the common case
         self._own_instance = b'"instance":%d}' % instance
 
@@ -124,11 +133,7 @@ class FoxgloveView:
             now = self.clock.wall_ns()
             messages = self.scene.messages(now)
             for topic, message in messages:
-                channel = self._channels.get(topic)
-                if channel is None:
-                    channel = self._channels[topic] = foxglove.Channel(topic, message_encoding="protobuf", schema=message.get_schema(),
-                                                                       context=self.context)
-                channel.log(message.encode(), log_time=now)
+                self._channels[topic].log(message.encode(), log_time=now)
             self.stats.scenes += bool(messages)
             self._next_scene = self.clock.monotonic() + SCENE_PERIOD
 

@@ -114,6 +114,15 @@ def everything(run: str) -> str:
     return f"fleet/{run}/**"
 
 
+def run_topics(run: str, vehicles: tuple[str, ...] | list[str], reference: str) -> list[str]:
+    """Every key a run's processes publish on (the queryable ``time`` keys aside)."""
+    out = [world_clock(run), world_event(run), heartbeat(run, WORLD), heartbeat(run, RECORDER)]
+    out += [f(run, reference) for f in (pose, refvel, heartbeat)]
+    for vehicle in vehicles:
+        out += [f(run, vehicle) for f in (pose, refvel, cmd, heartbeat, link, event, decision, world_pose)]
+    return out
+
+
 def foxglove_transforms(run: str) -> str:
     """The run's frames in Foxglove's schema (logs and the live view only)."""
     return f"foxglove/{check_name(run)}/transforms"

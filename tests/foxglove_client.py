@@ -28,6 +28,7 @@ class Received:
     server_info: dict = field(default_factory=dict)
     channels: dict[int, dict] = field(default_factory=dict)  # channel id -> advertised channel
     messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)  # topic -> (timestamp, payload)
+    log: list[str] = field(default_factory=list)  # what the server said besides data (advertise, status, ...), for failures
 
     def topic_channels(self) -> dict[str, dict]:
         return {c["topic"]: c for c in self.channels.values()}
@@ -46,7 +47,8 @@ def collect(url: str, wanted: set[str], count: int, timeout: float, connect_time
                 raise
             time.sleep(0.2)
     got = Received()
-    subscribed: dict[int, str] = {}
+    subscribed: dict[int, str] = {}  # subscription id -> topic
+    subscribed_channels: set[int] = set()
     end = time.monotonic() + timeout
     with socket:
         while time.monotonic() < end:
@@ -59,16 +61,21 @@ def collect(url: str, wanted: set[str], count: int, timeout: float, connect_time
                 if message["op"] == "serverInfo":
                     got.server_info = message
                 elif message["op"] == "advertise":
+                    got.log.append("advertise " + ", ".join(f"{c['id']}:{c['topic']}" for c in message["channels"]))
                     fresh = []
                     for channel in message["channels"]:
                         got.channels[channel["id"]] = channel
-                        if channel["topic"] in wanted and channel["id"] not in subscribed.values():
+                        if channel["topic"] in wanted and channel["id"] not in subscribed_channels:
                             fresh.append(channel)
                     if fresh:
                         subscriptions = [{"id": len(subscribed) + k, "channelId": c["id"]} for k, c in enumerate(fresh)]
                         for sub, channel in zip(subscriptions, fresh):
                             subscribed[sub["id"]] = channel["topic"]
+                            subscribed_channels.add(channel["id"])
                         socket.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+                        got.log.append(f"subscribe {subscriptions}")
+                else:
+                    got.log.append(frame[:300])
                 continue
             if frame[0] == 0x01:
                 subscription, stamp = struct.unpack_from("<IQ", frame, 1)

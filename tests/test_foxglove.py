@@ -128,11 +128,15 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
         output, _ = process.communicate(timeout=240)
     assert process.returncode == 0, output.decode(errors="replace")
     channels = got.topic_channels()
+    # every channel is advertised at once on connecting (a late advertisement can be refused by the SDK's server)
+    first = next(line for line in got.log if line.startswith("advertise"))
+    assert keys.foxglove_scene("triangle") in first and keys.pose("triangle", "v3") in first
+    assert not [line for line in got.log if '"op":"status"' in line.replace(" ", "")], got.log
     # the raw topics of every process, and Foxglove's own
     assert {keys.pose("triangle", v) for v in ("v1", "v2", "v3", "r")} <= set(channels)
     assert {keys.cmd("triangle", v) for v in ("v1", "v2", "v3")} <= set(channels)
     for topic in wanted:
-        assert len(got.messages.get(topic, [])) >= 5, (topic, {t: len(m) for t, m in got.messages.items()})
+        assert len(got.messages.get(topic, [])) >= 5, (topic, {t: len(m) for t, m in got.messages.items()}, got.log)
     for name in (keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle")):
         channel = channels[name]
         assert advertised_schema(channel) == OFFICIAL[channel["schemaName"]].data
