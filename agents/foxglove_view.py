@@ -32,7 +32,8 @@ from agents.common import RunWatch, Stop
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.messages import MESSAGE_TYPES, decode_header, json_schema, schema_name
+from bus.messages import decode_header
+from fleet.chunked_log import json_channel
 from fleet.config import FleetConfig
 from fleet.foxglove_scene import SceneBuilder
 
@@ -94,12 +95,7 @@ class FoxgloveView:
     def _json_channel(self, key: str, kind: str) -> foxglove.Channel:
         channel = self._channels.get(key)
         if channel is None:
-            cls = MESSAGE_TYPES[kind]
-            name = schema_name(cls)
-            schema = self._schemas.get(name)
-            if schema is None:
-                schema = self._schemas[name] = foxglove.Schema(name=name, encoding="jsonschema", data=json_schema(cls))
-            channel = self._channels[key] = foxglove.Channel(key, message_encoding="json", schema=schema, context=self.context)
+            channel = self._channels[key] = json_channel(self.context, key, kind, self._schemas)
         return channel
 
     def on_message(self, key: str, payload: bytes) -> None:

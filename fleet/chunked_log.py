@@ -28,6 +28,16 @@ from fleet.logfile import CONFIG_METADATA, PROFILE, open_exclusive
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
+def json_channel(context: foxglove.Context, topic: str, kind: str, schemas: dict[str, foxglove.Schema]) -> foxglove.Channel:
+    """A foxglove-sdk channel for a fleet topic: JSON, with its kind's JSON Schema (shared through `schemas`)."""
+    cls = MESSAGE_TYPES[kind]
+    name = schema_name(cls)
+    schema = schemas.get(name)
+    if schema is None:
+        schema = schemas[name] = foxglove.Schema(name=name, encoding="jsonschema", data=json_schema(cls))
+    return foxglove.Channel(topic, message_encoding="json", schema=schema, context=context)
+
+
 class ChunkedLogWriter:
     """Writes fleet messages to an MCAP file at `path`, locked while it is written.
 
@@ -69,12 +79,7 @@ class ChunkedLogWriter:
     def _channel(self, topic: str) -> foxglove.Channel:
         channel = self._channels.get(topic)
         if channel is None:
-            cls = MESSAGE_TYPES[keys.parse(topic).kind]
-            name = schema_name(cls)
-            schema = self._schemas.get(name)
-            if schema is None:
-                schema = self._schemas[name] = foxglove.Schema(name=name, encoding="jsonschema", data=json_schema(cls))
-            channel = self._channels[topic] = foxglove.Channel(topic, message_encoding="json", schema=schema, context=self._context)
+            channel = self._channels[topic] = json_channel(self._context, topic, keys.parse(topic).kind, self._schemas)
         return channel
 
     def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int = 0, sequence: int = 0) -> None:

@@ -40,17 +40,19 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _settings(config: dict) -> tuple[list[str], str, str, dict, tuple[float, float, float], bool]:
+    """Vehicle names, reference name and kind, the controller table, (c1, c2, c3), whether Kanayama's law."""
+    ctrl = config["controller"]
+    return ([v["name"] for v in config["vehicles"]], config["reference"].get("name", "r"), config["reference"]["kind"], ctrl,
+            (ctrl["c1"], ctrl["c2"], ctrl.get("c3", 1.0)), ctrl.get("tracking", "paper") == "kanayama")
+
+
 def simulate(config: dict, t_eval: np.ndarray) -> np.ndarray:
     """Integrate the closed loop of a TOML-shaped config dict.
 
     Returns vehicle postures at `t_eval`, shape (len(t_eval), N, 3).
     """
-    names = [v["name"] for v in config["vehicles"]]
-    ref_name = config["reference"].get("name", "r")
-    kind = config["reference"]["kind"]
-    ctrl = config["controller"]
-    c1, c2, c3 = ctrl["c1"], ctrl["c2"], ctrl.get("c3", 1.0)
-    kanayama = ctrl.get("tracking", "paper") == "kanayama"
+    names, ref_name, kind, ctrl, (c1, c2, c3), kanayama = _settings(config)
     law = ctrl.get("law", "consensus")
     sign = 1.0 if ctrl.get("coupling", "diffusive") == "paper" else -1.0
     estimator = ctrl.get("estimator", "feedforward")
@@ -150,12 +152,7 @@ def simulate_moving(config: dict, t_eval: np.ndarray, h: float = 1e-4, start: tu
 
     Returns vehicle postures at `t_eval`, shape (len(t_eval), N, 3).
     """
-    names = [v["name"] for v in config["vehicles"]]
-    ref_name = config["reference"].get("name", "r")
-    kind = config["reference"]["kind"]
-    ctrl = config["controller"]
-    c1, c2, c3 = ctrl["c1"], ctrl["c2"], ctrl.get("c3", 1.0)
-    kanayama = ctrl.get("tracking", "paper") == "kanayama"
+    names, ref_name, kind, ctrl, (c1, c2, c3), kanayama = _settings(config)
     consensus = ctrl.get("law", "consensus") == "consensus"
     sign = 1.0 if ctrl.get("coupling", "diffusive") == "paper" else -1.0
     n = len(names)
