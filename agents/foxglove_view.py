@@ -85,8 +85,10 @@ class FoxgloveView:
         graph = config.graph
         for key in keys.run_topics(config.run.name, graph.vehicles, graph.reference):
             self._json_channel(key, keys.parse(key).kind)
-        for topic, cls in ((self.scene.transforms_topic, FrameTransforms), (self.scene.scene_topic, SceneUpdate)):
-            self._channels[topic] = foxglove.Channel(topic, message_encoding="protobuf", schema=cls.get_schema(), context=self.context)
+        self._scene_channels = {  # only the main thread logs to these
+            topic: foxglove.Channel(topic, message_encoding="protobuf", schema=cls.get_schema(), context=self.context)
+            for topic, cls in ((self.scene.transforms_topic, FrameTransforms), (self.scene.scene_topic, SceneUpdate))
+        }
         self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context)
         self.port = self.server.port
         # fleet's encoders end the header with the instance: one bytes search instead of a parse, for the common case
@@ -124,14 +126,14 @@ class FoxgloveView:
         """The frames and scene as of the latest poses."""
         with self._lock:
             latest, self._latest_pose = self._latest_pose, {}
-            for name, payload in latest.items():
-                self.scene.update_from_pose(name, payload)
-            now = self.clock.wall_ns()
-            messages = self.scene.messages(now)
-            for topic, message in messages:
-                self._channels[topic].log(message.encode(), log_time=now)
+        # built outside the lock: only this thread uses the builder and its two channels
+        now = self.clock.wall_ns()
+        messages = self.scene.messages_from_poses(latest, now)
+        for topic, message in messages:
+            self._scene_channels[topic].log(message.encode(), log_time=now)
+        with self._lock:
             self.stats.scenes += bool(messages)
-            self._next_scene = self.clock.monotonic() + SCENE_PERIOD
+        self._next_scene = self.clock.monotonic() + SCENE_PERIOD
 
     def due(self) -> bool:
         return self.clock.monotonic() >= self._next_scene

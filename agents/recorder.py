@@ -144,14 +144,14 @@ class RecorderAgent:
         """The fleet's frames and 3D scene as of the latest poses, at the current wall time."""
         with self._lock:
             latest, self._latest_pose = self._latest_pose, {}
-            if self._closed:
-                return
-            for name, payload in latest.items():
-                self.scene.update_from_pose(name, payload)
-            now = self.clock.wall_ns()
-            for topic, message in self.scene.messages(now):
-                self.writer.write_foxglove(topic, message, now)
-            self._next_scene = self.clock.monotonic() + SCENE_PERIOD
+        # built outside the lock (only this thread uses the builder): the bus's callback thread keeps writing meanwhile
+        now = self.clock.wall_ns()
+        messages = self.scene.messages_from_poses(latest, now)
+        with self._lock:
+            if not self._closed:
+                for topic, message in messages:
+                    self.writer.write_foxglove(topic, message, now)
+        self._next_scene = self.clock.monotonic() + SCENE_PERIOD
 
     def flush(self) -> None:
         """Close the writer's open chunk: what a kill can lose is what came after."""

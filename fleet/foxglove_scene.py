@@ -122,9 +122,12 @@ class SceneBuilder:
         self.update(name, pose, error)
         return True
 
-    def update_all(self, poses: Mapping[str, Posture], errors: Mapping[str, Posture]) -> None:
-        for name, pose in poses.items():
-            self.update(name, pose, errors.get(name, (0.0, 0.0, 0.0)))
+    def messages_from_poses(self, latest: Mapping[str, bytes], t_ns: int) -> list[tuple[str, FrameTransforms | SceneUpdate]]:
+        """Take the latest ``pose`` payload of each vertex (see :meth:`update_from_pose`), then :meth:`messages` at `t_ns`:
+        the step the recorder and the live view both take ten times a second."""
+        for name, payload in latest.items():
+            self.update_from_pose(name, payload)
+        return self.messages(t_ns)
 
     def transforms(self, t_ns: int) -> FrameTransforms:
         """``world`` -> each vertex heard so far, at log time `t_ns`."""
