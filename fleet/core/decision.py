@@ -277,14 +277,18 @@ def decide_commands(
         if not all_heard:
             mode[np.bincount(follower, samples.heard, minlength=n) < np.bincount(follower, minlength=n)] = WAIT
     leader_pose, leader_refvel, leader_trig = samples.pose, samples.refvel, samples.trig
+    leader_speed = samples.speed
+    setpoint_feedforward = law.feedforward == "setpoint"
     predicting = mode == PREDICT
     if failsafe.compensate or (not all_tracking and predicting.any()):
-        # dead-reckon samples to now with the leader's own v, omega (the core's exact step)
+        # dead-reckon samples to now with the leader's own v, omega (the core's exact step), and those with their rates
         reckon = np.full(follower.shape, failsafe.compensate) | predicting.take(follower)
         age = np.where(reckon, samples.age, 0.0)
         refvel_age = np.where(reckon, samples.refvel_age, 0.0)
         leader_pose = integrate_unicycle(leader_pose, samples.speed[:, 0] * age, samples.speed[:, 1] * age, 1.0)
         leader_refvel = leader_refvel + refvel_age[:, None] * samples.refvel_rate
+        if setpoint_feedforward and samples.accel is not None:
+            leader_speed = leader_speed + age[:, None] * samples.accel
         leader_trig = None
     acting = (mode == TRACK) | predicting
     all_acting = all_tracking or bool(acting.all())
@@ -309,16 +313,12 @@ def decide_commands(
         rows, mask = here
         leader_refvel = leader_refvel.copy()
         leader_refvel[mask] = estimate.take(rows, axis=0)
-    setpoint_feedforward = law.feedforward == "setpoint"
     if setpoint_feedforward:
         if here is not None:
             raise ValueError("the setpoint feedforward needs every leader's command of the instant: decide level by level")
-        speed = samples.speed
-        accel = samples.accel if samples.accel is not None else np.zeros_like(speed)
-        if failsafe.compensate or (not all_tracking and predicting.any()):
-            speed = speed + age[:, None] * accel
         body = edges.body if edges.body is not None else np.zeros(follower.shape, dtype=bool)
-        setpoint, motion = moving_setpoints(leader_pose, speed, accel, edges.offset, edges.share, body, follower, n)
+        accel = samples.accel if samples.accel is not None else np.zeros_like(leader_speed)
+        setpoint, motion = moving_setpoints(leader_pose, leader_speed, accel, edges.offset, edges.share, body, follower, n)
         error = error_coordinates(pose, setpoint)
     else:
         error = tracking_errors(pose, leader_pose, edges.offset, edges.share, follower, pose_trig=pose_trig, leader_trig=leader_trig)
