@@ -42,6 +42,7 @@ class StatusBoard:
         graph = config.graph
         self._offsets = dict(zip(graph.vehicles, graph.formation_offsets().tolist()))
         self._body_frame = graph.has_body_frame
+        self._places: tuple[float, np.ndarray] | None = None  # the turning formation at the latest pose time: (t, (N, 2))
         self.vehicles = {name: VehicleStatus() for name in graph.vehicles}
         self.world_t = 0.0
         self.world_finished = False
@@ -69,8 +70,10 @@ class StatusBoard:
             if isinstance(message, Pose):
                 ref = self.config.reference_model.state(message.header.t)
                 status.t = message.header.t
-                if self._body_frame:  # the formation turns: compose it for this instant
-                    place = self.config.graph.formation_positions(ref.pose, ref.refvel)[0, self.config.graph.index(topic.vehicle)]
+                if self._body_frame:  # the formation turns: compose it once per instant, for every vehicle's pose of it
+                    if self._places is None or self._places[0] != message.header.t:
+                        self._places = (message.header.t, self.config.graph.formation_positions(ref.pose, ref.refvel)[0])
+                    place = self._places[1][self.config.graph.index(topic.vehicle)]
                     status.formation_error = float(np.hypot(place[0] - message.x, place[1] - message.y))
                 else:
                     ox, oy = self._offsets[topic.vehicle]  # type: ignore[index]

@@ -61,6 +61,8 @@ class RunLog:
     events: tuple[Event, ...] = ()
     links: tuple[LinkRow, ...] = ()  # the per-link table (logs of fleet up)
     secured: dict[str, bool] = field(default_factory=dict)  # per process heard: did its session authenticate
+    # body-frame formations, composed once per set of sample times (a simulator's vehicles share theirs)
+    _places: dict[bytes, Array] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def vehicles(self) -> tuple[str, ...]:
@@ -88,7 +90,11 @@ class RunLog:
         s = self.series[vehicle]
         ref = self.config.reference_model.state(s.t)
         if graph.has_body_frame:
-            place = graph.formation_positions(ref.pose, ref.refvel)[:, graph.index(vehicle)]
+            key = s.t.tobytes()
+            places = self._places.get(key)
+            if places is None:
+                places = self._places[key] = graph.formation_positions(ref.pose, ref.refvel)
+            place = places[:, graph.index(vehicle)]
             return s.t, np.hypot(place[:, 0] - s.pose[:, 0], place[:, 1] - s.pose[:, 1])
         offset = graph.formation_offsets()[graph.index(vehicle)]
         return s.t, np.hypot(ref.x + offset[0] - s.pose[:, 0], ref.y + offset[1] - s.pose[:, 1])
