@@ -62,6 +62,17 @@ def launched(argv: list[str], marker: str, **popen: object) -> Iterator[subproce
             time.sleep(0.1)
 
 
+def fleet_up_log(config_path: str | Path, out: Path, duration: float, *extra: str, speed: float = 2.0, timeout: float = 240) -> Path:
+    """Run ``fleet up`` of `config_path` to its end on a fresh loopback hub, quiet; assert it exits 0; return the log `out`."""
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    argv = fleet_argv("up", str(config_path), "--duration", repr(duration), "--speed", repr(speed), "--out", str(out), "--hub", hub,
+                      "-q", *extra)
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=timeout)
+    assert process.returncode == 0, output.decode(errors="replace")
+    return out
+
+
 def wait_for(predicate, timeout: float, poll: float = 0.1) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -11,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import CONFIGS
 from continuous_reference import simulate_moving
-from e2e import fleet_argv, free_port, launched
+from e2e import fleet_argv, fleet_up_log
 from simhelp import run
 
 from fleet.analysis import load_run, report
@@ -163,13 +162,8 @@ def test_an_unknown_frame_exits_2_naming_the_field(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_fleet_up_runs_a_body_frame_formation_and_replays_exactly(tmp_path: Path) -> None:
-    data = copy.deepcopy(_wedge())
-    hub = f"tcp/127.0.0.1:{free_port()}"
-    out = tmp_path / "wedge.mcap"
-    argv = fleet_argv("up", str(WEDGE), "--duration", "40", "--speed", "2", "--out", str(out), "--hub", hub, "-q")
-    with launched(argv, hub) as process:
-        output, _ = process.communicate(timeout=240)
-    assert process.returncode == 0, output.decode(errors="replace")
+    data = _wedge()
+    out = fleet_up_log(WEDGE, tmp_path / "wedge.mcap", 40.0)
     rows = {r.name: r for r in report(load_run(out))}
     assert set(rows) == {v["name"] for v in data["vehicles"]}
     # real processes at 20 Hz with asynchronous leaders: within a few centimetres of the turning formation

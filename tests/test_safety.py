@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import CONFIGS
-from e2e import fleet_argv, free_port, launched
+from e2e import fleet_up_log
 from simhelp import run
 from typer.testing import CliRunner
 
@@ -105,12 +105,7 @@ def test_fleet_report_gives_every_pairs_closest_approach(tmp_path: Path) -> None
 
 @pytest.mark.slow
 def test_fleet_up_keeps_the_distance_through_the_world_and_replays_exactly(tmp_path: Path) -> None:
-    hub = f"tcp/127.0.0.1:{free_port()}"
-    out = tmp_path / "swap.mcap"
-    argv = fleet_argv("up", str(SWAP), "--duration", "30", "--speed", "2", "--out", str(out), "--hub", hub, "-q")
-    with launched(argv, hub) as process:
-        output, _ = process.communicate(timeout=240)
-    assert process.returncode == 0, output.decode(errors="replace")
+    out = fleet_up_log(SWAP, tmp_path / "swap.mcap", 30.0)
     closest = closest_approaches(load_run(out))
     assert len(closest) == 6 and closest[0].distance >= 0.95 * 1.0, closest[0]
     checks = check(out)  # the neighbours the world sent are in the log: decisions re-execute exactly
