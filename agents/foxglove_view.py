@@ -7,8 +7,9 @@ through foxglove-sdk's WebSocket server (not a hand-made one):
 
 - every fleet topic as it is, JSON with the message's JSON Schema (the log's
   channels);
-- ten times a second, the frames and the 3D scene in Foxglove's own schemas
-  (:mod:`fleet.foxglove_scene`), from the latest poses.
+- ten times a second, the frames and the 3D scene in Foxglove's own schemas,
+  JSON with Foxglove's JSON Schemas (:mod:`fleet.foxglove_scene`), from the
+  latest poses.
 
 ``fleet replay RUN.mcap --foxglove`` serves a log the same way
 (:func:`serve_log`): every channel of the log with its own schema, at the
@@ -25,7 +26,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import foxglove
-from foxglove.messages import FrameTransforms, SceneUpdate
 from pydantic import ValidationError
 
 from agents.common import RunWatch, Stop
@@ -33,7 +33,7 @@ from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.messages import decode_header
-from fleet.chunked_log import json_channel
+from fleet.chunked_log import foxglove_channel, json_channel
 from fleet.config import FleetConfig
 from fleet.foxglove_scene import SceneBuilder
 
@@ -86,8 +86,7 @@ class FoxgloveView:
         for key in keys.run_topics(config.run.name, graph.vehicles, graph.reference):
             self._json_channel(key, keys.parse(key).kind)
         self._scene_channels = {  # only the main thread logs to these
-            topic: foxglove.Channel(topic, message_encoding="protobuf", schema=cls.get_schema(), context=self.context)
-            for topic, cls in ((self.scene.transforms_topic, FrameTransforms), (self.scene.scene_topic, SceneUpdate))
+            topic: foxglove_channel(self.context, topic) for topic in (self.scene.transforms_topic, self.scene.scene_topic)
         }
         self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context)
         self.port = self.server.port
@@ -129,8 +128,8 @@ class FoxgloveView:
         # built outside the lock: only this thread uses the builder and its two channels
         now = self.clock.wall_ns()
         messages = self.scene.messages_from_poses(latest, now)
-        for topic, message in messages:
-            self._scene_channels[topic].log(message.encode(), log_time=now)
+        for topic, payload in messages:
+            self._scene_channels[topic].log(payload, log_time=now)
         with self._lock:
             self.stats.scenes += bool(messages)
         self._next_scene = self.clock.monotonic() + SCENE_PERIOD

@@ -146,11 +146,11 @@ class RecorderAgent:
             latest, self._latest_pose = self._latest_pose, {}
         # built outside the lock (only this thread uses the builder): the bus's callback thread keeps writing meanwhile
         now = self.clock.wall_ns()
-        messages = self.scene.messages_from_poses(latest, now)
+        payloads = self.scene.messages_from_poses(latest, now)
         with self._lock:
             if not self._closed:
-                for topic, message in messages:
-                    self.writer.write_foxglove(topic, message, now)
+                for topic, payload in payloads:
+                    self.writer.write_foxglove(topic, payload, now)
         self._next_scene = self.clock.monotonic() + SCENE_PERIOD
 
     def flush(self) -> None:

@@ -138,6 +138,17 @@ def is_foxglove(key: str) -> bool:
     return key.startswith("foxglove/")
 
 
+_FOXGLOVE_SCHEMAS = {"transforms": "foxglove.FrameTransforms", "scene": "foxglove.SceneUpdate"}
+
+
+def foxglove_schema(key: str) -> str:
+    """The Foxglove schema name of a Foxglove-schema topic; ValueError if `key` is not one."""
+    parts = key.split("/")
+    if len(parts) != 3 or parts[0] != "foxglove" or parts[2] not in _FOXGLOVE_SCHEMAS:
+        raise ValueError(f"'{key}' is not a Foxglove-schema topic (foxglove/{{run}}/transforms or foxglove/{{run}}/scene)")
+    return _FOXGLOVE_SCHEMAS[parts[2]]
+
+
 @dataclass(frozen=True)
 class Topic:
     """A parsed key: ``kind`` is one of :data:`VEHICLE_KINDS`, ``world_pose`` or ``clock``."""

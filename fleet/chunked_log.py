@@ -23,6 +23,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from bus import keys
 from bus.messages import MESSAGE_TYPES, json_schema, schema_name
 from fleet.config import FleetConfig
+from fleet.foxglove_schemas import json_schema_bytes
 from fleet.logfile import CONFIG_METADATA, PROFILE, open_exclusive
 
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
@@ -35,6 +36,13 @@ def json_channel(context: foxglove.Context, topic: str, kind: str, schemas: dict
     schema = schemas.get(name)
     if schema is None:
         schema = schemas[name] = foxglove.Schema(name=name, encoding="jsonschema", data=json_schema(cls))
+    return foxglove.Channel(topic, message_encoding="json", schema=schema, context=context)
+
+
+def foxglove_channel(context: foxglove.Context, topic: str) -> foxglove.Channel:
+    """A foxglove-sdk channel for a Foxglove-schema topic: JSON, with Foxglove's JSON Schema of its type."""
+    name = keys.foxglove_schema(topic)
+    schema = foxglove.Schema(name=name, encoding="jsonschema", data=json_schema_bytes(name))
     return foxglove.Channel(topic, message_encoding="json", schema=schema, context=context)
 
 
@@ -87,13 +95,12 @@ class ChunkedLogWriter:
         self._channel(topic).log(payload, log_time=log_time)
         self.count += 1
 
-    def write_foxglove(self, topic: str, message: object, log_time: int) -> None:
-        """Write a message of Foxglove's own schemas (``foxglove.messages``), protobuf-encoded with the SDK's schema."""
+    def write_foxglove(self, topic: str, payload: bytes, log_time: int) -> None:
+        """Write a JSON-encoded message of Foxglove's own schemas (:mod:`fleet.foxglove_scene`) on a Foxglove-schema topic."""
         channel = self._channels.get(topic)
         if channel is None:
-            channel = self._channels[topic] = foxglove.Channel(topic, message_encoding="protobuf", schema=message.get_schema(),  # type: ignore[attr-defined]
-                                                               context=self._context)
-        channel.log(message.encode(), log_time=log_time)  # type: ignore[attr-defined]
+            channel = self._channels[topic] = foxglove_channel(self._context, topic)
+        channel.log(payload, log_time=log_time)
         self.count += 1
 
     def flush(self) -> None:

@@ -91,8 +91,8 @@ class SnapshotLogger:
             for i, name in enumerate(self._names):
                 scene.update(name, tuple(pose[i]), tuple(error[i]))  # type: ignore[arg-type]
             scene.update(self._config.reference.name, tuple(ref[:3]))  # type: ignore[arg-type]
-            for topic, message in scene.messages(stamp):
-                self._writer.write_foxglove(topic, message, stamp)  # type: ignore[union-attr]
+            for topic, payload in scene.messages(stamp):
+                self._writer.write_foxglove(topic, payload, stamp)  # type: ignore[union-attr]
 
     def run_log(self) -> RunLog:
         """The logged run as :func:`fleet.analysis.load_run` reads it from the file (the same numbers)."""

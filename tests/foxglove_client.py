@@ -15,7 +15,6 @@ import struct
 import time
 from dataclasses import dataclass, field
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -85,15 +84,6 @@ def collect(url: str, wanted: set[str], count: int, timeout: float, connect_time
             if wanted and all(len(got.messages.get(t, [])) >= count for t in wanted):
                 break
     return got
-
-
-def protobuf_class(schema_name: str, schema: bytes):
-    """The message class of a protobuf schema (a serialized FileDescriptorSet, as in MCAP and the protocol)."""
-    files = descriptor_pb2.FileDescriptorSet.FromString(schema)
-    pool = descriptor_pool.DescriptorPool()
-    for proto in files.file:
-        pool.Add(proto)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
 
 
 def advertised_schema(channel: dict) -> bytes:

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import tarfile
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
+import jsonschema
 import pytest
 from conftest import CONFIGS, config_dict
 from e2e import fleet_argv, free_port, launched
-from foxglove.messages import FrameTransforms, SceneUpdate
-from foxglove_client import advertised_schema, collect, protobuf_class
-from google.protobuf import unknown_fields
+from foxglove_client import advertised_schema, collect
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
@@ -20,16 +23,78 @@ from agents.foxglove_view import parse_address, serve_log
 from bus import keys
 from fleet.cli import app
 from fleet.config import parse_config
+from fleet.foxglove_schemas import SUPPORTED, json_schema, json_schema_bytes
 from fleet.sim_log import simulate_to_log
 
-OFFICIAL = {"foxglove.FrameTransforms": FrameTransforms.get_schema(), "foxglove.SceneUpdate": SceneUpdate.get_schema()}
+OFFICIAL = {name: json_schema_bytes(name) for name in ("foxglove.FrameTransforms", "foxglove.SceneUpdate")}
+# Foxglove's published JSON Schemas: `npm pack @foxglove/schemas@2.1.0 --pack-destination ~/.cache/fleet` (.ci/run does)
+FOXGLOVE_SCHEMAS_PACKAGE = Path(os.environ.get("FLEET_FOXGLOVE_SCHEMAS", Path.home() / ".cache" / "fleet" / "foxglove-schemas-2.1.0.tgz"))
+
+
+def _strict(schema: object) -> object:
+    """`schema` refusing, in every object, a field it does not define (Foxglove's files allow extra fields)."""
+    if isinstance(schema, list):
+        return [_strict(item) for item in schema]
+    if not isinstance(schema, dict):
+        return schema
+    out = {key: _strict(value) for key, value in schema.items()}
+    if "properties" in schema:
+        out["additionalProperties"] = False
+    return out
+
+
+def _namespace(value: object) -> object:
+    if isinstance(value, dict):
+        return SimpleNamespace(**{key: _namespace(item) for key, item in value.items()})
+    if isinstance(value, list):
+        return [_namespace(item) for item in value]
+    return value
 
 
 def _valid(schema_name: str, schema: bytes, payload: bytes):
-    """Decode `payload` with the schema, refusing anything the schema does not define."""
-    message = protobuf_class(schema_name, schema).FromString(payload)
-    assert len(unknown_fields.UnknownFieldSet(message)) == 0
-    return message
+    """Decode a JSON `payload` and validate it against its JSON Schema, refusing any field the schema does not define."""
+    assert schema == OFFICIAL[schema_name]  # Foxglove's JSON Schema of that type
+    message = json.loads(payload)
+    jsonschema.Draft202012Validator(_strict(json.loads(schema))).validate(message)
+    return _namespace(message)
+
+
+def _published_schemas(package: Path) -> dict[str, dict]:
+    """The JSON Schemas of @foxglove/schemas' npm package (its jsonschema module: one JSON object per export)."""
+    with tarfile.open(package) as archive:
+        member = archive.extractfile("package/dist/jsonschema/index.js")
+        if member is None:
+            raise FileNotFoundError(f"{package}: no package/dist/jsonschema/index.js")
+        text = member.read().decode()
+    found = re.findall(r"^exports\.(\w+) = (\{.*?^\});$", text, flags=re.M | re.S)
+    return {name: json.loads(body) for name, body in found}
+
+
+def _without_descriptions(schema: object) -> object:
+    if isinstance(schema, list):
+        return [_without_descriptions(item) for item in schema]
+    if isinstance(schema, dict):
+        return {key: _without_descriptions(value) for key, value in schema.items() if key not in ("description", "$comment")}
+    return schema
+
+
+@pytest.mark.skipif(not FOXGLOVE_SCHEMAS_PACKAGE.is_file(),
+                    reason=f"Foxglove's published JSON Schemas are not at hand ({FOXGLOVE_SCHEMAS_PACKAGE}): "
+                           "npm pack @foxglove/schemas@2.1.0 --pack-destination ~/.cache/fleet (CI does)")
+def test_the_json_schemas_made_from_the_sdk_are_foxgloves_published_ones() -> None:
+    published = _published_schemas(FOXGLOVE_SCHEMAS_PACKAGE)
+    assert len(published) >= 40 and published["SceneUpdate"]["title"] == "foxglove.SceneUpdate"
+    for name in SUPPORTED:
+        assert json_schema(name) == _without_descriptions(published[name.removeprefix("foxglove.")]), name
+
+
+def test_json_schemas_are_only_made_for_the_types_they_are_exact_for() -> None:
+    scene = json_schema("foxglove.SceneUpdate")
+    line_type = scene["properties"]["entities"]["items"]["properties"]["lines"]["items"]["properties"]["type"]
+    assert line_type == {"title": "foxglove.LineType",
+                         "oneOf": [{"title": "LINE_STRIP", "const": 0}, {"title": "LINE_LOOP", "const": 1}, {"title": "LINE_LIST", "const": 2}]}
+    with pytest.raises(ValueError, match="CameraCalibration"):  # its fixed array lengths are not in the SDK's descriptors
+        json_schema("foxglove.CameraCalibration")
 
 
 def _check_scene(transforms, scene, vertices: set[str], edges: int, poses: dict[str, tuple[float, float, float]] | None) -> None:
@@ -59,8 +124,7 @@ def test_every_foxglove_message_of_a_sim_log_validates_and_shows_the_fleet(tmp_p
     with open(out, "rb") as stream:
         for schema, channel, message in make_reader(stream).iter_messages():
             if keys.is_foxglove(channel.topic):
-                assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
-                assert schema.data == OFFICIAL[schema.name].data  # foxglove-sdk's own schema
+                assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
                 foxglove.append((schema.name, schema.data, message.data, message.log_time))
             elif keys.parse(channel.topic).kind == "pose":
                 body = json.loads(message.data)
@@ -139,7 +203,7 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
         assert len(got.messages.get(topic, [])) >= 5, (topic, {t: len(m) for t, m in got.messages.items()}, got.log)
     for name in (keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle")):
         channel = channels[name]
-        assert advertised_schema(channel) == OFFICIAL[channel["schemaName"]].data
+        assert channel["encoding"] == "json" and advertised_schema(channel) == OFFICIAL[channel["schemaName"]]
     transforms_channel, scene_channel = channels[keys.foxglove_transforms("triangle")], channels[keys.foxglove_scene("triangle")]
     transforms = _valid("foxglove.FrameTransforms", advertised_schema(transforms_channel), got.messages[keys.foxglove_transforms("triangle")][-1][1])
     scene = _valid("foxglove.SceneUpdate", advertised_schema(scene_channel), got.messages[keys.foxglove_scene("triangle")][-1][1])
@@ -149,7 +213,6 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
     with open(out, "rb") as stream:
         for schema, channel, message in make_reader(stream).iter_messages():
             if keys.is_foxglove(channel.topic):
-                assert schema.data == OFFICIAL[schema.name].data
                 _valid(schema.name, schema.data, message.data)
                 counts[schema.name] += 1
     assert min(counts.values()) > 100  # 10 a second over a 20 s run
