@@ -1,15 +1,19 @@
 """The live view: a run served to Foxglove over its WebSocket protocol.
 
 ``fleet up CONFIG --foxglove [HOST:]PORT`` starts this as a process of its own
-(role ``foxglove``), so that its work never competes with a vehicle's thread:
-it hears the whole run (``fleet/{run}/**``, as the recorder does) and serves,
-through foxglove-sdk's WebSocket server (not a hand-made one):
+(role ``foxglove``), so that its work never competes with a vehicle's thread.
+It advertises every channel of the run at once and serves, through
+foxglove-sdk's WebSocket server (not a hand-made one):
 
 - every fleet topic as it is, JSON with the message's JSON Schema (the log's
   channels);
 - ten times a second, the frames and the 3D scene in Foxglove's own schemas,
   JSON with Foxglove's JSON Schemas (:mod:`fleet.foxglove_scene`), from the
   latest poses.
+
+It hears only what its clients take: a fleet topic is subscribed on the bus
+while a client subscribes to its channel, and the poses while one takes the
+frames or the scene. With no client it adds nothing to the fleet's traffic.
 
 ``fleet replay RUN.mcap --foxglove`` serves a log the same way
 (:func:`serve_log`): every channel of the log with its own schema, at the
@@ -64,10 +68,16 @@ class ViewStats:
 
 
 class FoxgloveView:
-    """Serves what it hears on a foxglove-sdk WebSocket server at ``host:port``."""
+    """Serves what it hears on a foxglove-sdk WebSocket server at ``host:port``.
 
-    def __init__(self, config: FleetConfig, clock: Clock, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, instance: int = 0) -> None:
+    It is the server's listener too: clients' subscriptions decide what it
+    subscribes to on `bus` (:meth:`on_subscribe`, :meth:`on_unsubscribe`).
+    """
+
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+                 instance: int = 0) -> None:
         self.config = config
+        self.bus = bus
         self.clock = clock
         self.instance = instance
         self.context = foxglove.Context()
@@ -88,10 +98,51 @@ class FoxgloveView:
         self._scene_channels = {  # only the main thread logs to these
             topic: foxglove_channel(self.context, topic) for topic in (self.scene.transforms_topic, self.scene.scene_topic)
         }
-        self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context)
+        self._pose_keys = frozenset(keys.pose(config.run.name, name) for name in graph.vertex_names)
+        self._clients: dict[str, set[int]] = {}  # topic -> ids of the clients subscribed to it
+        self._heard: set[str] = set()  # bus keys subscribed for them
+        self._subscription_lock = threading.Lock()  # the server's thread calls the listener
+        self._closing = False
+        self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context,
+                                            server_listener=self)
         self.port = self.server.port
         # fleet's encoders end the header with the instance: one bytes search instead of a parse, for the common case
         self._own_instance = b'"instance":%d}' % instance
+
+    def on_subscribe(self, client: foxglove.websocket.Client, channel: foxglove.websocket.ChannelView) -> None:
+        """Server listener: a client took `channel`; hear what it needs."""
+        with self._subscription_lock:
+            if not self._closing:
+                self._clients.setdefault(channel.topic, set()).add(client.id)
+                self._rehear()
+
+    def on_unsubscribe(self, client: foxglove.websocket.Client, channel: foxglove.websocket.ChannelView) -> None:
+        """Server listener: a client left `channel` (or went away); stop hearing what no one needs."""
+        with self._subscription_lock:
+            if not self._closing:  # (stopping the server unsubscribes every client: the bus may be closing too)
+                self._clients.get(channel.topic, set()).discard(client.id)
+                self._rehear()
+
+    def wanted(self) -> set[str]:
+        """The bus keys the clients' subscriptions need now."""
+        taken = {topic for topic, clients in self._clients.items() if clients}
+        wanted = {topic for topic in taken if topic in self._channels}
+        if taken & set(self._scene_channels):
+            wanted |= self._pose_keys
+        return wanted
+
+    def _rehear(self) -> None:
+        wanted = self.wanted()
+        for key in sorted(wanted - self._heard):
+            self.bus.subscribe(key, self.on_message)
+        for key in sorted(self._heard - wanted):
+            self.bus.unsubscribe(key)
+        self._heard = wanted
+
+    @property
+    def scene_taken(self) -> bool:
+        """Whether any client takes the frames or the scene (else they are not made)."""
+        return any(self._clients.get(topic) for topic in self._scene_channels)
 
     def _json_channel(self, key: str, kind: str) -> foxglove.Channel:
         channel = self._channels.get(key)
@@ -116,8 +167,9 @@ class FoxgloveView:
                     self.stats.foreign += 1
                 return
         with self._lock:
-            self._json_channel(key, topic.kind).log(payload, log_time=self.clock.wall_ns())
-            self.stats.served += 1
+            if self._clients.get(key):  # (poses are heard for the scene even when no client takes them raw)
+                self._json_channel(key, topic.kind).log(payload, log_time=self.clock.wall_ns())
+                self.stats.served += 1
             if topic.kind == "pose" and topic.vehicle is not None:
                 self._latest_pose[topic.vehicle] = payload
 
@@ -127,7 +179,7 @@ class FoxgloveView:
             latest, self._latest_pose = self._latest_pose, {}
         # built outside the lock: only this thread uses the builder and its two channels
         now = self.clock.wall_ns()
-        messages = self.scene.messages_from_poses(latest, now)
+        messages = self.scene.messages_from_poses(latest, now) if self.scene_taken else []
         for topic, payload in messages:
             self._scene_channels[topic].log(payload, log_time=now)
         with self._lock:
@@ -138,15 +190,16 @@ class FoxgloveView:
         return self.clock.monotonic() >= self._next_scene
 
     def close(self) -> None:
+        with self._subscription_lock:
+            self._closing = True
         self.server.stop()
 
 
 def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
         instance: int = 0) -> ViewStats:
     """Serve the run at ``host:port`` until `stop` is set or the run ends."""
-    view = FoxgloveView(config, clock, host, port, instance)
+    view = FoxgloveView(config, bus, clock, host, port, instance)
     watch = RunWatch(config.run.name, clock, instance)
-    bus.subscribe(keys.everything(config.run.name), view.on_message)
     bus.subscribe(watch.key, watch.on_payload)
     try:
         while not stop.is_set() and not watch.ended():

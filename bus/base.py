@@ -33,6 +33,10 @@ class Bus(Protocol):
         """
         ...
 
+    def unsubscribe(self, key: str) -> None:
+        """Stop every subscription made on exactly `key` (none: nothing happens)."""
+        ...
+
     def serve(self, key: str, server: Server) -> None:
         """Answer every query on `key` with ``server(request payload)`` (a queryable)."""
         ...

@@ -15,7 +15,7 @@ class MemoryBus:
     def __init__(self, hub: list[tuple[str, Callback]] | None = None, servers: dict[str, Server] | None = None) -> None:
         self._hub: list[tuple[str, Callback]] = hub if hub is not None else []
         self._servers: dict[str, Server] = servers if servers is not None else {}
-        self._mine: list[str] = []
+        self._mine: list[tuple[str, Callback]] = []
         self.published: list[tuple[str, bytes]] = []
         self.closed = False
 
@@ -33,7 +33,14 @@ class MemoryBus:
     def subscribe(self, key: str, callback: Callback) -> None:
         self._check_open()
         self._hub.append((key, callback))
-        self._mine.append(key)
+        self._mine.append((key, callback))
+
+    def unsubscribe(self, key: str) -> None:
+        self._check_open()
+        gone = [entry for entry in self._mine if entry[0] == key]
+        self._mine = [entry for entry in self._mine if entry[0] != key]
+        for entry in gone:
+            self._hub.remove(entry)
 
     def serve(self, key: str, server: Server) -> None:
         self._check_open()
@@ -49,7 +56,7 @@ class MemoryBus:
 
     @property
     def subscriptions(self) -> tuple[str, ...]:
-        return tuple(self._mine)
+        return tuple(key for key, _callback in self._mine)
 
     def close(self) -> None:
         self.closed = True

@@ -53,7 +53,8 @@ class ZenohBus:
     """:class:`bus.base.Bus` over a Zenoh session.
 
     Publishers are declared once per key and kept; subscriber handles are
-    kept for the life of the bus (an undeclared handle stops delivery).
+    kept until :meth:`unsubscribe` or the end of the bus (an undeclared
+    handle stops delivery).
     """
 
     def __init__(self, settings: BusSettings) -> None:
@@ -63,7 +64,7 @@ class ZenohBus:
         except zenoh.ZError as error:
             raise BusError(describe_open_error(error, settings)) from None
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscribers: list[zenoh.Subscriber] = []
+        self._subscribers: list[tuple[str, zenoh.Subscriber]] = []
         self._queryables: list[zenoh.Queryable] = []
         self._keys: list[str] = []
         self._lock = threading.Lock()
@@ -92,8 +93,16 @@ class ZenohBus:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
         with self._lock:
-            self._subscribers.append(self._session.declare_subscriber(key, on_sample))
+            self._subscribers.append((key, self._session.declare_subscriber(key, on_sample)))
             self._keys.append(key)
+
+    def unsubscribe(self, key: str) -> None:
+        with self._lock:
+            gone = [subscriber for subscribed, subscriber in self._subscribers if subscribed == key]
+            self._subscribers = [(subscribed, subscriber) for subscribed, subscriber in self._subscribers if subscribed != key]
+            self._keys = [subscribed for subscribed in self._keys if subscribed != key]
+        for subscriber in gone:  # outside the lock: undeclaring waits for a running callback
+            subscriber.undeclare()
 
     def serve(self, key: str, server: Server) -> None:
         def on_query(query: zenoh.Query) -> None:
@@ -131,7 +140,9 @@ class ZenohBus:
             for publisher in self._publishers.values():
                 publisher.undeclare()
         # outside the lock: undeclaring a subscriber waits for its running callback, which may be publishing
-        for subscriber in self._subscribers:
+        with self._lock:
+            subscribers, self._subscribers = self._subscribers, []
+        for _key, subscriber in subscribers:
             subscriber.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()

@@ -266,3 +266,40 @@ def test_the_scene_ignores_what_is_not_a_pose_and_caps_big_fleets() -> None:
     big = SceneBuilder(tree_config(SCENE_MAX_VEHICLES + 1))
     big.update("v1", (0.0, 0.0, 0.0))
     assert [topic for topic, _ in big.messages(0)] == [big.transforms_topic]  # only the frames above the cap
+
+
+def test_the_live_view_hears_only_what_its_clients_take() -> None:
+    from types import SimpleNamespace as Client
+
+    from agents.foxglove_view import FoxgloveView
+    from bus.clock import SystemClock
+    from bus.memory import MemoryBus
+    from bus.messages import COMPID_CONTROLLER, encode_fields
+
+    config = parse_config(config_dict("triangle"))
+    bus = MemoryBus()
+    view = FoxgloveView(config, bus, SystemClock(), port=0)
+    try:
+        assert bus.subscriptions == ()  # no client: nothing more on the fleet's network
+        pose_v1, scene = keys.pose("triangle", "v1"), keys.foxglove_scene("triangle")
+        first, second = Client(id=1), Client(id=2)
+        view.on_subscribe(first, Client(id=10, topic=pose_v1))
+        view.on_subscribe(second, Client(id=10, topic=pose_v1))
+        assert bus.subscriptions == (pose_v1,)  # once, however many clients take it
+        view.on_subscribe(second, Client(id=11, topic=scene))
+        every_pose = {keys.pose("triangle", name) for name in ("v1", "v2", "v3", "r")}
+        assert set(bus.subscriptions) == every_pose and view.scene_taken  # the scene is made of every pose
+        sender = bus.sibling()
+        for name in ("v1", "v2"):
+            sender.publish(keys.pose("triangle", name), encode_fields("pose", config.sysids[name], COMPID_CONTROLLER, 0, 1, 0.0,
+                                                                      [1.0, 2.0, 0.0] + [0.0] * 7))
+        assert view.stats.served == 1  # v1 raw (taken); v2 only for the scene
+        view.send_scene()
+        assert view.stats.scenes == 1
+        view.on_unsubscribe(second, Client(id=11, topic=scene))
+        view.on_unsubscribe(first, Client(id=10, topic=pose_v1))
+        assert bus.subscriptions == (pose_v1,) and not view.scene_taken  # the second client still takes v1's pose
+        view.on_unsubscribe(second, Client(id=10, topic=pose_v1))
+        assert bus.subscriptions == ()
+    finally:
+        view.close()
