@@ -11,6 +11,7 @@ hears (the world makes one up), so two runs of the same name never mix.
 
 from __future__ import annotations
 
+import os
 import secrets
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ from bus.settings import BusSettings
 from fleet.config import FleetConfig
 
 ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
+VIEW_NICENESS = 10  # the foxglove process's nice increment
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,10 @@ def run_role(
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
     stop = stop_on_signals()
     die_with_launcher()
+    if role == "foxglove":
+        # the live view is best effort: it takes the CPU the fleet leaves. Before any thread starts (zenoh's, the
+        # server's), since on Linux a thread inherits its creator's niceness
+        os.nice(VIEW_NICENESS)
     from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
 
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree

@@ -5,7 +5,14 @@ ping-pong between two processes (the floor any Zenoh-based design pays).
 The vehicle is a real `fleet agent vehicle` process; this process plays the
 world and the reference. Prints a table, then one JSON line.
 
-    python benchmarks/bench_latency.py [--rate 100] [--seconds 20]
+With ``--foxglove``, rounds of three runs each, in turn: without the live
+view; with it and a client (its own process) taking what Foxglove takes with
+the shipped layout open (``layout``: frames, scene, poses, link reports); and
+with a client taking every channel (``all``). The order turns from round to
+round, so that drift of the machine's load falls on each alike; the ratios
+are the medians over the rounds of each round's ratio to its own run without.
+
+    python benchmarks/bench_latency.py [--rate 100] [--seconds 20] [--foxglove [--rounds 3]]
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, zenoh_config
 from fleet.config import parse_config
+from fleet.foxglove_layout import layout_topics
 from fleet.generate import dump_toml
 
 PONGER = """
@@ -92,7 +100,8 @@ def raw_ping_pong(rate: float, seconds: float) -> list[float]:
 VIEWER = """
 import json, sys, time
 from websockets.sync.client import connect
-# as Foxglove would: subscribe to every channel the live view advertises; print the count when stdin closes
+# as Foxglove would: subscribe to the channels named in argv[2] (a JSON list, or "all"); print the count when stdin closes
+topics = None if sys.argv[2] == "all" else set(json.loads(sys.argv[2]))
 deadline = time.monotonic() + 30
 while True:
     try:
@@ -117,7 +126,7 @@ with ws:
         if isinstance(frame, str):
             message = json.loads(frame)
             if message.get("op") == "advertise":
-                fresh = [c["id"] for c in message["channels"] if c["id"] not in subscribed]
+                fresh = [c["id"] for c in message["channels"] if c["id"] not in subscribed and (topics is None or c["topic"] in topics)]
                 subscribed.update(fresh)
                 ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in fresh]}))
         else:
@@ -132,7 +141,11 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def fleet_round_trip(rate: float, seconds: float, foxglove: bool = False) -> tuple[list[float], int, int, dict[str, float]]:
+def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None) -> tuple[list[float], int, int, dict[str, float]]:
+    """Pose -> cmd samples (s), commands missing, messages the client got, CPU seconds per process.
+
+    `foxglove`: None (no live view), ``"layout"`` or ``"all"`` (what its client takes).
+    """
     hub = f"tcp/127.0.0.1:{free_port()}"
     data = {
         "run": {"name": "latency", "duration": 3600.0, "dt": 0.01, "control_rate": 100.0},
@@ -161,12 +174,13 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: bool = False) -> tup
             )
             view = client = None
             received = 0
-            if foxglove:  # the live view of fleet up --foxglove, and a client (its own process) taking everything it serves
+            if foxglove is not None:  # the live view of fleet up --foxglove, and a client (its own process)
                 port = free_port()
                 view = subprocess.Popen(
                     [sys.executable, "-m", "fleet", "agent", "foxglove", str(path), "--hub", hub, "--instance", "1",
                      "--foxglove", f"127.0.0.1:{port}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                client = subprocess.Popen([sys.executable, "-c", VIEWER, f"ws://127.0.0.1:{port}"], stdin=subprocess.PIPE,
+                taken = "all" if foxglove == "all" else json.dumps(layout_topics(config))
+                client = subprocess.Popen([sys.executable, "-c", VIEWER, f"ws://127.0.0.1:{port}", taken], stdin=subprocess.PIPE,
                                           stdout=subprocess.PIPE, text=True)
             cpu: dict[str, float] = {}
             try:
@@ -212,11 +226,12 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=100.0, help="messages per second, both measurements")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--foxglove", action="store_true", help="also measure with the live view (fleet up --foxglove) serving a client")
+    parser.add_argument("--rounds", type=int, default=3, help="with --foxglove: rounds of (without, layout, all)")
     args = parser.parse_args()
     raw = percentiles(raw_ping_pong(args.rate, args.seconds))
     fleet_samples, missing, _, _ = fleet_round_trip(args.rate, args.seconds)
     fleet = percentiles(fleet_samples)
-    figures = {
+    figures: dict[str, object] = {
         "rate_hz": args.rate,
         "raw_ping_pong_p50_us": raw["p50_us"], "raw_ping_pong_p99_us": raw["p99_us"],
         "fleet_pose_to_cmd_p50_us": fleet["p50_us"], "fleet_pose_to_cmd_p99_us": fleet["p99_us"],
@@ -225,22 +240,38 @@ def main() -> None:
         "p99_ratio_fleet_to_raw": fleet["p99_us"] / raw["p99_us"],
         "cpu_count": os.cpu_count(),
     }
-    if args.foxglove:
-        viewed_samples, viewed_missing, served, cpu = fleet_round_trip(args.rate, args.seconds, foxglove=True)
-        viewed = percentiles(viewed_samples)
-        figures.update({
-            "foxglove_pose_to_cmd_p50_us": viewed["p50_us"], "foxglove_pose_to_cmd_p99_us": viewed["p99_us"],
-            "foxglove_missing_commands": viewed_missing, "foxglove_messages_to_client": served,
-            "p50_ratio_foxglove_to_raw": viewed["p50_us"] / raw["p50_us"],
-            "p50_ratio_foxglove_to_fleet": viewed["p50_us"] / fleet["p50_us"],
-            "foxglove_view_cpu_s": cpu.get("view", 0.0), "foxglove_client_cpu_s": cpu.get("client", 0.0),
-            "vehicle_cpu_s": cpu.get("vehicle", 0.0),
-        })
-        print(f"with the Foxglove view      p50 {viewed['p50_us']:8.0f} us  p99 {viewed['p99_us']:8.0f} us  ({viewed['n']} samples, "
-              f"{viewed_missing} missing; {served} messages to the client)")
     print(f"raw zenoh ping-pong        p50 {raw['p50_us']:8.0f} us  p99 {raw['p99_us']:8.0f} us  ({raw['n']} samples)")
     print(f"fleet world pose -> cmd     p50 {fleet['p50_us']:8.0f} us  p99 {fleet['p99_us']:8.0f} us  ({fleet['n']} samples, {missing} missing)")
-    print(f"ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 2)")
+    print(f"ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 1.5)")
+    if args.foxglove:
+        modes: list[str | None] = [None, "layout", "all"]
+        rounds: list[dict[str, dict[str, float]]] = []
+        for k in range(args.rounds):
+            result: dict[str, dict[str, float]] = {}
+            for mode in modes[k % 3:] + modes[:k % 3]:  # the order turns each round
+                samples, lost, served, cpu = fleet_round_trip(args.rate, args.seconds, foxglove=mode)
+                stats = percentiles(samples)
+                result[mode or "without"] = {"p50_us": stats["p50_us"], "p99_us": stats["p99_us"], "missing": lost,
+                                             "to_client": served, "view_cpu_s": cpu.get("view", 0.0), "client_cpu_s": cpu.get("client", 0.0),
+                                             "vehicle_cpu_s": cpu.get("vehicle", 0.0)}
+            rounds.append(result)
+            line = "  ".join(f"{name} p50 {r['p50_us']:5.0f} us" for name, r in result.items())
+            print(f"round {k + 1}: {line}")
+        for mode in ("layout", "all"):
+            ratios = [r[mode]["p50_us"] / r["without"]["p50_us"] for r in rounds]
+            p99_ratios = [r[mode]["p99_us"] / r["without"]["p99_us"] for r in rounds]
+            figures.update({
+                f"foxglove_{mode}_p50_ratio_to_without": float(np.median(ratios)),
+                f"foxglove_{mode}_p50_ratios": ratios,
+                f"foxglove_{mode}_p99_ratio_to_without": float(np.median(p99_ratios)),
+                f"foxglove_{mode}_missing_commands": sum(int(r[mode]["missing"]) for r in rounds),
+                f"foxglove_{mode}_messages_to_client": [int(r[mode]["to_client"]) for r in rounds],
+                f"foxglove_{mode}_view_cpu_s": [r[mode]["view_cpu_s"] for r in rounds],
+                f"foxglove_{mode}_client_cpu_s": [r[mode]["client_cpu_s"] for r in rounds],
+            })
+            print(f"with the view, client taking {mode:6s}: p50 {np.median(ratios):.2f}x without (rounds: "
+                  + ", ".join(f"{x:.2f}" for x in ratios) + ")")
+        figures["foxglove_without_p50_us"] = [r["without"]["p50_us"] for r in rounds]
     print(json.dumps(figures))
 
 

@@ -63,6 +63,15 @@ def layout_for(config: FleetConfig) -> fl.Layout:
         fl.SplitItem(proportion=3, content=three_d), fl.SplitItem(proportion=2, content=tabs)]))
 
 
+def layout_topics(config: FleetConfig) -> list[str]:
+    """The topics Foxglove subscribes to with this layout open: the frames and scene, the vehicles' poses, the link reports."""
+    run = config.run.name
+    graph = config.graph
+    followers = sorted({e.follower for e in graph.edges})
+    return ([keys.foxglove_transforms(run), keys.foxglove_scene(run)] + [keys.pose(run, name) for name in graph.vehicles]
+            + [keys.link(run, name) for name in followers])
+
+
 def layout_json(config: FleetConfig) -> str:
     """The layout as the JSON Foxglove imports (indented, ending in a newline)."""
     import json
