@@ -2,7 +2,9 @@
 
 Decoding a log message by message through pydantic costs about 12 us each;
 a 1000-vehicle log has 300 000 of them. Here the payloads of one kind are
-parsed as one JSON array and checked as columns: every message must have
+parsed as one JSON array and checked as columns (the kinds' :data:`FIELDS`
+must be all of their models' fields, or every batch takes the slow way; a
+test holds them together): every message must have
 exactly the model's keys, numbers of the right type and range, finite
 floats. What passes is what :func:`bus.messages.decode` would accept; if
 any payload fails the checks, the whole batch is decoded message by message
@@ -12,12 +14,12 @@ are dropped, as :func:`fleet.logfile.iter_records` drops them.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from operator import itemgetter
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic_core import from_json
 
 from bus.messages import MESSAGE_TYPES, Header, decode
 
@@ -25,7 +27,7 @@ Array = NDArray[np.float64]
 
 # the body fields kept per kind, in column order
 FIELDS: dict[str, tuple[str, ...]] = {
-    "pose": ("x", "y", "theta", "xe", "ye", "thetae", "v", "omega"),
+    "pose": ("x", "y", "theta", "xe", "ye", "thetae", "v", "omega", "v_rate", "omega_rate"),
     "refvel": ("v_hat", "omega_hat", "v_hat_rate", "omega_hat_rate"),
     "cmd": ("v", "omega"),
 }
@@ -75,7 +77,8 @@ def _bulk(kind: str, payloads: list[bytes]) -> Columns | None:
     if set(fields) | {"header"} != set(MESSAGE_TYPES[kind].model_fields):
         return None  # a kind whose optional fields are not all kept: take the models' way
     try:
-        decoded = json.loads(b"[" + b",".join(payloads) + b"]")
+        # pydantic's Rust JSON parser (the one the models use): 0.23 s for 101 000 poses against json's 0.59 s
+        decoded = from_json(b"[" + b",".join(payloads) + b"]")
     except ValueError:
         return None
     if len(decoded) != len(payloads):
