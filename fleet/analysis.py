@@ -128,7 +128,8 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
     """
     config = read_config(path)
     names = set(config.graph.vertex_names)
-    found = scan_log(path)
+    # without velocities the commands are not read at all (a third of a big log); refvel is kept for link reports
+    found = scan_log(path, None if velocities else _not_commands)
     topics = []
     for name in found.topics:
         try:
@@ -147,10 +148,10 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
     tally = LinkTally()
     events: list[Event] = []
     secured: dict[str, bool] = {}
-    for position in np.flatnonzero(message_kind < 0).tolist():  # the small topics, message by message
+    small_channel = np.array([t is not None and t.kind not in _SERIES_KINDS for t in topics], dtype=bool)
+    small = small_channel.take(found.channel) if len(found) else np.zeros(0, dtype=bool)
+    for position in np.flatnonzero(small).tolist():  # the small topics, message by message
         topic = topics[found.channel[position]]
-        if topic is None or topic.kind in _SERIES_KINDS:
-            continue
         try:
             m = decode(topic.kind, found.data[position])
         except ValueError:
@@ -187,6 +188,13 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
             command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
         series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured)
+
+
+def _not_commands(topic: str) -> bool:
+    try:
+        return keys.parse(topic).kind != "cmd"
+    except ValueError:
+        return True
 
 
 def _groups(owner: NDArray[np.intp]) -> list[tuple[int, NDArray[np.intp]]]:

@@ -14,6 +14,9 @@ are dropped, as :func:`fleet.logfile.iter_records` drops them.
 
 from __future__ import annotations
 
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from operator import itemgetter
 
@@ -71,15 +74,37 @@ def decode_columns(kind: str, payloads: list[bytes]) -> Columns:
     return columns if columns is not None else _one_by_one(kind, payloads)
 
 
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """No cyclic garbage collection meanwhile: parsing makes only acyclic dicts and lists, and the collector's
+    passes over them, as they pile up, cost a quarter of the decoding (0.49 against 0.65 s for 101 000 poses)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def _bulk(kind: str, payloads: list[bytes]) -> Columns | None:
     """All payloads at once, or None if any of them is not a clean message."""
     fields = FIELDS[kind]
     if set(fields) | {"header"} != set(MESSAGE_TYPES[kind].model_fields):
         return None  # a kind whose optional fields are not all kept: take the models' way
-    try:
-        # pydantic's Rust JSON parser (the one the models use): 0.23 s for 101 000 poses against json's 0.59 s
-        decoded = from_json(b"[" + b",".join(payloads) + b"]")
-    except ValueError:
+    with _collector_paused():
+        try:
+            # pydantic's Rust JSON parser (the one the models use): 0.23 s for 101 000 poses against json's 0.59 s
+            decoded = from_json(b"[" + b",".join(payloads) + b"]")
+        except ValueError:
+            return None
+        return _checked(kind, payloads, decoded)
+
+
+def _checked(kind: str, payloads: list[bytes], decoded: object) -> Columns | None:
+    """The columns of the parsed batch `decoded`, or None if any message is not a clean one of `kind`."""
+    fields = FIELDS[kind]
+    if not isinstance(decoded, list):
         return None
     if len(decoded) != len(payloads):
         return None  # a payload held several values
