@@ -1,7 +1,8 @@
 """Latency: world pose published -> that vehicle's command received by the world.
 
-Beside it, in the same run and at the same message rate, a raw zenoh-python
-ping-pong between two processes (the floor any Zenoh-based design pays).
+Beside it, in the same process and at the same message rate, a raw
+zenoh-python ping-pong between two processes (the floor any Zenoh-based
+design pays), in interleaved rounds: the ratio is the median of the rounds'.
 The vehicle is a real `fleet agent vehicle` process; this process plays the
 world and the reference. Prints a table, then one JSON line.
 
@@ -12,7 +13,7 @@ with a client taking every channel (``all``). The order turns from round to
 round, so that drift of the machine's load falls on each alike; the ratios
 are the medians over the rounds of each round's ratio to its own run without.
 
-    python benchmarks/bench_latency.py [--rate 100] [--seconds 20] [--foxglove [--rounds 3]]
+    python benchmarks/bench_latency.py [--rate 100] [--seconds 10] [--rounds 3] [--foxglove]
 """
 
 from __future__ import annotations
@@ -224,25 +225,37 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None) -
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rate", type=float, default=100.0, help="messages per second, both measurements")
-    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--seconds", type=float, default=10.0, help="per run")
     parser.add_argument("--foxglove", action="store_true", help="also measure with the live view (fleet up --foxglove) serving a client")
-    parser.add_argument("--rounds", type=int, default=3, help="with --foxglove: rounds of (without, layout, all)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of (raw, fleet); with --foxglove also of (without, layout, all)")
     args = parser.parse_args()
-    raw = percentiles(raw_ping_pong(args.rate, args.seconds))
-    fleet_samples, missing, _, _ = fleet_round_trip(args.rate, args.seconds)
-    fleet = percentiles(fleet_samples)
+    # raw and fleet in interleaved rounds (the order turning each round): this VM's noise drifts over minutes
+    raw_rounds, fleet_rounds, missing = [], [], 0
+    for k in range(args.rounds):
+        for which in (("raw", "fleet") if k % 2 == 0 else ("fleet", "raw")):
+            if which == "raw":
+                raw_rounds.append(percentiles(raw_ping_pong(args.rate, args.seconds)))
+            else:
+                samples, lost, _, _ = fleet_round_trip(args.rate, args.seconds)
+                fleet_rounds.append(percentiles(samples))
+                missing += lost
+    ratios = [f["p50_us"] / r["p50_us"] for f, r in zip(fleet_rounds, raw_rounds)]
+    p99_ratios = [f["p99_us"] / r["p99_us"] for f, r in zip(fleet_rounds, raw_rounds)]
+    raw = {key: float(np.median([r[key] for r in raw_rounds])) for key in ("p50_us", "p99_us")}
+    fleet = {key: float(np.median([f[key] for f in fleet_rounds])) for key in ("p50_us", "p99_us")}
     figures: dict[str, object] = {
-        "rate_hz": args.rate,
+        "rate_hz": args.rate, "rounds": args.rounds, "seconds_per_run": args.seconds,
         "raw_ping_pong_p50_us": raw["p50_us"], "raw_ping_pong_p99_us": raw["p99_us"],
         "fleet_pose_to_cmd_p50_us": fleet["p50_us"], "fleet_pose_to_cmd_p99_us": fleet["p99_us"],
         "fleet_missing_commands": missing,
-        "p50_ratio_fleet_to_raw": fleet["p50_us"] / raw["p50_us"],
-        "p99_ratio_fleet_to_raw": fleet["p99_us"] / raw["p99_us"],
+        "p50_ratio_fleet_to_raw": float(np.median(ratios)), "p50_ratios_fleet_to_raw": ratios,
+        "p99_ratio_fleet_to_raw": float(np.median(p99_ratios)),
         "cpu_count": os.cpu_count(),
     }
-    print(f"raw zenoh ping-pong        p50 {raw['p50_us']:8.0f} us  p99 {raw['p99_us']:8.0f} us  ({raw['n']} samples)")
-    print(f"fleet world pose -> cmd     p50 {fleet['p50_us']:8.0f} us  p99 {fleet['p99_us']:8.0f} us  ({fleet['n']} samples, {missing} missing)")
-    print(f"ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 1.5)")
+    for k, (r, f) in enumerate(zip(raw_rounds, fleet_rounds)):
+        print(f"round {k + 1}: raw zenoh ping-pong p50 {r['p50_us']:6.0f} us  fleet world pose -> cmd p50 {f['p50_us']:6.0f} us  "
+              f"ratio {ratios[k]:.2f}")
+    print(f"median ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 1.5); {missing} commands missing")
     if args.foxglove:
         modes: list[str | None] = [None, "layout", "all"]
         rounds: list[dict[str, dict[str, float]]] = []
