@@ -30,7 +30,8 @@ from dataclasses import dataclass
 
 WORLD = "world"
 RECORDER = "recorder"
-RESERVED_NAMES = (WORLD, RECORDER)
+FOXGLOVE = "foxglove"  # the live view's process (its credentials, its log)
+RESERVED_NAMES = (WORLD, RECORDER, FOXGLOVE)
 VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat", "link", "event", "decision")
 NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
 _NAME = re.compile(NAME_PATTERN)

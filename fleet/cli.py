@@ -595,15 +595,13 @@ def up(
     from agents.launcher import default_log_dir, plan
     from agents.launcher import up as launch
     from agents.status import StatusBoard
+    from bus import keys
     from bus.zenoh_bus import ZenohBus
 
     config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
     foxglove_at = None
     if foxglove is not None:
         host, port = _foxglove_address(foxglove)
-        if secrets_dir is not None:
-            raise _fail("--foxglove with --secrets: the access-control list has no foxglove process (serve a secured run's log with "
-                        "fleet replay RUN.mcap --foxglove)")
         _port_free(host, port)
         foxglove_at = f"{host}:{port}"
     watcher_settings = None
@@ -613,7 +611,8 @@ def up(
 
         try:
             for name in processes(config):
-                load(secrets_dir, name)  # every file is there and readable, before anything starts
+                if name != keys.FOXGLOVE or foxglove_at is not None:
+                    load(secrets_dir, name)  # every file is there and readable, before anything starts
             router_hub = load(secrets_dir, "router")["listen"]["endpoints"][0]
             watcher_settings = from_secrets(load(secrets_dir, "launcher"))
         except SecretsError as error:

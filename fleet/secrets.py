@@ -7,8 +7,9 @@ folder only its owner can read (0700, files 0600):
 - ``router.json5``: a Zenoh router config: the listen endpoint, user/password
   authentication, and the access-control list;
 - ``<process>.json5``: a complete client config per process (``world``,
-  ``recorder``, the reference, each vehicle, and ``launcher`` for the live
-  table of ``fleet up``): mode client, the endpoint, its own credentials.
+  ``recorder``, the reference, each vehicle, ``launcher`` for the live
+  table of ``fleet up``, and ``foxglove`` for its live view): mode client,
+  the endpoint, its own credentials.
 
 The list is default deny. Per subject (one per process):
 
@@ -19,7 +20,8 @@ The list is default deny. Per subject (one per process):
 - the reference puts its own keys and hears the world's clock and heartbeat;
 - the world puts its own keys and hears every ``cmd`` and every heartbeat;
 - the recorder hears ``fleet/{run}/**`` and puts only its own heartbeat;
-- the launcher only hears what the live table shows.
+- the launcher only hears what the live table shows;
+- the live view (``fleet up --foxglove``) hears ``fleet/{run}/**`` and puts nothing.
 
 With a ``tls/`` endpoint it also makes a CA and the router's certificate (the
 endpoint's host, ``localhost``, ``127.0.0.1`` and ``router`` as names) and the
@@ -62,8 +64,8 @@ class Rights:
 
 
 def processes(config: FleetConfig) -> list[str]:
-    """Every process that gets credentials: the world, the recorder, the reference, each vehicle, the launcher."""
-    return [keys.WORLD, keys.RECORDER, config.reference.name, *config.graph.vehicles, LAUNCHER]
+    """Every process that gets credentials: the world, the recorder, the reference, each vehicle, the launcher, the live view."""
+    return [keys.WORLD, keys.RECORDER, config.reference.name, *config.graph.vehicles, LAUNCHER, keys.FOXGLOVE]
 
 
 def rights(config: FleetConfig) -> dict[str, Rights]:
@@ -81,6 +83,7 @@ def rights(config: FleetConfig) -> dict[str, Rights]:
         config.reference.name: Rights(put=(own(config.reference.name),), hear=(keys.world_clock(run), world_beat),
                                       serve=(keys.time(run, config.reference.name),)),
         LAUNCHER: Rights(hear=(keys.of_kind(run, "pose"), keys.of_kind(run, "cmd"), keys.heartbeats(run), keys.world_clock(run))),
+        keys.FOXGLOVE: Rights(hear=(keys.everything(run),)),  # a viewer: it subscribes to what its clients take
     }
     for vehicle in graph.vehicles:
         leaders = graph.leaders(vehicle)

@@ -59,7 +59,8 @@ def test_a_secured_compose_file_gives_each_service_only_its_own_secrets(tmp_path
     assert services["router"]["secrets"] == ["router.json5", "users.txt", "router-key.pem", "router-cert.pem"]
     assert services["vehicle-v2"]["secrets"] == ["v2.json5", "ca.pem"]  # nobody else's password
     assert all(service["command"][-2:] == ["--secrets", "/run/secrets"] for name, service in services.items() if name != "router")
-    assert set(document["secrets"]) == {f.name for f in folder.iterdir()} - {"launcher.json5"}  # compose has no launcher
+    # compose has no launcher and no live view
+    assert set(document["secrets"]) == {f.name for f in folder.iterdir()} - {"launcher.json5", "foxglove.json5"}
     assert all(Path(entry["file"]).is_absolute() for entry in document["secrets"].values())
     missing = runner.invoke(app, ["compose", "configs/triangle.toml", "--secrets", str(tmp_path / "nothing")])
     assert missing.exit_code == 2 and "no router.json5" in missing.output

@@ -218,6 +218,28 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
     assert min(counts.values()) > 100  # 10 a second over a 20 s run
 
 
+@pytest.mark.slow
+def test_a_secured_run_is_served_live_through_the_routers_access_control(tmp_path: Path) -> None:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    folder = tmp_path / "secrets"
+    assert CliRunner().invoke(app, ["secrets", str(CONFIGS / "triangle.toml"), "--hub", hub, "--out", str(folder)]).exit_code == 0
+    port = free_port()
+    argv = fleet_argv("up", str(CONFIGS / "triangle.toml"), "--secrets", str(folder), "--duration", "30", "--speed", "2",
+                      "--out", str(tmp_path / "run.mcap"), "-q", "--foxglove", f"127.0.0.1:{port}")
+    wanted = {keys.foxglove_scene("triangle"), keys.pose("triangle", "v3"), keys.link("triangle", "v3")}
+    with launched(argv, hub) as process:
+        got = collect(f"ws://127.0.0.1:{port}", wanted, count=5, timeout=60.0, connect_timeout=60.0)
+        output, _ = process.communicate(timeout=240)
+    text = " ".join(output.decode(errors="replace").split())
+    assert process.returncode == 0, text
+    assert "access control: 0 messages denied" in text
+    for topic in wanted:  # the view's subscriptions passed the router's list, with its own credentials
+        assert len(got.messages.get(topic, [])) >= 5, (topic, {t: len(m) for t, m in got.messages.items()}, got.log)
+    scene_channel = got.topic_channels()[keys.foxglove_scene("triangle")]
+    scene = _valid("foxglove.SceneUpdate", advertised_schema(scene_channel), got.messages[keys.foxglove_scene("triangle")][-1][1])
+    assert {"v1", "v2", "v3", "r", "graph"} <= {entity.id for entity in scene.entities}
+
+
 def test_the_shipped_layout_is_the_triangles_and_names_only_real_topics(tmp_path: Path) -> None:
     import re
 

@@ -24,7 +24,7 @@ from bus.settings import from_secrets
 from fleet.analysis import load_run, report
 from fleet.cli import app
 from fleet.config import load_config
-from fleet.secrets import denials, load, processes, rights
+from fleet.secrets import Rights, denials, load, processes, rights
 from fleet.simulator import Simulation
 
 TRIANGLE = CONFIGS / "triangle.toml"
@@ -68,6 +68,7 @@ def test_the_list_is_default_deny_and_follows_the_graph() -> None:
     assert router_rights["v2"].hear == ("fleet/triangle/world/v2/pose", "fleet/triangle/world/heartbeat", "fleet/triangle/r/pose",
                                         "fleet/triangle/r/refvel", "fleet/triangle/r/heartbeat")
     assert router_rights["recorder"].put == ("fleet/triangle/recorder/heartbeat",)
+    assert router_rights["foxglove"] == Rights(hear=("fleet/triangle/**",))  # the live view: hears, never puts
 
 
 def test_denials_are_read_from_the_routers_log_and_evaluations_are_not_counted() -> None:
@@ -177,6 +178,11 @@ def test_a_secured_fleet_runs_as_the_unsecured_one_and_says_so(tmp_path: Path, s
 
 def test_missing_or_unreadable_credentials_name_the_process(tmp_path: Path) -> None:
     folder, _hub = _secrets(tmp_path)
+    (folder / "foxglove.json5").unlink()  # a folder from before the live view had credentials: fine without --foxglove
+    result = CliRunner().invoke(app, ["up", str(TRIANGLE), "--secrets", str(folder), "--foxglove", str(free_port()), "-q"])
+    assert result.exit_code == 2 and "no credentials for process 'foxglove'" in " ".join(result.output.split())
+    result = CliRunner().invoke(app, ["up", str(TRIANGLE), "--secrets", str(folder), "--speed", "0", "-q"])
+    assert result.exit_code == 2 and "--speed must be > 0" in result.output  # past the credentials: not needed without it
     (folder / "v3.json5").unlink()
     result = CliRunner().invoke(app, ["up", str(TRIANGLE), "--secrets", str(folder), "-q"])
     assert result.exit_code == 2 and "no credentials for process 'v3'" in " ".join(result.output.split())
