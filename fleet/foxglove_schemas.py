@@ -65,7 +65,7 @@ class _Definitions:
 
     def message(self, name: str) -> dict:
         if name in _WELL_KNOWN:
-            return json.loads(json.dumps(_WELL_KNOWN[name]))  # a copy: callers may keep it
+            return json.loads(json.dumps(_WELL_KNOWN[name]))  # a copy: the result is built on
         message = self.messages[name]
         properties = {field.name: self._field(field) for field in message.field}
         return {"title": name, "type": "object", "properties": properties, "required": list(properties)}
@@ -96,23 +96,24 @@ class _Definitions:
         return item
 
 
-@cache
 def json_schema(schema_name: str) -> dict:
-    """Foxglove's JSON Schema of `schema_name` (e.g. ``"foxglove.SceneUpdate"``), from foxglove-sdk's definition.
+    """Foxglove's JSON Schema of `schema_name` (e.g. ``"foxglove.SceneUpdate"``), from foxglove-sdk's definition
+    (a new dict each call).
 
     Raises
     ------
     ValueError
         If `schema_name` is not one of :data:`SUPPORTED`.
     """
+    return json.loads(json_schema_bytes(schema_name))
+
+
+@cache
+def json_schema_bytes(schema_name: str) -> bytes:
+    """:func:`json_schema` serialised, as a channel's ``jsonschema`` schema data (made once per name)."""
     import foxglove.messages
 
     if schema_name not in SUPPORTED:
         raise ValueError(f"no JSON Schema for {schema_name!r} here: only {', '.join(SUPPORTED)}")
     cls = getattr(foxglove.messages, schema_name.removeprefix("foxglove."))
-    return _Definitions(cls.get_schema().data).message(schema_name)
-
-
-def json_schema_bytes(schema_name: str) -> bytes:
-    """:func:`json_schema` serialised, as a channel's ``jsonschema`` schema data."""
-    return json.dumps(json_schema(schema_name), separators=(",", ":")).encode()
+    return json.dumps(_Definitions(cls.get_schema().data).message(schema_name), separators=(",", ":")).encode()
