@@ -39,11 +39,10 @@ from bus.clock import Clock
 from bus.messages import decode_header
 from fleet.chunked_log import foxglove_channel, json_channel
 from fleet.config import FleetConfig
-from fleet.foxglove_scene import SceneBuilder
+from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
-SCENE_PERIOD = 0.1  # s of wall time between two scene messages
 
 
 def parse_address(text: str) -> tuple[str, int]:

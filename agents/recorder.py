@@ -29,10 +29,9 @@ from bus.link import Sender
 from bus.messages import COMPID_RECORDER, RECORDER_SYSID, decode_header
 from fleet.config import FleetConfig
 from fleet.chunked_log import ChunkedLogWriter
-from fleet.foxglove_scene import SceneBuilder
+from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
 
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
-SCENE_PERIOD = 0.1  # s of wall time between two Foxglove frames-and-scene messages
 
 
 @dataclass
