@@ -116,7 +116,7 @@ class SceneBuilder:
         self.error: dict[str, Posture] = {}
         self.trails: dict[str, deque[tuple[float, float]]] = {name: deque(maxlen=trail_points) for name in self.names}
         self._trail_points: dict[str, deque[str]] = {name: deque(maxlen=trail_points) for name in self.names}  # as JSON
-        self._bodies = {name: self._body(name) for name in self.names}
+        self._bodies: dict[str, tuple[str, str]] = {}  # made at a vertex's first scene (none above the cap)
         self._quoted = {name: _json(name) for name in self.names}
         self.transforms_topic = keys.foxglove_transforms(self.run)
         self.scene_topic = keys.foxglove_scene(self.run)
@@ -184,7 +184,10 @@ class SceneBuilder:
         entities: list[str] = []
         for name, (x, y, theta) in self.pose.items():
             _color_solid, ghost = self.colors[name]
-            before, after = self._bodies[name]
+            parts = self._bodies.get(name)
+            if parts is None:
+                parts = self._bodies[name] = self._body(name)
+            before, after = parts
             entities.append(before + stamp_json + after)
             if name != self.reference:
                 sx, sy, stheta = setpoint_of((x, y, theta), self.error[name])
