@@ -66,7 +66,6 @@ class ZenohBus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[tuple[str, zenoh.Subscriber]] = []
         self._queryables: list[zenoh.Queryable] = []
-        self._keys: list[str] = []
         self._lock = threading.Lock()
         # puts and close() exclude each other: an undeclare while another thread is inside put() fails
         # ("Already borrowed"), and a put after close must be dropped, not raised, in a late callback
@@ -94,13 +93,13 @@ class ZenohBus:
 
         with self._lock:
             self._subscribers.append((key, self._session.declare_subscriber(key, on_sample)))
-            self._keys.append(key)
 
     def unsubscribe(self, key: str) -> None:
         with self._lock:
+            if self._closed:  # close() undeclared them all
+                return
             gone = [subscriber for subscribed, subscriber in self._subscribers if subscribed == key]
             self._subscribers = [(subscribed, subscriber) for subscribed, subscriber in self._subscribers if subscribed != key]
-            self._keys = [subscribed for subscribed in self._keys if subscribed != key]
         for subscriber in gone:  # outside the lock: undeclaring waits for a running callback
             subscriber.undeclare()
 
@@ -125,7 +124,7 @@ class ZenohBus:
 
     @property
     def subscriptions(self) -> tuple[str, ...]:
-        return tuple(self._keys)
+        return tuple(key for key, _subscriber in self._subscribers)
 
     def peers(self) -> int:
         """Number of Zenoh peers and routers this session is connected to."""
@@ -141,7 +140,7 @@ class ZenohBus:
                 publisher.undeclare()
         # outside the lock: undeclaring a subscriber waits for its running callback, which may be publishing
         with self._lock:
-            subscribers, self._subscribers = self._subscribers, []
+            subscribers = list(self._subscribers)  # kept: `subscriptions` still names them
         for _key, subscriber in subscribers:
             subscriber.undeclare()
         for queryable in self._queryables:
