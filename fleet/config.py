@@ -8,6 +8,7 @@ message names the TOML field (``reference.radius``, ``edges[2].leader``).
 from __future__ import annotations
 
 import tomllib
+from dataclasses import replace
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
@@ -285,9 +286,10 @@ class SafetyConfig(_Strict):
     @property
     def params(self) -> SafetyParams:
         lookahead = self.lookahead if self.lookahead is not None else self.min_distance / 4.0
-        barrier = self.min_distance + 2.0 * lookahead
-        sensing = self.sensing_range if self.sensing_range is not None else 4.0 * barrier
-        return SafetyParams(self.min_distance, sensing, lookahead, self.gain)
+        params = SafetyParams(self.min_distance, self.sensing_range or 0.0, lookahead, self.gain)
+        if self.sensing_range is None:  # the default, from the filter's own barrier distance
+            params = replace(params, sensing_range=4.0 * params.barrier_distance)
+        return params
 
     @model_validator(mode="after")
     def _sees_far_enough(self) -> SafetyConfig:
