@@ -26,7 +26,7 @@ from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.link import Sender
-from bus.messages import COMPID_RECORDER, RECORDER_SYSID, decode_header
+from bus.messages import COMPID_RECORDER, RECORDER_SYSID, header_instance
 from fleet.config import FleetConfig
 from fleet.chunked_log import ChunkedLogWriter
 from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
@@ -90,11 +90,11 @@ class RecorderAgent:
                 self.stats.skipped += 1
             return
         try:
-            header = decode_header(payload)
+            instance: int | None = header_instance(payload)
         except ValidationError:
-            header = None
+            instance = None
         with self._lock:
-            if header is None or header.instance != self.instance:
+            if instance != self.instance:
                 self.stats.foreign += 1
                 return
             if self._closed:
@@ -103,7 +103,7 @@ class RecorderAgent:
                 self.heard.add(topic.vehicle)
                 if topic.vehicle == keys.WORLD:
                     self.watch.on_payload(key, payload)
-            self.writer.write_raw(key, payload, arrival, header.stamp, header.seq)
+            self.writer.write_raw(key, payload, arrival)
             if topic.kind == "pose" and topic.vehicle is not None:
                 self._latest_pose[topic.vehicle] = payload
             self.stats.written += 1

@@ -331,3 +331,27 @@ def decode_header(payload: bytes) -> Header:
             except ValidationError:
                 pass  # the whole message's parse decides (and names the error)
     return Envelope.model_validate_json(payload).header
+
+
+_HEADER_FIRST_LEN = len(_HEADER_FIRST)
+_INSTANCE_KEY = b'"instance":'
+_INSTANCE_KEY_LEN = len(_INSTANCE_KEY)
+
+
+def header_instance(payload: bytes) -> int:
+    """The run instance in a payload's header (what the recorder files by); raises
+    pydantic's ValidationError when there is no readable header.
+
+    Fleet's encoders end the header with ``"instance":N}``: then the number is
+    read from those bytes, about a seventh of the cost of
+    :func:`decode_header`, and the header's other fields are not checked (the
+    readers of a log check every message). Any other layout is validated.
+    """
+    if payload.startswith(_HEADER_FIRST):
+        end = payload.find(b"}", _HEADER_FIRST_LEN)
+        start = payload.rfind(_INSTANCE_KEY, _HEADER_FIRST_LEN, end)
+        if start > 0 and payload[start - 1] == 0x2C:  # a comma before it: the key itself, not inside a string
+            digits = payload[start + _INSTANCE_KEY_LEN:end]
+            if digits.isdigit():  # ASCII digits only, for bytes
+                return int(digits)
+    return decode_header(payload).instance

@@ -77,3 +77,22 @@ def test_recorder_run_finalizes_on_stop(tmp_path: Path) -> None:
     assert stats.written == 1  # its own heartbeat, heard on the run's wildcard
     shutil.copy(path, tmp_path / "copy.mcap")
     assert read_config(tmp_path / "copy.mcap").run.name == "triangle"
+
+
+def test_only_the_runs_own_instance_is_written_whatever_the_header_layout(tmp_path: Path) -> None:
+    config = parse_config(config_dict("triangle"))
+    network = MemoryBus()
+    recorder = RecorderAgent(config, network.sibling(), ManualClock(), tmp_path / "rec.mcap", instance=5)
+    sender = network.sibling()
+    body = [0.0, -6.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]
+    key = keys.pose("triangle", "r")
+    sender.publish(key, encode_fields("pose", 4, 1, 0, 10**9, 0.0, body, instance=5))  # ours, fleet's layout
+    sender.publish(key, encode_fields("pose", 4, 1, 1, 10**9, 0.0, body, instance=55))  # another run
+    sender.publish(key, encode_fields("pose", 4, 1, 2, 10**9, 0.0, body, instance=0))  # the simulator's
+    # ours in another layout (the instance first): validated whole, and written
+    sender.publish(key, b'{"header":{"instance":5,"sysid":4,"compid":1,"seq":3,"stamp":1,"t":0.0},"x":0}')
+    sender.publish(key, b'{"header":{"instance":5,"sysid":-4}}')  # ours by its instance but unreadable: refused
+    sender.publish(key, b"not json")
+    recorder.close()
+    assert (recorder.stats.written, recorder.stats.foreign) == (2, 4)
+    assert [r.message.header.seq for r in iter_records(tmp_path / "rec.mcap") if r.kind == "pose"] == [0]  # the other one's body is bad
