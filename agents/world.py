@@ -36,6 +36,7 @@ class WorldStats:
     waited_for_start: float = 0.0
     commands: dict[str, int] = field(default_factory=dict)
     never_heard: list[str] = field(default_factory=list)  # vehicles never heard deciding all run
+    unknown_commands: int = 0  # messages on a cmd key of no vehicle of the run, dropped
 
 
 class WorldAgent:
@@ -64,8 +65,9 @@ class WorldAgent:
             for i, name in enumerate(self.names)
         }
         self.inbox = Inbox(clock)
-        for key in self.receivers:
-            bus.subscribe(key, self.inbox.callback)
+        # one subscription for every vehicle's cmd, not one each: zenoh-python runs each subscriber's callbacks
+        # on a Python thread of its own, and N threads woken by turns cost the world a fifth more CPU at N = 50
+        bus.subscribe(keys.of_kind(run, "cmd"), self.inbox.callback)
         self.expected = set(self.names) | {config.reference.name}
         self.alive: set[str] = set()
         self.tracking: set[str] = set()  # vehicles whose heartbeat said they decided (not "waiting for ...")
@@ -119,7 +121,11 @@ class WorldAgent:
         """Apply every command received so far."""
         for key, payload, _arrival in self.inbox.drain():
             self.heart.rates.rx += 1
-            index, receiver = self.receivers[key]
+            entry = self.receivers.get(key)
+            if entry is None:  # a cmd key that is no vehicle of this run: nobody's command
+                self.stats.unknown_commands += 1
+                continue
+            index, receiver = entry
             message = receiver.accept(payload)
             event = receiver.change_event()
             if event is not None:

@@ -78,7 +78,7 @@ def rights(config: FleetConfig) -> dict[str, Rights]:
         return f"fleet/{run}/{name}/**"
 
     table: dict[str, Rights] = {
-        keys.WORLD: Rights(put=(own(keys.WORLD),), hear=tuple(keys.cmd(run, v) for v in graph.vehicles) + (keys.heartbeats(run),)),
+        keys.WORLD: Rights(put=(own(keys.WORLD),), hear=(keys.of_kind(run, "cmd"), keys.heartbeats(run))),
         keys.RECORDER: Rights(put=(keys.heartbeat(run, keys.RECORDER),), hear=(keys.everything(run),)),
         config.reference.name: Rights(put=(own(config.reference.name),), hear=(keys.world_clock(run), world_beat),
                                       serve=(keys.time(run, config.reference.name),)),

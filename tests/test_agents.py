@@ -189,6 +189,21 @@ def test_world_holds_commands_and_stops_silent_vehicles() -> None:
     assert np.allclose(world.pose[1:], [v.pose for v in config.vehicles[1:]])
 
 
+def test_the_world_hears_every_cmd_on_one_subscription_and_drops_keys_of_no_vehicle() -> None:
+    config = parse_config(config_dict("triangle"))
+    network = MemoryBus()
+    bus = network.sibling()
+    world = WorldAgent(config, bus, ManualClock())
+    assert bus.subscriptions == ("fleet/triangle/*/cmd", keys.heartbeats("triangle"))
+    talker = network.sibling()
+    talker.publish(keys.cmd("triangle", "v2"), encode_fields("cmd", config.sysids["v2"], 1, 0, 0, 0.0, [1.5, 0.25]))
+    talker.publish("fleet/triangle/ghost/cmd", encode_fields("cmd", 99, 1, 0, 0, 0.0, [9.0, 9.0]))
+    world.take_commands()
+    assert world.stats.unknown_commands == 1
+    assert world.stats.commands == {"v1": 0, "v2": 1, "v3": 0}
+    assert world.command.tolist() == [[0.0, 0.0], [1.5, 0.25], [0.0, 0.0]]
+
+
 def test_a_vehicle_measures_its_leaders_clock_offset_over_the_bus() -> None:
     from bus import clock_sync
 

@@ -128,7 +128,7 @@ def test_a_router_with_the_list_enforces_the_graph(secured_router) -> None:
         listen("v2", "fleet/triangle/v1/cmd")  # not for it
         listen("v2", "fleet/triangle/v1/pose")  # a non-leader's pose
         listen("v3", "fleet/triangle/v1/pose")  # v1 leads v3: the control
-        listen("world", "fleet/triangle/v1/cmd")  # the control for cmd
+        listen("world", "fleet/triangle/*/cmd")  # the control for cmd, as the world subscribes
         listen("recorder", "fleet/triangle/**")
 
         def sent_all() -> bool:
