@@ -108,3 +108,13 @@ def test_chained_feedforward_rate_equals_deciding_leaders_first() -> None:
         np.testing.assert_allclose(rate, expected, rtol=1e-13, atol=1e-15)
         assert (rate[idle] == 0.0).all()
         assert np.abs(rate[5]).max() > 0.01  # the deepest vehicle's rate is not trivially zero
+
+
+def test_the_one_bincount_sum_over_both_columns_is_a_bincount_per_column_to_the_bit() -> None:
+    from fleet.core.estimators import _weighted_sum
+
+    rng = np.random.default_rng(3)
+    follower = rng.integers(0, 40, size=500).astype(np.intp)  # unsorted, with repeats, some followers without edges
+    values = rng.normal(size=(500, 2)) * 10.0 ** rng.integers(-8, 8, size=(500, 2))  # rounding order matters
+    expected = np.stack([np.bincount(follower, values[:, j], minlength=45) for j in (0, 1)], axis=1)
+    assert np.array_equal(_weighted_sum(values, follower, 45), expected)

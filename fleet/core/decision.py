@@ -388,6 +388,8 @@ def command_rates(t: float, mode: NDArray[np.int8], command: Array, previous_com
     acting = (mode == TRACK) | (mode == PREDICT)
     span = t - last_t
     valid = acting & (span > 0.0)  # NaN last_t compares False
+    if valid.all():  # the common case, without the masks (the same values)
+        return (command - previous_command) / span[:, None]
     out = np.zeros(command.shape)
     if valid.any():
         out[valid] = (command[valid] - previous_command[valid]) / span[valid, None]

@@ -27,12 +27,24 @@ class Estimator(str, Enum):
     FEEDFORWARD = "feedforward"
 
 
-def _weighted_sum(values: NDArray[np.float64], follower: NDArray[np.intp], n: int) -> NDArray[np.float64]:
-    """Sum edge rows ``values`` (shape (E, 2)) into their followers -> (n, 2)."""
-    out = np.empty((n, 2))
-    out[:, 0] = np.bincount(follower, values[:, 0], minlength=n)
-    out[:, 1] = np.bincount(follower, values[:, 1], minlength=n)
-    return out
+def _pair_bins(follower: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Bins of the flattened (E, 2) rows of `follower`'s edges: row i's two columns go to 2i and 2i + 1."""
+    bins = np.empty(2 * follower.size, dtype=np.intp)
+    np.multiply(follower, 2, out=bins[0::2])
+    np.add(bins[0::2], 1, out=bins[1::2])
+    return bins
+
+
+def _weighted_sum(values: NDArray[np.float64], follower: NDArray[np.intp], n: int, bins: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
+    """Sum edge rows ``values`` (shape (E, 2)) into their followers -> (n, 2).
+
+    One ``bincount`` over both columns (`bins` from :func:`_pair_bins`, if the
+    caller has them): each bin adds its edges in the same order as a bincount
+    per column would, so the sums are the same to the bit.
+    """
+    if bins is None:
+        bins = _pair_bins(follower)
+    return np.bincount(bins, values.ravel(), minlength=2 * n).reshape(n, 2)
 
 
 def first_order_rate(
@@ -147,9 +159,10 @@ def chained_feedforward_rate(
     if any_idle:
         base[idle] = 0.0
     rows, chained_fraction, chained_follower = chained_leader[chained], fraction[chained][:, None], follower[chained]
+    bins = _pair_bins(chained_follower)
     rate = base
     for _sweep in range(depth - 1):
-        rate = base + _weighted_sum(chained_fraction * rate.take(rows, axis=0), chained_follower, n)
+        rate = base + _weighted_sum(chained_fraction * rate.take(rows, axis=0), chained_follower, n, bins)
         if any_idle:
             rate[idle] = 0.0
     return rate
