@@ -95,7 +95,8 @@ def run_role(
 
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree
     run = config.run.name
-    with ZenohBus(settings) as bus:
+    # a vehicle handles its messages on Zenoh's own thread (see ZenohBus); the others keep a thread per subscription
+    with ZenohBus(settings, callbacks="transport" if role == "vehicle" else "thread") as bus:
         if role == "world":
             stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)

@@ -1,8 +1,12 @@
-"""The real Zenoh bus on loopback: closing while other threads publish."""
+"""The real Zenoh bus on loopback: closing while other threads publish; where callbacks run."""
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
+
+import pytest
+from e2e import free_port, wait_for
 
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus
@@ -39,3 +43,37 @@ def test_close_while_other_threads_publish_raises_nowhere() -> None:
         assert not any(thread.is_alive() for thread in threads)
         assert errors == []
 
+
+
+@pytest.mark.parametrize("callbacks", ["thread", "transport"])
+def test_callbacks_run_on_a_thread_per_subscription_or_on_the_transports(callbacks: str) -> None:
+    """A vehicle's bus runs its callbacks on Zenoh's receiving thread: no hand-off to a Python thread of each subscription's."""
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    heard: dict[str, set[tuple[int, bool]]] = {"a": set(), "b": set()}
+
+    def on(which: str) -> Callable[[str, bytes], None]:
+        # (the thread, whether Python's threading started it: Zenoh's own threads are foreign to it)
+        return lambda key, payload: heard[which].add(
+            (threading.get_native_id(), not isinstance(threading.current_thread(), threading._DummyThread)))
+
+    with ZenohBus(BusSettings("peer", (hub,), ())) as sender, ZenohBus(BusSettings("peer", (), (hub,)), callbacks=callbacks) as receiver:
+        receiver.subscribe("test/callbacks/a", on("a"))
+        receiver.subscribe("test/callbacks/b", on("b"))
+
+        def both_heard() -> bool:
+            sender.publish("test/callbacks/a", b"1")
+            sender.publish("test/callbacks/b", b"2")
+            return bool(heard["a"]) and bool(heard["b"])
+
+        assert wait_for(both_heard, timeout=20, poll=0.05)
+    python_started = {started for which in heard.values() for _thread, started in which}
+    if callbacks == "thread":
+        assert python_started == {True}
+        assert {thread for thread, _ in heard["a"]}.isdisjoint(thread for thread, _ in heard["b"])  # one thread each
+    else:
+        assert python_started == {False}
+
+
+def test_an_unknown_callback_mode_is_refused() -> None:
+    with pytest.raises(ValueError, match="callbacks must be one of thread, transport"):
+        ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ()), callbacks="inline")
