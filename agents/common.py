@@ -163,6 +163,12 @@ class RunWatch:
             if message.status == FINISHED:
                 self.finished = True
 
+    def world_finished(self) -> None:
+        """The world said on another topic that the run is over (its clock's last message): it was heard."""
+        self.finished = True
+        if self.heard_at is None:
+            self.heard_at = self._clock.monotonic()
+
     def ended(self) -> str:
         """Why the run is over, or "" while it goes on."""
         if self.finished:

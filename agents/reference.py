@@ -46,7 +46,9 @@ class ReferenceAgent:
         if not isinstance(message, ClockMessage):
             return False
         if not message.running:
-            self.watch.finished = True  # the world's last clock message: the run is over
+            # the world's last clock message: the run is over, and the world was heard (perhaps before any heartbeat
+            # of its: a reference started just before the end did nothing, and did not fail)
+            self.watch.world_finished()
             return False
         self.t = message.header.t
         state = self.model.state(self.t)

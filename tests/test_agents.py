@@ -219,3 +219,21 @@ def test_a_vehicle_measures_its_leaders_clock_offset_over_the_bus() -> None:
     agent.beat()  # the next link report carries it (the first went out before any exchange)
     first, second = (decode("link", p) for k, p in bus.published if k == keys.link("triangle", "v1"))
     assert {e.clock_offset_ms for e in first.links} == {0.0} and {e.clock_offset_ms for e in second.links} == {-2500.0}
+
+
+def test_a_reference_that_hears_only_the_worlds_last_clock_message_ends_without_failing() -> None:
+    """Started just before the end (no world heartbeat yet): the run ended before it started, which is no failure."""
+    from agents.process import _failed
+    from agents.reference import ReferenceAgent
+    from bus.link import LinkPublisher, Sender
+    from bus.messages import COMPID_WORLD, WORLD_SYSID
+
+    config = parse_config(config_dict("triangle"))
+    network = MemoryBus()
+    clock = ManualClock()
+    reference = ReferenceAgent(config, network.sibling(), clock, instance=3)
+    world_clock = LinkPublisher(network.sibling(), keys.world_clock("triangle"), "clock", Sender(WORLD_SYSID, COMPID_WORLD, 1, 3), clock)
+    world_clock.send_message({"speed": 1.0, "running": False}, 0.0)
+    assert reference.run(threading.Event()) == 0
+    assert reference.ended == "the world finished the run"
+    assert not _failed(reference.watch)
