@@ -281,23 +281,19 @@ class VehicleAgent:
         self.pending = None
         self._last_t = message.header.t
         estimate, estimate_rate, estimate_t = self.controller.estimator_state()
-        state = {"estimate": estimate, "estimate_rate": estimate_rate, "estimate_t": estimate_t}
         decision = self.controller.on_world_pose(message, on_command=self.cmd.send)  # cmd goes out first
+        # the record in DecisionRecord's field order, encoded without building the model (a third of the cost, every tick)
         if decision is None:
             self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
-            self.decision_out.send_message(
-                {"world_seq": message.header.seq, "mode": "wait", "used": [], "v": 0.0, "omega": 0.0, **state}, message.header.t)
+            self.decision_out.send(message.header.t, (message.header.seq, "wait", [], 0.0, 0.0, estimate, estimate_rate, estimate_t))
             self.heart.rates.tx += 2
             return None
         t = decision.t
         self.pose.send(t, decision.pose + decision.error + decision.command + decision.command_rate)
         self.refvel.send(t, decision.refvel_hat + decision.refvel_rate)
-        self.decision_out.send_message(
-            {"world_seq": message.header.seq, "mode": decision.mode,
-             "used": [{"leader": lead, "pose_seq": p, "refvel_seq": r, "boot": b} for lead, p, r, b in decision.used],
-             "v": decision.command[0], "omega": decision.command[1], **state},
-            t,
-        )
+        used = [{"leader": lead, "pose_seq": p, "refvel_seq": r, "boot": b} for lead, p, r, b in decision.used]
+        self.decision_out.send(t, (message.header.seq, decision.mode, used, decision.command[0], decision.command[1],
+                                   estimate, estimate_rate, estimate_t))
         self.heart.rates.tx += 4
         if decision.mode != self._mode:
             self._event(f"mode_{decision.mode}", "", f"leader ages {', '.join(f'{a:.2f}' for a in decision.leader_age)} s")

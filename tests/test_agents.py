@@ -151,6 +151,16 @@ def test_vehicle_waits_for_leaders_then_decides_on_fresh_samples() -> None:
     made = agent.stats.last
     assert made is not None and made.t == 0.05 and made.leader_age == (0.0,)
     assert made.used == (("r", 1, 1, 0),)
+    # the decision records, encoded without the model, are exactly what the model makes of them
+    records = [p for k, p in agent.bus.published if k.endswith("/decision")]
+    decoded = [decode("decision", p) for p in records]
+    assert [r.model_dump_json().encode() for r in decoded] == records
+    wait, track = decoded[0], decoded[-1]
+    assert (wait.mode, wait.used, wait.v, wait.estimate_t) == ("wait", [], 0.0, -1.0)
+    assert track.mode == "track" and track.world_seq == 1 and track.header.t == 0.05
+    assert [(u.leader, u.pose_seq, u.refvel_seq, u.boot) for u in track.used] == [("r", 1, 1, 0)]
+    assert (track.v, track.omega) == made.command
+    assert track.estimate == tuple(config.controller.refvel0) and track.estimate_rate == (0.0, 0.0)
 
 
 def test_world_holds_commands_and_stops_silent_vehicles() -> None:
