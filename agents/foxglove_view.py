@@ -36,7 +36,7 @@ from agents.common import RunWatch, Stop
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.messages import decode_header
+from bus.messages import header_instance
 from fleet.chunked_log import foxglove_channel, json_channel
 from fleet.config import FleetConfig
 from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
@@ -105,8 +105,6 @@ class FoxgloveView:
         self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context,
                                             server_listener=self)
         self.port = self.server.port
-        # fleet's encoders end the header with the instance: one bytes search instead of a parse, for the common case
-        self._own_instance = b'"instance":%d}' % instance
 
     def on_subscribe(self, client: foxglove.websocket.Client, channel: foxglove.websocket.ChannelView) -> None:
         """Server listener: a client took `channel`; hear what it needs."""
@@ -156,15 +154,14 @@ class FoxgloveView:
         except ValueError:
             self.stats.skipped += 1
             return
-        if self._own_instance not in payload[:256]:  # another writer's layout, or another run: look properly
-            try:
-                header = decode_header(payload)
-            except ValidationError:
-                header = None
-            if header is None or header.instance != self.instance:
-                with self._lock:
-                    self.stats.foreign += 1
-                return
+        try:
+            instance: int | None = header_instance(payload)  # read from the bytes for fleet's own layout
+        except ValidationError:
+            instance = None
+        if instance != self.instance:
+            with self._lock:
+                self.stats.foreign += 1
+            return
         with self._lock:
             if self._clients.get(key):  # (poses are heard for the scene even when no client takes them raw)
                 self._json_channel(key, topic.kind).log(payload, log_time=self.clock.wall_ns())

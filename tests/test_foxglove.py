@@ -290,6 +290,32 @@ def test_the_scene_ignores_what_is_not_a_pose_and_caps_big_fleets() -> None:
     assert [topic for topic, _ in big.messages(0)] == [big.transforms_topic]  # only the frames above the cap
 
 
+def test_the_live_view_passes_on_only_its_runs_instance_whatever_the_header_layout() -> None:
+    from types import SimpleNamespace as Client
+
+    from agents.foxglove_view import FoxgloveView
+    from bus.clock import SystemClock
+    from bus.memory import MemoryBus
+    from bus.messages import COMPID_CONTROLLER, encode_fields
+
+    config = parse_config(config_dict("triangle"))
+    bus = MemoryBus()
+    view = FoxgloveView(config, bus, SystemClock(), port=0, instance=5)
+    try:
+        pose_r = keys.pose("triangle", "r")
+        view.on_subscribe(Client(id=1), Client(id=10, topic=pose_r))
+        sender = bus.sibling()
+        body = [0.0, -6.0, 0.0] + [0.0] * 7
+        for instance in (5, 55, 0):  # ours, another run's, the simulator's
+            sender.publish(pose_r, encode_fields("pose", config.sysids["r"], COMPID_CONTROLLER, 0, 1, 0.0, body, instance=instance))
+        sender.publish(pose_r, b'{"header":{"instance":5,"sysid":4,"compid":1,"seq":3,"stamp":1,"t":0.0},"x":0}')  # ours, validated
+        sender.publish(pose_r, b'{"header":{"instance":5,"sysid":-4}}')  # ours by its instance, but unreadable
+        sender.publish(pose_r, b"not json")
+        assert (view.stats.served, view.stats.foreign) == (2, 4)
+    finally:
+        view.close()
+
+
 def test_the_live_view_hears_only_what_its_clients_take() -> None:
     from types import SimpleNamespace as Client
 
