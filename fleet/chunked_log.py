@@ -16,7 +16,6 @@ each message's header.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -74,8 +73,6 @@ class ChunkedLogWriter:
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}
-        # the SDK's Rust channel of each fleet topic: its Python wrapper's checks, skipped, were a quarter of the cost
-        self._raw: dict[str, Any] = {}  # foxglove.Channel.base: the SDK's own (private) type
         self._closed = False
         self.count = 0
 
@@ -87,16 +84,16 @@ class ChunkedLogWriter:
         """Store an already serialised config as metadata."""
         self._writer.write_metadata(CONFIG_METADATA, {"json": config_json})
 
-    def _raw_channel(self, topic: str) -> Any:
-        raw = self._raw.get(topic)
-        if raw is None:
+    def _channel(self, topic: str) -> foxglove.Channel:
+        channel = self._channels.get(topic)
+        if channel is None:
             channel = self._channels[topic] = json_channel(self._context, topic, keys.parse(topic).kind, self._schemas)
-            raw = self._raw[topic] = channel.base
-        return raw
+        return channel
 
     def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int = 0, sequence: int = 0) -> None:
         """Write an encoded payload; `publish_time` and `sequence` are in its header (see the module's note)."""
-        self._raw_channel(topic).log(payload, log_time, None)
+        # the SDK's Rust channel itself (`base`): the Python wrapper's type checks were a quarter of the cost
+        self._channel(topic).base.log(payload, log_time, None)
         self.count += 1
 
     def write_foxglove(self, topic: str, payload: bytes, log_time: int) -> None:
