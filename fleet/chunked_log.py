@@ -26,6 +26,10 @@ from fleet.config import FleetConfig
 from fleet.foxglove_schemas import json_schema_bytes
 from fleet.logfile import CONFIG_METADATA, PROFILE, open_exclusive
 
+# Each chunk ends with a message index per channel in it: with the 1 MiB default and a 1000-vehicle log's
+# 3000 channels, nearly one index record per message (4.5 against 1.8 us a message, and twice the file).
+# 8 MiB chunks hold ten messages a channel; a reader holds one chunk at a time.
+DEFAULT_CHUNK_SIZE = 8 << 20
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
@@ -59,17 +63,23 @@ class ChunkedLogWriter:
         if another writer holds it).
     compression : {"zstd", "lz4", "none"}
         Chunk compression.
+    chunk_size : int
+        Uncompressed bytes after which a chunk is closed (:meth:`flush` closes
+        one sooner), > 0.
     """
 
-    def __init__(self, path: str | Path, compression: str = "zstd") -> None:
+    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {', '.join(_COMPRESSION)}, got {compression!r}")
+        if chunk_size <= 0:
+            raise ValueError(f"chunk_size must be > 0 bytes, got {chunk_size}")
         # the lock (and the truncation) are ours; the SDK then writes the same file
         self._lock = open_exclusive(path)
         self._context = foxglove.Context()
         # zstd on the writing thread: by default the SDK starts a worker per core, which on two cores took the
         # CPU from the recorder's callback thread (130 000 msg/s: 3-4 % lost with workers, 0.03-0.1 % without)
-        options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE, compression_threads=0)
+        options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE, compression_threads=0,
+                                   chunk_size=chunk_size)
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}

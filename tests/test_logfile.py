@@ -162,6 +162,26 @@ def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path:
     assert [r.message.v for r in iter_records(path)] == [1.0]
     with pytest.raises(ValueError, match="compression must be one of"):
         ChunkedLogWriter(tmp_path / "other.mcap", compression="gzip")
+    with pytest.raises(ValueError, match="chunk_size must be > 0"):
+        ChunkedLogWriter(tmp_path / "other.mcap", chunk_size=0)
+
+
+def test_the_chunked_writer_closes_a_chunk_at_its_size(tmp_path: Path) -> None:
+    from fleet.chunked_log import ChunkedLogWriter
+
+    payload = encode_fields("cmd", 1, 1, 0, 5, 0.5, [1.0, 0.0])
+    sizes = {}
+    for chunk_size in (1 << 12, 1 << 20):
+        path = tmp_path / f"run{chunk_size}.mcap"
+        with ChunkedLogWriter(path, chunk_size=chunk_size) as writer:
+            for k in range(1000):  # about 100 kB of messages
+                writer.write_raw("fleet/triangle/v1/cmd", payload, k)
+        with open(path, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+        sizes[chunk_size] = len(summary.chunk_indexes)  # type: ignore[union-attr]
+        assert [r.message.v for r in iter_records(path)] == [1.0] * 1000
+    assert sizes[1 << 20] == 1
+    assert sizes[1 << 12] >= 20
 
 
 def test_the_linear_scan_gives_what_mcaps_reader_gives(tmp_path: Path) -> None:
