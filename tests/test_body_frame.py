@@ -15,6 +15,7 @@ from simhelp import run
 
 from fleet.analysis import load_run, report
 from fleet.config import ConfigError, parse_config
+from fleet.generate import dump_toml
 from fleet.core.formation import moving_setpoints, setpoints
 from fleet.core.reference import Sine
 from fleet.replay import check
@@ -162,8 +163,13 @@ def test_an_unknown_frame_exits_2_naming_the_field(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_fleet_up_runs_a_body_frame_formation_and_replays_exactly(tmp_path: Path) -> None:
-    data = _wedge()
-    out = fleet_up_log(WEDGE, tmp_path / "wedge.mcap", 40.0)
+    # at 20 Hz, as the triangle runs: the example's 100 Hz at twice real time (200 decisions a second per
+    # vehicle, with the world, reference, recorder and hub) needed more than two slow cores, and the
+    # followers, acting on ever older samples, lost the formation
+    data = _wedge(run={"control_rate": 20.0})
+    config = tmp_path / "wedge20.toml"
+    config.write_text(dump_toml(data))
+    out = fleet_up_log(config, tmp_path / "wedge.mcap", 40.0)
     rows = {r.name: r for r in report(load_run(out))}
     assert set(rows) == {v["name"] for v in data["vehicles"]}
     # real processes at 20 Hz with asynchronous leaders: within a few centimetres of the turning formation
