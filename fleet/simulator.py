@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from fleet.config import FleetConfig
 from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
+from fleet.core.estimators import chain_plan
 from fleet.core.kinematics import integrate_unicycle
 from fleet.core.reference import ReferenceState
 from fleet.core.safety import sense
@@ -151,6 +152,8 @@ class Simulation:
         self._all = EdgeSet(edges.follower, edges.offset, edges.share, edges.weight, from_reference)
         self._leader = edges.leader
         self._decided_here = np.where(edges.leader < n, edges.leader, -1).astype(np.intp)
+        # the one-call path decides the same graph every tick: its constants once
+        self._chain = chain_plan(edges.weight, edges.follower, self._decided_here, n) if self._links is None else None
         self._depth = len(self._levels)
         self._edge_zeros = np.zeros(len(edges.leader))
         self._edge_errors = np.zeros((len(edges.leader), 3))  # the pipeline resolves (and copies) the vehicles' rows
@@ -208,6 +211,7 @@ class Simulation:
             vertex_pose.take(leader, axis=0), self._edge_errors, leader_refvel, leader_refvel,
             vertex_rate.take(leader, axis=0), self._edge_zeros, self._edge_zeros, self._edge_heard,
             trig=(vertex_cos.take(leader), vertex_sin.take(leader)), decided_here=self._decided_here, depth=self._depth,
+            chain=self._chain,
         )
         last_t = self._last_t
         neighbours = sense(self._pose, self._command, self._safety.sensing_range) if self._safety is not None else None

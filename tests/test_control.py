@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fleet.core.control import Coupling, basic_ftc, consensus_ftc
-from fleet.core.estimators import chained_feedforward_rate, feedforward_rate, first_order_rate
+from fleet.core.estimators import chain_plan, chained_feedforward_rate, feedforward_rate, first_order_rate
 
 
 def test_basic_ftc_is_equation_13_without_the_dots() -> None:
@@ -108,6 +108,19 @@ def test_chained_feedforward_rate_equals_deciding_leaders_first() -> None:
         np.testing.assert_allclose(rate, expected, rtol=1e-13, atol=1e-15)
         assert (rate[idle] == 0.0).all()
         assert np.abs(rate[5]).max() > 0.01  # the deepest vehicle's rate is not trivially zero
+        # a plan of the same edges (the simulator's, built once): the sweeps' closed form, the same rates
+        plan = chain_plan(weight, follower, np.where(leader_of >= 0, leader_of, -1), 6)
+        planned = chained_feedforward_rate(own, leader, stale, weight, follower, 0.7, np.where(leader_of >= 0, leader_of, -1), depth=4,
+                                           idle=idle, plan=plan)
+        np.testing.assert_allclose(planned, expected, rtol=1e-13, atol=1e-15)
+        assert (planned[idle] == 0.0).all()
+    # 5 is reached from the reference along three paths (0-2-3-5, 1-2-3-5, 0-4-5): one term per
+    # (follower, ancestor or itself) pair
+    assert plan.path_row.size == 1 + 1 + 3 + 4 + 2 + 6
+    with pytest.raises(ValueError, match="cycle"):
+        chain_plan(np.ones(3), np.array([0, 1, 2]), np.array([-1, 2, 1]), 3)
+    with pytest.raises(ValueError, match=r"\[0, 3\)"):
+        chain_plan(np.ones(2), np.array([0, 3]), np.array([-1, 0]), 3)
 
 
 def test_the_one_bincount_sum_over_both_columns_is_a_bincount_per_column_to_the_bit() -> None:

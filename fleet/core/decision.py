@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet.core.control import Coupling, basic_ftc, consensus_ftc, consensus_kanayama_ftc, kanayama_ftc
-from fleet.core.estimators import Estimator, chained_feedforward_rate, feedforward_rate, first_order_rate
+from fleet.core.estimators import ChainPlan, Estimator, chained_feedforward_rate, feedforward_rate, first_order_rate
 from fleet.core.error_coordinates import error_coordinates
 from fleet.core.formation import moving_setpoints, tracking_errors
 from fleet.core.kinematics import integrate_unicycle
@@ -167,6 +167,10 @@ class EdgeSamples:
     accel : ndarray, shape (E, 2), optional
         The rates ``(dv/dt, domega/dt)`` of `speed` (the setpoint feedforward
         needs them); ``None``: zeros.
+    chain : ChainPlan, optional
+        :func:`fleet.core.estimators.chain_plan` of `decided_here` and the
+        call's edges, for a caller deciding the same graph every tick (the
+        same results, without rebuilding its constants each call).
     """
 
     pose: Array
@@ -181,6 +185,7 @@ class EdgeSamples:
     decided_here: NDArray[np.intp] | None = None
     depth: int = 1
     accel: Array | None = None
+    chain: ChainPlan | None = None
 
 
 @dataclass(frozen=True)
@@ -209,11 +214,14 @@ class Commands:
 
 
 def _here(samples: EdgeSamples) -> tuple[NDArray[np.intp], NDArray[np.bool_]] | None:
-    """Edges whose leader decides in the same call: (leader rows, mask), or None."""
+    """Edges whose leader decides in the same call: (each edge's leader row, 0 where not; the mask of
+    those edges), or None if there are none."""
+    if samples.chain is not None:
+        return (samples.chain.leader_row, samples.chain.chained) if samples.chain.any_chained else None
     if samples.decided_here is None:
         return None
     mask = samples.decided_here >= 0
-    return (samples.decided_here[mask], mask) if mask.any() else None
+    return (np.where(mask, samples.decided_here, 0), mask) if mask.any() else None
 
 
 def _per_follower_max(values: Array, follower: NDArray[np.intp], n: int) -> Array:
@@ -311,8 +319,7 @@ def decide_commands(
     here = _here(samples)
     if here is not None:  # leaders deciding in this call: their estimates of this instant
         rows, mask = here
-        leader_refvel = leader_refvel.copy()
-        leader_refvel[mask] = estimate.take(rows, axis=0)
+        leader_refvel = np.where(mask[:, None], estimate.take(rows, axis=0), leader_refvel)
     if setpoint_feedforward:
         if here is not None:
             raise ValueError("the setpoint feedforward needs every leader's command of the instant: decide level by level")
@@ -323,10 +330,10 @@ def decide_commands(
     else:
         error = tracking_errors(pose, leader_pose, edges.offset, edges.share, follower, pose_trig=pose_trig, leader_trig=leader_trig)
     leader_error = samples.error
-    if here is not None:
+    if here is not None:  # and their errors of this instant (zeros from those not acting)
         rows, mask = here
-        leader_error = leader_error.copy()
-        leader_error[mask] = np.where(acting.take(rows)[:, None], error.take(rows, axis=0), 0.0)
+        passed = error if all_acting else np.where(acting[:, None], error, 0.0)
+        leader_error = np.where(mask[:, None], passed.take(rows, axis=0), leader_error)
     if law.law == "basic":
         reference = leader_refvel.take(edges.reference_edge, axis=0)
         feedforward = motion if setpoint_feedforward else reference
@@ -367,10 +374,13 @@ def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law
             rate[idle] = 0.0
         return rate
     idle_any = bool(idle.any())
-    if samples.decided_here is not None and (samples.decided_here >= 0).any():
+    chained = samples.chain.any_chained if samples.chain is not None else (
+        samples.decided_here is not None and bool((samples.decided_here >= 0).any()))
+    if chained:
         # leaders deciding in this call: their rates of this instant, exact on a DAG of the call's depth
         return chained_feedforward_rate(commands.refvel_hat, commands.leader_refvel, samples.refvel_rate, edges.weight, edges.follower,
-                                        law.gamma, samples.decided_here, samples.depth, idle if idle_any else None)
+                                        law.gamma, samples.decided_here, samples.depth, idle if idle_any else None,  # type: ignore[arg-type]
+                                        plan=samples.chain)
     rate = feedforward_rate(commands.refvel_hat, commands.leader_refvel, samples.refvel_rate, edges.weight, edges.follower, law.gamma)
     if idle_any:
         rate[idle] = 0.0

@@ -14,6 +14,7 @@ leaders' estimates (the reference vehicle publishes the true values).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -130,6 +131,101 @@ def _feedforward_sum(
     return _weighted_sum(fraction[:, None] * (leader_rate - gamma * (own.take(follower, axis=0) - leader)), follower, own.shape[0])
 
 
+@dataclass(frozen=True)
+class ChainPlan:
+    """What a fixed DAG of chained edges makes constant: built once by a caller that decides the same
+    followers every tick (the simulator), for :func:`chained_feedforward_rate` and the decision pipeline.
+
+    E edges, C of them chained, n followers. Build with :func:`chain_plan`.
+
+    Attributes
+    ----------
+    chained : ndarray of bool, shape (E,)
+        Edges whose leader is one of the followers.
+    leader_row : ndarray of int, shape (E,)
+        That leader's row; 0 on the other edges (for gathers masked by `chained`).
+    any_chained : bool
+    fraction : ndarray, shape (E,)
+        Each edge's weight over its follower's weighted in-degree.
+    rows, chained_follower : ndarray of int, shape (C,)
+        Leader and follower rows of the chained edges.
+    chained_fraction : ndarray, shape (C, 1)
+    bins : ndarray of int, shape (2C,)
+        :func:`_pair_bins` of `chained_follower`.
+    path_row, path_col : ndarray of int, shape (K,)
+        The closed form of the sweeps: ``rate_i = sum_k path_coef[k] base[path_col[k]]`` over the
+        k with ``path_row[k] = i``, from ``(I - F)^-1 = I + F + F^2 + ...`` (``F`` the chained
+        fractions, nilpotent on a DAG); K is the number of (follower, ancestor-or-self) pairs.
+    path_coef : ndarray, shape (K, 1)
+    path_bins : ndarray of int, shape (2K,)
+    """
+
+    chained: NDArray[np.bool_]
+    leader_row: NDArray[np.intp]
+    any_chained: bool
+    fraction: NDArray[np.float64]
+    rows: NDArray[np.intp]
+    chained_follower: NDArray[np.intp]
+    chained_fraction: NDArray[np.float64]
+    bins: NDArray[np.intp]
+    path_row: NDArray[np.intp]
+    path_col: NDArray[np.intp]
+    path_coef: NDArray[np.float64]
+    path_bins: NDArray[np.intp]
+
+
+def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike, n: int) -> ChainPlan:
+    """The :class:`ChainPlan` of edges (`weight`, `follower`, `chained_leader`: shape (E,) each; -1:
+    a leader outside the followers) into `n` followers.
+
+    Raises
+    ------
+    ValueError
+        Rows out of range, or chained edges that form a cycle.
+    """
+    weight = np.asarray(weight, dtype=float)
+    follower = np.asarray(follower, dtype=np.intp)
+    chained_leader = np.asarray(chained_leader, dtype=np.intp)
+    if not (follower.shape == chained_leader.shape == weight.shape) or follower.ndim != 1:
+        raise ValueError("weight, follower and chained_leader must have the same shape (E,)")
+    if ((follower < 0) | (follower >= n)).any() or (chained_leader >= n).any():
+        raise ValueError(f"follower and chained leader rows must be in [0, {n})")
+    fraction = _fractions(weight, follower, n)
+    chained = chained_leader >= 0
+    rows, chained_follower, chained_fraction = chained_leader[chained], follower[chained], fraction[chained]
+    # (I - F)^-1 row by row in topological order: a follower's row is itself plus its leaders' rows, weighted
+    leaders_of: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+    for lead, own, share in zip(rows.tolist(), chained_follower.tolist(), chained_fraction.tolist()):
+        leaders_of[own].append((lead, share))
+    waiting = [len(mine) for mine in leaders_of]
+    followers_of: list[list[int]] = [[] for _ in range(n)]
+    for lead, own in zip(rows.tolist(), chained_follower.tolist()):
+        followers_of[lead].append(own)
+    ready = [i for i in range(n) if waiting[i] == 0]
+    path: list[dict[int, float] | None] = [None] * n
+    done = 0
+    while ready:
+        i = ready.pop()
+        mine: dict[int, float] = {i: 1.0}
+        for lead, share in leaders_of[i]:
+            for ancestor, coef in path[lead].items():  # type: ignore[union-attr]
+                mine[ancestor] = mine.get(ancestor, 0.0) + share * coef
+        path[i] = mine
+        done += 1
+        for own in followers_of[i]:
+            waiting[own] -= 1
+            if waiting[own] == 0:
+                ready.append(own)
+    if done != n:
+        raise ValueError("the chained edges form a cycle: the followers are not a DAG")
+    path_row = np.array([i for i in range(n) for _ in path[i]], dtype=np.intp)  # type: ignore[union-attr]
+    path_col = np.array([j for i in range(n) for j in path[i]], dtype=np.intp)  # type: ignore[union-attr]
+    path_coef = np.array([c for i in range(n) for c in path[i].values()], dtype=float)  # type: ignore[union-attr]
+    return ChainPlan(chained, np.where(chained, chained_leader, 0), bool(chained.any()), fraction, rows, chained_follower,
+                     chained_fraction[:, None], _pair_bins(chained_follower), path_row, path_col, path_coef[:, None],
+                     _pair_bins(path_row))
+
+
 def chained_feedforward_rate(
     own: NDArray[np.float64],
     leader: NDArray[np.float64],
@@ -140,6 +236,7 @@ def chained_feedforward_rate(
     chained_leader: NDArray[np.intp],
     depth: int,
     idle: NDArray[np.bool_] | None = None,
+    plan: ChainPlan | None = None,
 ) -> NDArray[np.float64]:
     """:func:`feedforward_rate` of followers some of whose leaders are among them.
 
@@ -149,17 +246,27 @@ def chained_feedforward_rate(
     ``depth - 1`` sweeps of the chained part only. `idle` followers (shape
     (n,)) have rate zero, and pass zero on.
 
+    `plan`, :func:`chain_plan` of these edges, saves rebuilding their constants; with no follower
+    idle it also replaces the sweeps by their closed form (one gather and one sum; equal to
+    rounding).
+
     Shapes and units as for :func:`feedforward_rate`; `chained_leader` has shape (E,).
     """
     n = own.shape[0]
-    fraction = _fractions(weight, follower, n)
-    chained = chained_leader >= 0
-    base = _feedforward_sum(own, leader, np.where(chained[:, None], 0.0, leader_rate), fraction, follower, gamma)
     any_idle = idle is not None and bool(idle.any())
+    if plan is None:
+        fraction = _fractions(weight, follower, n)
+        chained = chained_leader >= 0
+        rows, chained_fraction, chained_follower = chained_leader[chained], fraction[chained][:, None], follower[chained]
+        bins = _pair_bins(chained_follower)
+    else:
+        fraction, chained, rows = plan.fraction, plan.chained, plan.rows
+        chained_fraction, chained_follower, bins = plan.chained_fraction, plan.chained_follower, plan.bins
+    base = _feedforward_sum(own, leader, np.where(chained[:, None], 0.0, leader_rate), fraction, follower, gamma)
+    if plan is not None and not any_idle:
+        return _weighted_sum(plan.path_coef * base.take(plan.path_col, axis=0), plan.path_row, n, plan.path_bins)
     if any_idle:
         base[idle] = 0.0
-    rows, chained_fraction, chained_follower = chained_leader[chained], fraction[chained][:, None], follower[chained]
-    bins = _pair_bins(chained_follower)
     rate = base
     for _sweep in range(depth - 1):
         rate = base + _weighted_sum(chained_fraction * rate.take(rows, axis=0), chained_follower, n, bins)
