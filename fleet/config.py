@@ -440,6 +440,10 @@ def load_config(path: str | Path) -> FleetConfig:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: a directory, not a config file") from None
+    except UnicodeDecodeError:  # a log or another binary file given where a config belongs
+        raise ConfigError(f"{path}: not a TOML config (not UTF-8 text; a log goes to fleet report, replay or export)") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{path}: not valid TOML: {error}") from None
     try:

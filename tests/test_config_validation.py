@@ -114,6 +114,12 @@ def test_missing_file_and_bad_toml_exit_2(tmp_path: Path) -> None:
     bad.write_text("[run\nname = 1")
     result = runner.invoke(app, ["check", str(bad)])
     assert result.exit_code == 2 and "not valid TOML" in result.output
+    log = tmp_path / "run.mcap"  # a log where the config belongs: named, not a traceback
+    log.write_bytes(b"\x89MCAP0\r\n" + bytes(range(256)))
+    result = runner.invoke(app, ["check", str(log)])
+    assert result.exit_code == 2 and "not a TOML config" in " ".join(result.output.split()), result.output
+    result = runner.invoke(app, ["check", str(tmp_path)])
+    assert result.exit_code == 2 and "a directory" in result.output
 
 
 def test_round_trip_of_shipped_configs_through_the_writer(tmp_path: Path) -> None:
