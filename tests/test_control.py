@@ -117,6 +117,13 @@ def test_chained_feedforward_rate_equals_deciding_leaders_first() -> None:
     # 5 is reached from the reference along three paths (0-2-3-5, 1-2-3-5, 0-4-5): one term per
     # (follower, ancestor or itself) pair
     assert plan.path_row.size == 1 + 1 + 3 + 4 + 2 + 6
+    # a closed form over its budget is not built: the sweeps then, the same rates
+    sweeping = chain_plan(weight, follower, np.where(leader_of >= 0, leader_of, -1), 6, max_terms=10)
+    assert sweeping.path_row.size == 0
+    swept = chained_feedforward_rate(own, leader, stale, weight, follower, 0.7, np.where(leader_of >= 0, leader_of, -1), depth=4,
+                                     plan=sweeping)
+    np.testing.assert_array_equal(swept, chained_feedforward_rate(own, leader, stale, weight, follower, 0.7,
+                                                                  np.where(leader_of >= 0, leader_of, -1), depth=4))
     with pytest.raises(ValueError, match="cycle"):
         chain_plan(np.ones(3), np.array([0, 1, 2]), np.array([-1, 2, 1]), 3)
     with pytest.raises(ValueError, match=r"\[0, 3\)"):

@@ -156,6 +156,7 @@ class ChainPlan:
         The closed form of the sweeps: ``rate_i = sum_k path_coef[k] base[path_col[k]]`` over the
         k with ``path_row[k] = i``, from ``(I - F)^-1 = I + F + F^2 + ...`` (``F`` the chained
         fractions, nilpotent on a DAG); K is the number of (follower, ancestor-or-self) pairs.
+        Empty (K = 0: the sweeps are used) where that would be more work than the sweeps.
     path_coef : ndarray, shape (K, 1)
     path_bins : ndarray of int, shape (2K,)
     """
@@ -174,9 +175,12 @@ class ChainPlan:
     path_bins: NDArray[np.intp]
 
 
-def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike, n: int) -> ChainPlan:
+def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike, n: int, max_terms: int = 1 << 21) -> ChainPlan:
     """The :class:`ChainPlan` of edges (`weight`, `follower`, `chained_leader`: shape (E,) each; -1:
     a leader outside the followers) into `n` followers.
+
+    The closed form is kept only while it has at most `max_terms` terms (2^21: 50 MB of arrays and
+    a second to build) and is no more work than the sweeps; otherwise ``path_row`` is empty.
 
     Raises
     ------
@@ -193,37 +197,60 @@ def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike
     fraction = _fractions(weight, follower, n)
     chained = chained_leader >= 0
     rows, chained_follower, chained_fraction = chained_leader[chained], follower[chained], fraction[chained]
-    # (I - F)^-1 row by row in topological order: a follower's row is itself plus its leaders' rows, weighted
+    order, level = _topological(n, rows.tolist(), chained_follower.tolist())
+    # (I - F)^-1 row by row in topological order: a follower's row is itself plus its leaders' rows, weighted;
+    # kept only while it is no more work than the sweeps (a deep chain's rows hold every ancestor)
     leaders_of: list[list[tuple[int, float]]] = [[] for _ in range(n)]
     for lead, own, share in zip(rows.tolist(), chained_follower.tolist(), chained_fraction.tolist()):
         leaders_of[own].append((lead, share))
-    waiting = [len(mine) for mine in leaders_of]
-    followers_of: list[list[int]] = [[] for _ in range(n)]
-    for lead, own in zip(rows.tolist(), chained_follower.tolist()):
-        followers_of[lead].append(own)
-    ready = [i for i in range(n) if waiting[i] == 0]
-    path: list[dict[int, float] | None] = [None] * n
-    done = 0
-    while ready:
-        i = ready.pop()
+    budget = min(max_terms, n + max(level, default=0) * (rows.size + _CALL_ENTRIES))
+    path: list[dict[int, float]] = [{} for _ in range(n)]
+    terms = 0
+    for i in order:
         mine: dict[int, float] = {i: 1.0}
         for lead, share in leaders_of[i]:
-            for ancestor, coef in path[lead].items():  # type: ignore[union-attr]
+            for ancestor, coef in path[lead].items():
                 mine[ancestor] = mine.get(ancestor, 0.0) + share * coef
         path[i] = mine
-        done += 1
-        for own in followers_of[i]:
-            waiting[own] -= 1
-            if waiting[own] == 0:
-                ready.append(own)
-    if done != n:
-        raise ValueError("the chained edges form a cycle: the followers are not a DAG")
-    path_row = np.array([i for i in range(n) for _ in path[i]], dtype=np.intp)  # type: ignore[union-attr]
-    path_col = np.array([j for i in range(n) for j in path[i]], dtype=np.intp)  # type: ignore[union-attr]
-    path_coef = np.array([c for i in range(n) for c in path[i].values()], dtype=float)  # type: ignore[union-attr]
+        terms += len(mine)
+        if terms > budget:
+            path = [{}] * n  # the sweeps then (the closed form is what `path_row` holds: nothing)
+            break
+    path_row = np.array([i for i in range(n) for _ in path[i]], dtype=np.intp)
+    path_col = np.array([j for i in range(n) for j in path[i]], dtype=np.intp)
+    path_coef = np.array([c for i in range(n) for c in path[i].values()], dtype=float)
     return ChainPlan(chained, np.where(chained, chained_leader, 0), bool(chained.any()), fraction, rows, chained_follower,
                      chained_fraction[:, None], _pair_bins(chained_follower), path_row, path_col, path_coef[:, None],
                      _pair_bins(path_row))
+
+
+# a numpy call's overhead in array entries (a few microseconds against a few nanoseconds an entry):
+# what the closed form saves per sweep it replaces, beside the entries themselves
+_CALL_ENTRIES = 1000
+
+
+def _topological(n: int, leaders: list[int], followers: list[int]) -> tuple[list[int], list[int]]:
+    """Rows in an order where every chained leader comes before its followers, and each row's
+    level (0: no chained leader); raises ValueError on a cycle."""
+    waiting = [0] * n
+    followers_of: list[list[int]] = [[] for _ in range(n)]
+    for lead, own in zip(leaders, followers):
+        followers_of[lead].append(own)
+        waiting[own] += 1
+    level = [0] * n
+    ready = [i for i in range(n) if waiting[i] == 0]
+    order: list[int] = []
+    while ready:
+        i = ready.pop()
+        order.append(i)
+        for own in followers_of[i]:
+            level[own] = max(level[own], level[i] + 1)
+            waiting[own] -= 1
+            if waiting[own] == 0:
+                ready.append(own)
+    if len(order) != n:
+        raise ValueError("the chained edges form a cycle: the followers are not a DAG")
+    return order, level
 
 
 def chained_feedforward_rate(
@@ -263,7 +290,7 @@ def chained_feedforward_rate(
         fraction, chained, rows = plan.fraction, plan.chained, plan.rows
         chained_fraction, chained_follower, bins = plan.chained_fraction, plan.chained_follower, plan.bins
     base = _feedforward_sum(own, leader, np.where(chained[:, None], 0.0, leader_rate), fraction, follower, gamma)
-    if plan is not None and not any_idle:
+    if plan is not None and not any_idle and plan.path_row.size:
         return _weighted_sum(plan.path_coef * base.take(plan.path_col, axis=0), plan.path_row, n, plan.path_bins)
     if any_idle:
         base[idle] = 0.0
