@@ -1,8 +1,9 @@
 """Scale: `fleet up` of generated tree fleets at 20 Hz control.
 
 For each N: missed control ticks (world ticks a vehicle made no decision
-for), late world ticks, CPU and RSS per agent, formation error. Prints a
-table, then one JSON line.
+for), late world ticks, CPU (over the run itself: the world's last
+``duration`` seconds, start-up excluded) and RSS per agent, formation
+error. Prints a table, then one JSON line.
 
     python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20]
 """
@@ -67,6 +68,8 @@ def role_of(cmdline: str) -> str:
         return "vehicle"
     if " router " in cmdline:
         return "router"
+    if cmdline == " launcher ":
+        return "launcher"
     return match.group(1) if match else "?"
 
 
@@ -81,25 +84,21 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
     argv = [sys.executable, "-m", "fleet", "up", str(config_path), "--out", str(out), "--hub", hub, "-q"]
     started = time.monotonic()
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    cpu_start: dict[int, float] = {}
-    cpu_last: dict[int, float] = {}
+    # CPU time of every agent, sampled each second: (wall time, CPU seconds)
+    samples: dict[int, list[tuple[float, float]]] = {}
     rss_peak: dict[int, float] = {}
     roles: dict[int, str] = {}
-    running_since = None
     while process.poll() is None:
-        for pid, cmdline in children_of(hub).items():
+        agents = children_of(hub)
+        agents[process.pid] = " launcher "  # fleet up itself (in peer mode it also holds the hub)
+        for pid, cmdline in agents.items():
             try:
                 cpu = cpu_seconds(pid)
                 rss_peak[pid] = max(rss_peak.get(pid, 0.0), rss_mb(pid))
             except (OSError, IndexError):
                 continue
             roles[pid] = role_of(cmdline)
-            cpu_last[pid] = cpu
-            if running_since is not None:
-                cpu_start.setdefault(pid, cpu)
-        if running_since is None and (out.with_name(out.stem + ".logs") / "world.log").exists():
-            # CPU is counted from when the world exists (imports and start-up excluded)
-            running_since = time.monotonic()
+            samples.setdefault(pid, []).append((time.monotonic(), cpu))
         time.sleep(1.0)
     output = process.stdout.read().decode(errors="replace") if process.stdout else ""
     wall = time.monotonic() - started
@@ -118,9 +117,23 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
     config = parse_config(data)
     final = Simulation(config).run()
     sim_errors = np.hypot(*(final.reference[None, :2] + config.graph.formation_offsets() - final.pose[:, :2]).T)
-    run_wall = duration
+    # CPU over the run itself: the world's last `duration` seconds (it runs that long, then exits),
+    # not its wait for the fleet, while the vehicles import and start
+    world_pids = [p for p, r in roles.items() if r == "world"]
+    run_end = samples[world_pids[0]][-1][0] if world_pids else time.monotonic()
+    run_start = run_end - duration
+
+    def run_cpu_pct(pid: int) -> float:
+        """Percent of one core the agent used between the samples nearest the run's start and end."""
+        points = samples.get(pid, [])
+        first = [p for p in points if p[0] <= run_start + 0.5] or points[:1]
+        last = [p for p in points if p[0] <= run_end + 0.5] or points[-1:]
+        if not first or last[-1][0] <= first[-1][0]:
+            return float("nan")
+        return 100.0 * (last[-1][1] - first[-1][1]) / (last[-1][0] - first[-1][0])
+
     vehicle_pids = [p for p, r in roles.items() if r == "vehicle"]
-    cpu_per_vehicle = [(cpu_last[p] - cpu_start.get(p, cpu_last[p])) / run_wall for p in vehicle_pids]
+    cpu_per_vehicle = [run_cpu_pct(p) for p in vehicle_pids]
     other = {r: p for p, r in roles.items() if r != "vehicle"}
     return {
         "n": n,
@@ -129,13 +142,16 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
         "late_world_ticks": late,
         "missed_ticks_pct": 100.0 * missed / (ticks * n),
         "worst_vehicle_answered_pct": worst_answered,
-        "vehicle_cpu_pct_mean": 100.0 * sum(cpu_per_vehicle) / max(1, len(cpu_per_vehicle)),
+        "vehicle_cpu_pct_mean": float(np.nanmean(cpu_per_vehicle)) if cpu_per_vehicle else float("nan"),
+        "vehicle_cpu_pct_sum": float(np.nansum(cpu_per_vehicle)),
         "vehicle_rss_mb_mean": sum(rss_peak[p] for p in vehicle_pids) / max(1, len(vehicle_pids)),
-        "world_cpu_pct": 100.0 * (cpu_last[other["world"]] - cpu_start.get(other["world"], 0.0)) / run_wall if "world" in other else float("nan"),
-        "recorder_cpu_pct": 100.0 * (cpu_last[other["recorder"]] - cpu_start.get(other["recorder"], 0.0)) / run_wall if "recorder" in other else float("nan"),
+        "world_cpu_pct": run_cpu_pct(other["world"]) if "world" in other else float("nan"),
+        "recorder_cpu_pct": run_cpu_pct(other["recorder"]) if "recorder" in other else float("nan"),
         "world_rss_mb": rss_peak.get(other.get("world", -1), float("nan")),
         "recorder_rss_mb": rss_peak.get(other.get("recorder", -1), float("nan")),
-        "router_cpu_pct": 100.0 * (cpu_last[other["router"]] - cpu_start.get(other["router"], 0.0)) / run_wall if "router" in other else 0.0,
+        "router_cpu_pct": run_cpu_pct(other["router"]) if "router" in other else 0.0,
+        "launcher_cpu_pct": run_cpu_pct(other["launcher"]) if "launcher" in other else float("nan"),
+        "all_agents_cpu_pct": float(np.nansum([run_cpu_pct(p) for p in roles])),
         "max_final_formation_error_m": max(errors),
         "sim_max_final_formation_error_m": float(sim_errors.max()),
     }
@@ -154,7 +170,8 @@ def main() -> None:
             results.append(row)
             print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
-                  f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, "
+                  f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, router {row['router_cpu_pct']:.0f} %, "
+                  f"launcher {row['launcher_cpu_pct']:.0f} %, all of them {row['all_agents_cpu_pct']:.0f} % of {100 * (os.cpu_count() or 1)} %, "
                   f"max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)
     figures = {f"n{r['n']}_{k}": v for r in results for k, v in r.items() if k != "n"}
     figures["cpu_count"] = os.cpu_count()
