@@ -201,6 +201,8 @@ def _reading(path: Path, read: Callable[[], T]) -> T:
         return read()
     except FileNotFoundError:
         raise _fail(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise _fail(f"{path}: a directory, not a log (an .mcap file)") from None
     except (LogError, ConfigError) as error:
         text = str(error)
         raise _fail(text if text.startswith(str(path)) else f"{path}: {text}") from None
@@ -436,12 +438,7 @@ def replay(
         return
 
     if check_only:
-        try:
-            results = check(log)
-        except FileNotFoundError:
-            raise _fail(f"{log}: no such file") from None
-        except (LogError, ConfigError) as error:
-            raise _fail(f"{log}: {error}") from None
+        results = _reading(log, lambda: check(log))
         table = Table(title=f"replay --check {log}")
         for column in ("vehicle", "decisions", "re-executed", "waiting", "missing inputs", "max |Δv| [m/s]", "max |Δω| [rad/s]",
                        "max state gap", "modes"):

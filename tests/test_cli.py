@@ -213,3 +213,16 @@ def test_a_big_fleets_report_is_a_summary_and_all_gives_every_row(tmp_path: Path
     assert len(rows) == 30
     worst = sorted(rows, key=lambda r: -r["final_formation_error"])[:10]
     assert {r["name"] for r in worst} == shown  # the summary's ten are the worst ten
+
+
+@pytest.mark.parametrize("argv", [["report"], ["plot"], ["replay", "--check"], ["export", "--csv", "out.csv"]])
+def test_a_log_command_names_what_it_got_instead_of_a_log(argv: list[str], tmp_path: Path) -> None:
+    """A missing file, a directory or a config where a log belongs: exit 2, one line naming the path once."""
+    config = CONFIGS / "triangle.toml"
+    for given, says in ((tmp_path / "none.mcap", "no such file"), (tmp_path, "a directory, not a log"),
+                        (config, "not an MCAP file")):
+        result = runner.invoke(app, argv[:1] + [str(given)] + argv[1:])
+        text = " ".join(result.output.split())
+        assert result.exit_code == 2, (argv, given, result.output)
+        assert says in text and text.count(str(given)) == 1, (argv, given, text)
+        assert result.exception is None or isinstance(result.exception, SystemExit)
