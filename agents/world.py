@@ -4,7 +4,10 @@ Every ``dt`` it advances all vehicles with their latest commands (zero-order
 hold) using the core's exact unicycle step; every control period it publishes
 the clock and each vehicle's measured pose. A vehicle whose latest command is
 older than ``run.command_timeout`` (simulated) is stopped (v = omega = 0) and
-an event says so; it resumes when commands come back. Before starting the
+an event says so; it resumes when fresh commands come back. A command is as
+old as the measurement it answers (its header ``t``, the pose's): a vehicle
+that has fallen behind, deciding on poses long queued, is stopped as one that
+fell silent, rather than driven by what it saw that long ago. Before starting the
 clock it waits until every vehicle and the reference have sent a heartbeat.
 """
 
@@ -56,7 +59,7 @@ class WorldAgent:
         self.names = config.graph.vehicles
         self.pose = np.array([v.pose for v in config.vehicles], dtype=float)
         self.command = np.zeros((len(self.names), 2))
-        self.command_time = np.full(len(self.names), -np.inf)  # world t when each latest command arrived
+        self.command_time = np.full(len(self.names), -np.inf)  # world t of the measurement each latest command answers
         self.stopped = np.ones(len(self.names), dtype=bool)  # no command yet: standing still
         self.t = 0.0
         self.instance = instance
@@ -132,9 +135,10 @@ class WorldAgent:
                 self._event(self.names[index], *event)
             if isinstance(message, Command):
                 self.command[index] = (message.v, message.omega)
-                self.command_time[index] = self.t
+                # its age is its measurement's (never in the future: a t ahead of the world's counts as now)
+                self.command_time[index] = min(message.header.t, self.t)
                 self.stats.commands[self.names[index]] += 1
-                if self.stopped[index] and np.isfinite(self.command_time[index]):
+                if self.stopped[index] and self.t - self.command_time[index] <= self.config.run.command_timeout:
                     self.stopped[index] = False
                     if self.stats.commands[self.names[index]] > 1:
                         self._event(self.names[index], "command_resumed", "commands are back")
@@ -150,7 +154,7 @@ class WorldAgent:
         for index in np.flatnonzero(stale & ~self.stopped):
             self.stopped[index] = True
             self.stats.stopped_events += 1
-            self._event(self.names[index], "command_timeout", f"no command for {timeout:g} s: stopped")
+            self._event(self.names[index], "command_timeout", f"no command on a measurement of the last {timeout:g} s: stopped")
         command = np.where(self.stopped[:, None], 0.0, self.command)
         self.pose = integrate_unicycle(self.pose, command[:, 0], command[:, 1], self.config.run.dt)
 

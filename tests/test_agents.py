@@ -163,6 +163,39 @@ def test_vehicle_waits_for_leaders_then_decides_on_fresh_samples() -> None:
     assert track.estimate == tuple(config.controller.refvel0) and track.estimate_rate == (0.0, 0.0)
 
 
+def test_world_stops_a_vehicle_whose_commands_answer_old_measurements_and_resumes_it() -> None:
+    """A vehicle fallen behind (deciding on poses long queued) keeps sending, but each command is as old as the
+    measurement it answers: the world stops it once, as it would a silent one, and lets it go when it catches up."""
+    data = config_dict("triangle")
+    data["run"].update(duration=2.0, command_timeout=0.5)
+    config = parse_config(data)
+    network = MemoryBus()
+    world = WorldAgent(config, network.sibling(), ManualClock(), speed=1.0)
+    talker = network.sibling()
+    events: list[dict] = []
+    talker.subscribe(keys.world_event("triangle"), lambda k, p: events.append(json.loads(p)))
+    poses: list[bytes] = []
+    seq = {"n": 0}
+
+    def command_v1(key: str, payload: bytes) -> None:  # answers every measurement; from 0.5 to 1.2 s on ones 0.8 s old
+        poses.append(payload)
+        t = decode("world_pose", payload).header.t
+        answered = t - 0.8 if 0.5 <= t < 1.2 else t
+        talker.publish(keys.cmd("triangle", "v1"), encode_fields("cmd", 1, 1, seq["n"], 0, answered, [1.0, 0.0]))
+        seq["n"] += 1
+
+    talker.subscribe(keys.world_pose("triangle", "v1"), command_v1)
+    world.alive = set(world.expected)
+    stats = world.run(threading.Event())
+    mine = [(e["what"], e["header"]["t"]) for e in events if e.get("vehicle") == "v1"]
+    assert [what for what, _t in mine] == ["command_timeout", "command_resumed"], mine
+    assert 0.5 <= mine[0][1] <= 0.56 and 1.2 <= mine[1][1] <= 1.26, mine
+    assert stats.stopped_events == 1 and stats.commands["v1"] == 40  # the answer to the last pose comes after the end
+    first, last = decode("world_pose", poses[0]), decode("world_pose", poses[-1])
+    # 1 m/s for the first 0.5 s and the last 0.8 s: stood still while its commands were stale
+    assert 1.2 < np.hypot(last.x - first.x, last.y - first.y) < 1.4
+
+
 def test_world_holds_commands_and_stops_silent_vehicles() -> None:
     data = config_dict("triangle")
     data["run"].update(duration=2.0, command_timeout=0.5)
