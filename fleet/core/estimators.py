@@ -14,7 +14,7 @@ leaders' estimates (the reference vehicle publishes the true values).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 import numpy as np
@@ -194,9 +194,8 @@ def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike
         raise ValueError("weight, follower and chained_leader must have the same shape (E,)")
     if ((follower < 0) | (follower >= n)).any() or (chained_leader >= n).any():
         raise ValueError(f"follower and chained leader rows must be in [0, {n})")
-    fraction = _fractions(weight, follower, n)
-    chained = chained_leader >= 0
-    rows, chained_follower, chained_fraction = chained_leader[chained], follower[chained], fraction[chained]
+    sweeps = _sweep_plan(weight, follower, chained_leader, n)
+    rows, chained_follower, chained_fraction = sweeps.rows, sweeps.chained_follower, sweeps.chained_fraction[:, 0]
     order, level = _topological(n, rows.tolist(), chained_follower.tolist())
     # (I - F)^-1 row by row in topological order: a follower's row is itself plus its leaders' rows, weighted;
     # kept only while it is no more work than the sweeps (a deep chain's rows hold every ancestor)
@@ -219,9 +218,18 @@ def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike
     path_row = np.array([i for i in range(n) for _ in path[i]], dtype=np.intp)
     path_col = np.array([j for i in range(n) for j in path[i]], dtype=np.intp)
     path_coef = np.array([c for i in range(n) for c in path[i].values()], dtype=float)
-    return ChainPlan(chained, np.where(chained, chained_leader, 0), bool(chained.any()), fraction, rows, chained_follower,
-                     chained_fraction[:, None], _pair_bins(chained_follower), path_row, path_col, path_coef[:, None],
-                     _pair_bins(path_row))
+    return replace(sweeps, path_row=path_row, path_col=path_col, path_coef=path_coef[:, None], path_bins=_pair_bins(path_row))
+
+
+def _sweep_plan(weight: NDArray[np.float64], follower: NDArray[np.intp], chained_leader: NDArray[np.intp], n: int) -> ChainPlan:
+    """The plan's constants without the closed form (empty paths): what the sweeps use."""
+    fraction = _fractions(weight, follower, n)
+    chained = chained_leader >= 0
+    chained_follower = follower[chained]
+    empty = np.zeros(0, dtype=np.intp)
+    return ChainPlan(chained, np.where(chained, chained_leader, 0), bool(chained.any()), fraction, chained_leader[chained],
+                     chained_follower, fraction[chained][:, None], _pair_bins(chained_follower), empty, empty,
+                     np.zeros((0, 1)), empty)
 
 
 # a numpy call's overhead in array entries (a few microseconds against a few nanoseconds an entry):
@@ -282,21 +290,15 @@ def chained_feedforward_rate(
     n = own.shape[0]
     any_idle = idle is not None and bool(idle.any())
     if plan is None:
-        fraction = _fractions(weight, follower, n)
-        chained = chained_leader >= 0
-        rows, chained_fraction, chained_follower = chained_leader[chained], fraction[chained][:, None], follower[chained]
-        bins = _pair_bins(chained_follower)
-    else:
-        fraction, chained, rows = plan.fraction, plan.chained, plan.rows
-        chained_fraction, chained_follower, bins = plan.chained_fraction, plan.chained_follower, plan.bins
-    base = _feedforward_sum(own, leader, np.where(chained[:, None], 0.0, leader_rate), fraction, follower, gamma)
-    if plan is not None and not any_idle and plan.path_row.size:
+        plan = _sweep_plan(weight, follower, chained_leader, n)
+    base = _feedforward_sum(own, leader, np.where(plan.chained[:, None], 0.0, leader_rate), plan.fraction, follower, gamma)
+    if not any_idle and plan.path_row.size:
         return _weighted_sum(plan.path_coef * base.take(plan.path_col, axis=0), plan.path_row, n, plan.path_bins)
     if any_idle:
         base[idle] = 0.0
     rate = base
     for _sweep in range(depth - 1):
-        rate = base + _weighted_sum(chained_fraction * rate.take(rows, axis=0), chained_follower, n, bins)
+        rate = base + _weighted_sum(plan.chained_fraction * rate.take(plan.rows, axis=0), plan.chained_follower, n, plan.bins)
         if any_idle:
             rate[idle] = 0.0
     return rate
