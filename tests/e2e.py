@@ -85,13 +85,30 @@ def wait_for(predicate, timeout: float, poll: float = 0.1) -> bool:
 def join_run_code(hub: str, after_t: float = 0.0) -> str:
     """Python source that opens a Zenoh peer on `hub`, waits until the run's world clock passes
     `after_t`, and leaves ``bus``, ``instance`` (the run's) and ``boots`` (sysid -> incarnation,
-    from every pose heard) defined: what a rogue process on the network could learn."""
+    from every pose heard) defined: what a rogue process on the network could learn. It prints what it
+    did, with times, and exits 3 if the run never got there within 60 s."""
+    host, port = hub.removeprefix("tcp/").rsplit(":", 1)
+    hub_address = (host, int(port))
     return f"""
-import json, sys, threading, time
+import json, socket, sys, threading, time
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus
 from bus.messages import encode_fields
+_started = time.monotonic()
+def _say(what):
+    print(f"joiner {{time.monotonic() - _started:7.2f}} s: {{what}}", flush=True)
+# open only once the hub listens: connected at once, not on Zenoh's reconnect back-off (up to 4 s, on a loaded machine more)
+while True:
+    try:
+        socket.create_connection({hub_address!r}, timeout=1.0).close()
+        break
+    except OSError:
+        if time.monotonic() - _started > 60:
+            _say("the hub never listened")
+            sys.exit(3)
+        time.sleep(0.05)
 bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({hub!r},)))
+_say("session open")
 _seen, boots, _running = {{}}, {{}}, threading.Event()
 def _on_clock(key, payload):
     _seen.update(json.loads(payload)["header"])
@@ -102,6 +119,10 @@ def _on_pose(key, payload):
     boots[header["sysid"]] = header["boot"]
 bus.subscribe("fleet/triangle/world/clock", _on_clock)
 bus.subscribe("fleet/triangle/*/pose", _on_pose)
-_running.wait(timeout=120)
+_say("subscribed")
+if not _running.wait(timeout=60):
+    _say(f"never heard the world clock pass {after_t!r} s (last header: {{_seen}})")
+    sys.exit(3)
 instance = _seen["instance"]
+_say(f"joined at world t = {{_seen['t']:.2f}} s, boots {{boots}}")
 """

@@ -121,8 +121,10 @@ for _ in range(3):
         for p in payloads:
             bus.publish(key, p)
     time.sleep(0.3)
+_say("published the bad input")
 time.sleep(1.0)
 bus.close()
+_say("closed")
 """
 
 
@@ -133,8 +135,15 @@ def _run_with(tmp_path: Path, script: str, at: float, duration: float = 20.0) ->
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
     with launched(argv, hub) as process, launched([sys.executable, "-c", join_run_code(hub, at) + script], hub, env=env) as other:
         output, _ = process.communicate(timeout=180)
-        other.wait(timeout=60)
+        try:
+            joined, _ = other.communicate(timeout=90)  # it gives up by itself after 60 s
+        except subprocess.TimeoutExpired:
+            other.kill()
+            joined, _ = other.communicate()
+            raise AssertionError(f"the joining process was still running 90 s after the run:\n{joined.decode(errors='replace')}"
+                                 f"\nthe run:\n{output.decode(errors='replace')}") from None
     assert process.returncode == 0, output.decode(errors="replace")
+    assert other.returncode == 0, joined.decode(errors="replace")
     return out
 
 
@@ -201,8 +210,10 @@ t = _seen["t"]
 bus.publish("fleet/triangle/v1/pose", encode_fields("pose", 1, 1, 10**15, now, t, [50.0, 50.0, 1.0, 0, 0, 0, 2.0, 0.0, 0.0, 0.0], **same))
 bus.publish("fleet/triangle/v1/refvel", encode_fields("refvel", 1, 1, 10**15, now, t, [9.0, 3.0, 0.0, 0.0], **same))
 bus.publish("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 10**15, now, t, [0.0, 0.0], **same))
+_say("published the forged pose, refvel and cmd")
 time.sleep(1.0)
 bus.close()
+_say("closed")
 """
 
 
