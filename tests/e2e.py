@@ -86,27 +86,15 @@ def join_run_code(hub: str, after_t: float = 0.0) -> str:
     """Python source that opens a Zenoh peer on `hub`, waits until the run's world clock passes
     `after_t`, and leaves ``bus``, ``instance`` (the run's) and ``boots`` (sysid -> incarnation,
     from every pose heard) defined: what a rogue process on the network could learn. It prints what it
-    did, with times, and exits 3 if the run never got there within 60 s."""
-    host, port = hub.removeprefix("tcp/").rsplit(":", 1)
-    hub_address = (host, int(port))
+    did, with times, and exits 3 if the run never got there within 60 s; ``_leave()`` ends it."""
     return f"""
-import json, socket, sys, threading, time
+import json, os, sys, threading, time
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus
 from bus.messages import encode_fields
 _started = time.monotonic()
 def _say(what):
     print(f"joiner {{time.monotonic() - _started:7.2f}} s: {{what}}", flush=True)
-# open only once the hub listens: connected at once, not on Zenoh's reconnect back-off (up to 4 s, on a loaded machine more)
-while True:
-    try:
-        socket.create_connection({hub_address!r}, timeout=1.0).close()
-        break
-    except OSError:
-        if time.monotonic() - _started > 60:
-            _say("the hub never listened")
-            sys.exit(3)
-        time.sleep(0.05)
 bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({hub!r},)))
 _say("session open")
 _seen, boots, _running = {{}}, {{}}, threading.Event()
@@ -115,8 +103,11 @@ def _on_clock(key, payload):
     if _seen["t"] > {after_t!r}:
         _running.set()
 def _on_pose(key, payload):
-    header = json.loads(payload)["header"]
-    boots[header["sysid"]] = header["boot"]
+    try:  # it hears its own publications too, bad input included
+        header = json.loads(payload)["header"]
+        boots[header["sysid"]] = header["boot"]
+    except (ValueError, KeyError, TypeError):
+        pass
 bus.subscribe("fleet/triangle/world/clock", _on_clock)
 bus.subscribe("fleet/triangle/*/pose", _on_pose)
 _say("subscribed")
@@ -124,5 +115,12 @@ if not _running.wait(timeout=60):
     _say(f"never heard the world clock pass {after_t!r} s (last header: {{_seen}})")
     sys.exit(3)
 instance = _seen["instance"]
-_say(f"joined at world t = {{_seen['t']:.2f}} s, boots {{boots}}")
+_say(f"joined at world t = {{_seen['t']:.2f}} s, {{bus.peers()}} peers, boots {{boots}}")
+def _leave():
+    # what such a process does is publish; its teardown is not under test, so it may not hold up the test
+    closing = threading.Thread(target=bus.close, daemon=True)
+    closing.start()
+    closing.join(timeout=10)
+    _say("closed" if not closing.is_alive() else "its session was still closing after 10 s: left")
+    os._exit(0)
 """

@@ -121,10 +121,9 @@ for _ in range(3):
         for p in payloads:
             bus.publish(key, p)
     time.sleep(0.3)
-_say("published the bad input")
+_say(f"published the bad input, {bus.peers()} peers")
 time.sleep(1.0)
-bus.close()
-_say("closed")
+_leave()
 """
 
 
@@ -212,8 +211,7 @@ bus.publish("fleet/triangle/v1/refvel", encode_fields("refvel", 1, 1, 10**15, no
 bus.publish("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 10**15, now, t, [0.0, 0.0], **same))
 _say("published the forged pose, refvel and cmd")
 time.sleep(1.0)
-bus.close()
-_say("closed")
+_leave()
 """
 
 
