@@ -31,7 +31,10 @@ from dataclasses import dataclass
 WORLD = "world"
 RECORDER = "recorder"
 FOXGLOVE = "foxglove"  # the live view's process (its credentials, its log)
-RESERVED_NAMES = (WORLD, RECORDER, FOXGLOVE)
+LAUNCHER = "launcher"  # `fleet up` itself (its credentials: what the live table hears)
+ROUTER = "router"  # the Zenoh router `fleet up` starts (its log, its restarts)
+# names of processes other than vehicles: a vehicle so named would share their credentials, log and restarts
+RESERVED_NAMES = (WORLD, RECORDER, FOXGLOVE, LAUNCHER, ROUTER)
 VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat", "link", "event", "decision")
 NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
 _NAME = re.compile(NAME_PATTERN)

@@ -611,7 +611,7 @@ def up(
                 if name != keys.FOXGLOVE or foxglove_at is not None:
                     load(secrets_dir, name)  # every file is there and readable, before anything starts
             router_hub = load(secrets_dir, "router")["listen"]["endpoints"][0]
-            watcher_settings = from_secrets(load(secrets_dir, "launcher"))
+            watcher_settings = from_secrets(load(secrets_dir, keys.LAUNCHER))
         except SecretsError as error:
             raise _fail(str(error)) from None
         except (KeyError, IndexError):
@@ -662,7 +662,7 @@ def up(
     watchers: list[ZenohBus] = []
 
     def watch() -> None:  # the launcher's own session, for the live table (after the router is up)
-        watcher = ZenohBus(watcher_settings or _bus_options(config, "launcher", hub, connect, []))
+        watcher = ZenohBus(watcher_settings or _bus_options(config, keys.LAUNCHER, hub, connect, []))
         watchers.append(watcher)
         for key in board.subscriptions():
             watcher.subscribe(key, board.on_message)

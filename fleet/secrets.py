@@ -41,7 +41,7 @@ from typing import Any
 from bus import keys
 from fleet.config import FleetConfig
 
-LAUNCHER = "launcher"
+LAUNCHER = keys.LAUNCHER
 ROUTER_FILE = "router.json5"
 USERS_FILE = "users.txt"
 CA_FILE = "ca.pem"

@@ -73,6 +73,8 @@ CASES = [
     ("duplicate sysid", lambda d: (d["vehicles"][0].update(sysid=7), d["vehicles"][1].update(sysid=7)), "sysids must be unique"),
     ("no vehicles", _set("vehicles", []), "vehicles: List should have at least 1 item"),
     ("reserved name", _set("vehicles.0.name", "world"), "vehicles[0].name: 'world' is reserved for the world process"),
+    ("vehicle named like the launcher", _set("vehicles.1.name", "launcher"), "vehicles[1].name: 'launcher' is reserved for the launcher process"),
+    ("vehicle named like the router", _set("vehicles.2.name", "router"), "vehicles[2].name: 'router' is reserved for the router process"),
     ("fault on no edge", lambda d: d.update(faults=[{"link": "v1->v3", "delay_ms": 10}]), "faults[0].link: 'v1->v3' matches no edge of the graph"),
     ("bad fault pattern", lambda d: d.update(faults=[{"link": "v1 to v3"}]), "faults[0].link: String should match pattern"),
 ]
