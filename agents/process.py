@@ -27,6 +27,7 @@ from fleet.config import FleetConfig
 
 ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
 VIEW_NICENESS = 10  # the foxglove process's nice increment
+MAX_NICE = 19  # the largest nice increment Linux applies
 
 
 @dataclass(frozen=True)
@@ -74,14 +75,22 @@ def run_role(
     instance: int | None = None,
     clock_offset: float = 0.0,
     foxglove_address: tuple[str, int] | None = None,
+    nice: int = 0,
 ) -> RoleResult:
     """Open the bus, run `role` until the run ends or a signal stops it.
+
+    `nice` (0 to 19) lowers this process's CPU priority by that much, before
+    any thread starts: ``fleet up --vehicle-nice`` gives it to the vehicles, so
+    that on an overloaded machine the world, the router and the recorder, which
+    every vehicle depends on, still get the CPU they need.
 
     Raises ValueError for a bad role or vehicle, :class:`bus.base.BusError`
     when the bus cannot be opened.
     """
     if role not in ROLES:
         raise ValueError(f"unknown role '{role}' (roles: {', '.join(ROLES)})")
+    if not 0 <= nice <= MAX_NICE:
+        raise ValueError(f"--nice must be from 0 to {MAX_NICE}, got {nice}")
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
@@ -91,6 +100,8 @@ def run_role(
         # the live view is best effort: it takes the CPU the fleet leaves. Before any thread starts (zenoh's, the
         # server's), since on Linux a thread inherits its creator's niceness
         os.nice(VIEW_NICENESS)
+    elif nice > 0:  # the same way, for the same reason
+        os.nice(nice)
     from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
 
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree

@@ -3,9 +3,10 @@
 For each N: missed control ticks (world ticks a vehicle made no decision
 for), late world ticks, CPU (over the run itself: the world's last
 ``duration`` seconds, start-up excluded) and RSS per agent, formation
-error. Prints a table, then one JSON line.
+error, and how much of what was sent the log holds. Prints a table, then
+one JSON line.
 
-    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20]
+    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5]
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.generate import dump_toml, tree_config_data
+from fleet.logfile import iter_records
 from fleet.simulator import Simulation
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -73,7 +75,20 @@ def role_of(cmdline: str) -> str:
     return match.group(1) if match else "?"
 
 
-def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str, float]:
+def logged_pct(out: Path) -> float:
+    """Percent of the messages sent that the log holds: per topic and sender incarnation, the records over
+    the span of sequence numbers seen (each publisher numbers its messages 0, 1, 2, ...)."""
+    seqs: dict[tuple[str, int], list[int]] = {}
+    for record in iter_records(out):
+        header = getattr(record.message, "header", None)
+        if header is not None:
+            seqs.setdefault((record.topic, header.boot), []).append(header.seq)
+    held = sum(len(s) for s in seqs.values())
+    sent = sum(max(s) + 1 for s in seqs.values())
+    return 100.0 * held / sent if sent else float("nan")
+
+
+def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0) -> dict[str, float]:
     data = tree_config_data(n, duration=duration, dt=0.01, log_rate=2.0, name=f"scale{n}")
     data["run"]["control_rate"] = 20.0
     data["bus"] = {"mode": mode}
@@ -81,7 +96,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
     config_path.write_text(dump_toml(data))
     hub = f"tcp/127.0.0.1:{free_port()}"
     out = tmp / f"scale{n}.mcap"
-    argv = [sys.executable, "-m", "fleet", "up", str(config_path), "--out", str(out), "--hub", hub, "-q"]
+    argv = [sys.executable, "-m", "fleet", "up", str(config_path), "--out", str(out), "--hub", hub, "-q", "--vehicle-nice", str(vehicle_nice)]
     started = time.monotonic()
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     # CPU time of every agent, sampled each second: (wall time, CPU seconds)
@@ -152,6 +167,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer") -> dict[str
         "router_cpu_pct": run_cpu_pct(other["router"]) if "router" in other else 0.0,
         "launcher_cpu_pct": run_cpu_pct(other["launcher"]) if "launcher" in other else float("nan"),
         "all_agents_cpu_pct": float(np.nansum([run_cpu_pct(p) for p in roles])),
+        "logged_pct": logged_pct(out),
         "max_final_formation_error_m": max(errors),
         "sim_max_final_formation_error_m": float(sim_errors.max()),
     }
@@ -162,20 +178,22 @@ def main() -> None:
     parser.add_argument("--sizes", default="10,25,50")
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode of the agents (client: via a router)")
+    parser.add_argument("--vehicle-nice", type=int, default=0, help="fleet up --vehicle-nice: the vehicles' nice increment")
     args = parser.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
-            row = one_size(n, args.duration, Path(tmp), args.mode)
+            row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice)
             results.append(row)
             print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
                   f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, router {row['router_cpu_pct']:.0f} %, "
                   f"launcher {row['launcher_cpu_pct']:.0f} %, all of them {row['all_agents_cpu_pct']:.0f} % of {100 * (os.cpu_count() or 1)} %, "
-                  f"max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)
+                  f"the log holds {row['logged_pct']:.1f} % of the messages sent, max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)
     figures = {f"n{r['n']}_{k}": v for r in results for k, v in r.items() if k != "n"}
     figures["cpu_count"] = os.cpu_count()
     figures["mode"] = args.mode
+    figures["vehicle_nice"] = args.vehicle_nice
     print(json.dumps(figures))
 
 

@@ -499,6 +499,7 @@ def agent(
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
     foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT", help="Where to serve (role foxglove; default 127.0.0.1:8765)."),
+    nice: int = typer.Option(0, "--nice", help="Lower this process's CPU priority by 0 to 19 (as nice(1))."),
 ) -> None:
     """Run one process of the fleet by hand, on this or any host."""
     from agents.process import run_role
@@ -524,7 +525,7 @@ def agent(
         else:
             settings = _bus_options(config, role, hub, connect, listen, mode)
         result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance,
-                          clock_offset, foxglove_address)
+                          clock_offset, foxglove_address, nice)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
         raise _fail(str(error)) from None
     errors.print(result.summary, highlight=False)
@@ -581,6 +582,7 @@ def up(
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
     restart: int = typer.Option(3, "--restarts", help="How often a killed vehicle, or a router started here, is restarted (0: never)."),
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
+    vehicle_nice: int = typer.Option(0, "--vehicle-nice", help="Lower the vehicles' CPU priority by 0 to 19: on an overloaded machine the world, router and recorder keep up (see the README's scale figures)."),
     clock_offset: list[str] = typer.Option([], "--clock-offset", hidden=True, help="Test only: NAME=S shifts that process's wall clock by S seconds."),
     secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: a router with its access-control list, every process with its own credentials."),
     foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT",
@@ -622,6 +624,10 @@ def up(
         raise _fail(f"--speed must be > 0, got {speed}")
     if restart < 0:
         raise _fail(f"--restarts must be >= 0, got {restart}")
+    from agents.process import MAX_NICE
+
+    if not 0 <= vehicle_nice <= MAX_NICE:
+        raise _fail(f"--vehicle-nice must be from 0 to {MAX_NICE}, got {vehicle_nice}")
     try:
         config = config.with_duration(duration)
     except ConfigError as error:
@@ -654,6 +660,8 @@ def up(
     for child in children:
         if child.name in offsets and child.role != "router":
             child.argv += ["--clock-offset", repr(offsets[child.name])]
+        if child.role == "vehicle" and vehicle_nice:
+            child.argv += ["--nice", str(vehicle_nice)]
     try:
         run_lock = _refuse_conflicts(config, children, out, log_dir, hub)
     except LaunchRefused as error:
