@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +63,27 @@ def adopt_instance(bus: Bus, run: str, clock: Clock, stop: Stop, timeout: float)
     return found[0] if found else None
 
 
+def lower_priority(increment: int) -> None:
+    """Lower this process's CPU priority by `increment`, every thread of it.
+
+    Call before the agent's threads start (the launcher watch's, zenoh's): on
+    Linux a thread inherits its creator's niceness, and ``os.nice`` sets the
+    calling thread's only; the threads already there (numpy's BLAS pool, from
+    the imports) are set one by one.
+    """
+    os.nice(increment)
+    me = threading.get_native_id()
+    tasks = Path("/proc/self/task")
+    for task in tasks.iterdir() if tasks.is_dir() else ():
+        tid = int(task.name)
+        if tid == me:
+            continue
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(MAX_NICE, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+        except OSError:  # a thread that ended meanwhile
+            pass
+
+
 def run_role(
     role: str,
     config: FleetConfig,
@@ -94,14 +116,13 @@ def run_role(
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
+    if role == "foxglove":
+        # the live view is best effort: it takes the CPU the fleet leaves
+        lower_priority(VIEW_NICENESS)
+    elif nice > 0:
+        lower_priority(nice)
     stop = stop_on_signals()
     die_with_launcher()
-    if role == "foxglove":
-        # the live view is best effort: it takes the CPU the fleet leaves. Before any thread starts (zenoh's, the
-        # server's), since on Linux a thread inherits its creator's niceness
-        os.nice(VIEW_NICENESS)
-    elif nice > 0:  # the same way, for the same reason
-        os.nice(nice)
     from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
 
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree

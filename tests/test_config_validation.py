@@ -136,3 +136,16 @@ def test_parse_config_raises_config_error() -> None:
     data["controller"]["c1"] = -1
     with pytest.raises(ConfigError, match="controller.c1"):
         parse_config(data)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["up", "--vehicle-nice", "20"], "--vehicle-nice must be from 0 to 19, got 20"),
+    (["up", "--vehicle-nice", "-1"], "--vehicle-nice must be from 0 to 19, got -1"),
+    (["agent", "vehicle", "--vehicle", "v1", "--nice", "25"], "--nice must be from 0 to 19, got 25"),
+])
+def test_a_nice_increment_out_of_range_exits_2(tmp_path: Path, argv: list[str], message: str) -> None:
+    path = write_toml(config_dict("triangle"), tmp_path / "triangle.toml")
+    command = argv[:2] + [str(path)] + argv[2:] if argv[0] == "agent" else argv[:1] + [str(path)] + argv[1:]
+    result = runner.invoke(app, command)
+    assert result.exit_code == 2, result.output
+    assert message in " ".join(result.output.split()), result.output

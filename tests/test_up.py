@@ -158,3 +158,33 @@ def test_two_launchers_split_the_fleet_like_two_hosts(tmp_path: Path) -> None:
     sim = dict(zip(("v1", "v2", "v3"), _sim_final_errors(20.0)))
     for name in sim:
         assert abs(rows[name].final_formation_error - sim[name]) < 0.1
+
+
+def _niceness(pid: int) -> set[int]:
+    """The nice value of every thread of process `pid` (Linux /proc)."""
+    values = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            values.add(int((task / "stat").read_text().rsplit(")", 1)[1].split()[16]))
+        except (OSError, IndexError, ValueError):
+            pass  # a thread that ended meanwhile
+    return values
+
+
+def test_vehicle_nice_lowers_every_vehicle_thread_and_nothing_else(tmp_path: Path) -> None:
+    argv, hub, out = _up(tmp_path, "--vehicle-nice", "7", duration=20.0)
+    with launched(argv, hub) as process:
+        assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)  # running: every thread started
+        def command_line(pid: int) -> str:
+            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        agents = {pid: command_line(pid) for pid in processes_mentioning(hub)}
+        vehicles = [pid for pid, line in agents.items() if " agent vehicle " in line]
+        others = [pid for pid, line in agents.items() if " agent vehicle " not in line and " agent " in line]
+        assert len(vehicles) == 3 and len(others) == 3, agents  # v1-v3; world, recorder, reference
+        threads = {pid: _niceness(pid) for pid in vehicles + others}
+        output, _ = process.communicate(timeout=180)
+    assert process.returncode == 0, output.decode(errors="replace")
+    assert all(threads[pid] == {7} for pid in vehicles), threads
+    assert all(threads[pid] == {0} for pid in others), threads
+    assert all(len(_t) > 0 for _t in threads.values())
+    assert max(row.final_formation_error for row in report(load_run(out))) < 0.1
