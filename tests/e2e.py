@@ -82,13 +82,21 @@ def wait_for(predicate, timeout: float, poll: float = 0.1) -> bool:
     return False
 
 
-def join_run_code(hub: str, after_t: float = 0.0) -> str:
+def join_run_code(hub: str, after_t: float = 0.0, senders: tuple[int, ...] = (1, 2, 3)) -> str:
     """Python source that opens a Zenoh peer on `hub`, waits until the run's world clock passes
-    `after_t`, and leaves ``bus``, ``instance`` (the run's) and ``boots`` (sysid -> incarnation,
-    from every pose heard) defined: what a rogue process on the network could learn. It prints what it
-    did, with times, and exits 3 if the run never got there within 60 s; ``_leave()`` ends it."""
+    `after_t` and it has heard a pose of each of `senders` (sysids; a peer hears each vehicle only once
+    it has connected to it), and leaves ``bus``, ``instance`` (the run's) and ``boots`` (sysid ->
+    incarnation, from every pose heard) defined: what a rogue process on the network could learn. It
+    prints what it did, with times, and exits 3 if the run never got there within 60 s; ``_leave()``
+    ends it, and so does an exception (exit 4): with its session open, the interpreter would wait
+    for zenoh's callback threads for ever."""
     return f"""
-import json, os, sys, threading, time
+import json, os, sys, threading, time, traceback
+def _die(kind, value, trace):
+    traceback.print_exception(kind, value, trace)
+    sys.stdout.flush(); sys.stderr.flush()
+    os._exit(4)
+sys.excepthook = _die
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus
 from bus.messages import encode_fields
@@ -98,22 +106,25 @@ def _say(what):
 bus = ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ({hub!r},)))
 _say("session open")
 _seen, boots, _running = {{}}, {{}}, threading.Event()
+def _check():
+    if _seen.get("t", -1.0) > {after_t!r} and all(sysid in boots for sysid in {tuple(senders)!r}):
+        _running.set()
 def _on_clock(key, payload):
     _seen.update(json.loads(payload)["header"])
-    if _seen["t"] > {after_t!r}:
-        _running.set()
+    _check()
 def _on_pose(key, payload):
     try:  # it hears its own publications too, bad input included
         header = json.loads(payload)["header"]
         boots[header["sysid"]] = header["boot"]
     except (ValueError, KeyError, TypeError):
-        pass
+        return
+    _check()
 bus.subscribe("fleet/triangle/world/clock", _on_clock)
 bus.subscribe("fleet/triangle/*/pose", _on_pose)
 _say("subscribed")
 if not _running.wait(timeout=60):
-    _say(f"never heard the world clock pass {after_t!r} s (last header: {{_seen}})")
-    sys.exit(3)
+    _say(f"never heard the world clock pass {after_t!r} s and poses of {tuple(senders)!r} (last clock header: {{_seen}}, boots {{boots}})")
+    os._exit(3)  # not sys.exit: with the session open, the interpreter would wait for zenoh's threads
 instance = _seen["instance"]
 _say(f"joined at world t = {{_seen['t']:.2f}} s, {{bus.peers()}} peers, boots {{boots}}")
 def _leave():
