@@ -9,13 +9,11 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
-
-import numpy as np
-from rich.table import Table
-
 from functools import lru_cache
 
+import numpy as np
 from pydantic import ValidationError
+from rich.table import Table
 
 from bus import keys
 from bus.messages import Clock as ClockMessage
@@ -23,7 +21,7 @@ from bus.messages import Command, Heartbeat, Pose, decode, header_instance
 from fleet.config import FleetConfig
 
 # kinds every vehicle sends at its control rate: kept raw as they come, decoded only when the table is drawn
-# (at N = 100 and 20 Hz, decoding each of them took the launcher 6 to 22 % of a core, for a table drawn 4 times a second)
+# (at N = 100 and 20 Hz, decoding each of them took the launcher 4 to 22 % of a core, for a table drawn 4 times a second)
 LATEST_ONLY = ("pose", "cmd")
 
 

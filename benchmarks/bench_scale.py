@@ -77,7 +77,7 @@ def role_of(cmdline: str) -> str:
 
 def logged_pct(out: Path) -> float:
     """Percent of the messages sent that the log holds: per topic and sender incarnation, the records over
-    the span of sequence numbers seen (each publisher numbers its messages 0, 1, 2, ...)."""
+    the highest sequence number seen + 1 (each publisher numbers its messages 0, 1, 2, ...)."""
     seqs: dict[tuple[str, int], list[int]] = {}
     for record in iter_records(out):
         header = getattr(record.message, "header", None)

@@ -41,7 +41,6 @@ from typing import Any
 from bus import keys
 from fleet.config import FleetConfig
 
-LAUNCHER = keys.LAUNCHER
 ROUTER_FILE = "router.json5"
 USERS_FILE = "users.txt"
 CA_FILE = "ca.pem"
@@ -65,7 +64,7 @@ class Rights:
 
 def processes(config: FleetConfig) -> list[str]:
     """Every process that gets credentials: the world, the recorder, the reference, each vehicle, the launcher, the live view."""
-    return [keys.WORLD, keys.RECORDER, config.reference.name, *config.graph.vehicles, LAUNCHER, keys.FOXGLOVE]
+    return [keys.WORLD, keys.RECORDER, config.reference.name, *config.graph.vehicles, keys.LAUNCHER, keys.FOXGLOVE]
 
 
 def rights(config: FleetConfig) -> dict[str, Rights]:
@@ -82,7 +81,7 @@ def rights(config: FleetConfig) -> dict[str, Rights]:
         keys.RECORDER: Rights(put=(keys.heartbeat(run, keys.RECORDER),), hear=(keys.everything(run),)),
         config.reference.name: Rights(put=(own(config.reference.name),), hear=(keys.world_clock(run), world_beat),
                                       serve=(keys.time(run, config.reference.name),)),
-        LAUNCHER: Rights(hear=(keys.of_kind(run, "pose"), keys.of_kind(run, "cmd"), keys.heartbeats(run), keys.world_clock(run))),
+        keys.LAUNCHER: Rights(hear=(keys.of_kind(run, "pose"), keys.of_kind(run, "cmd"), keys.heartbeats(run), keys.world_clock(run))),
         keys.FOXGLOVE: Rights(hear=(keys.everything(run),)),  # a viewer: it subscribes to what its clients take
     }
     for vehicle in graph.vehicles:
