@@ -19,9 +19,12 @@ uses the estimates and the same coupling terms as (15) (see
 from __future__ import annotations
 
 from enum import Enum
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 
 class Coupling(str, Enum):
@@ -111,9 +114,23 @@ def consensus_ftc(
     """
     error, refvel_hat, coupling_x, coupling_theta = _consensus_terms(error, refvel_hat, leader_error, weight, follower, coupling)
     command = np.empty((error.shape[0], 2))
-    command[:, 0] = refvel_hat[:, 0] + c2 * error[:, 0] + coupling_x
-    command[:, 1] = refvel_hat[:, 1] + c1 * error[:, 2] + coupling_theta
+    command[:, 0], command[:, 1] = consensus_inputs(refvel_hat[:, 0], refvel_hat[:, 1], error[:, 0], error[:, 2], coupling_x, coupling_theta, c1, c2)
     return command
+
+
+# The consensus law's formulas, on floats and arrays alike: consensus_ftc applies them to whole columns,
+# fleet.core.decision.decide_one to one follower's floats (summing coupling_part over its edges).
+
+def coupling_part(weight: Scalar, leader_error: Scalar, own_error: Scalar) -> Scalar:
+    """One edge's term ``a_ij (e_j - e_i)`` of a coupling sum (of ``x_e`` or ``theta_e``), float or shape (E,)."""
+    return weight * (leader_error - own_error)
+
+
+def consensus_inputs(
+    v_hat: Scalar, omega_hat: Scalar, x_e: Scalar, theta_e: Scalar, coupling_x: Scalar, coupling_theta: Scalar, c1: float, c2: float,
+) -> tuple[Scalar, Scalar]:
+    """``(v, omega)`` of (15) from the estimates, the errors and the signed coupling sums, float or shape (n,) each."""
+    return v_hat + c2 * x_e + coupling_x, omega_hat + c1 * theta_e + coupling_theta
 
 
 def _consensus_terms(
@@ -130,8 +147,8 @@ def _consensus_terms(
     own_x = error[:, 0].take(follower)
     own_theta = error[:, 2].take(follower)
     sign = coupling.sign
-    coupling_x = np.bincount(follower, weight * (leader_error[:, 0] - own_x), minlength=n)
-    coupling_theta = np.bincount(follower, weight * (leader_error[:, 2] - own_theta), minlength=n)
+    coupling_x = np.bincount(follower, coupling_part(weight, leader_error[:, 0], own_x), minlength=n)
+    coupling_theta = np.bincount(follower, coupling_part(weight, leader_error[:, 2], own_theta), minlength=n)
     return error, refvel_hat, sign * coupling_x, sign * coupling_theta
 
 

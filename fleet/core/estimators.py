@@ -16,9 +16,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from enum import Enum
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 
 class Estimator(str, Enum):
@@ -74,7 +77,7 @@ def first_order_rate(
     leader = np.asarray(leader, dtype=float)
     weight = np.asarray(weight, dtype=float)
     follower = np.asarray(follower, dtype=np.intp)
-    return _weighted_sum(weight[:, None] * (leader - own.take(follower, axis=0)), follower, own.shape[0])
+    return _weighted_sum(first_order_part(weight[:, None], leader, own.take(follower, axis=0)), follower, own.shape[0])
 
 
 def feedforward_rate(
@@ -128,7 +131,21 @@ def _feedforward_sum(
     follower: NDArray[np.intp], gamma: float,
 ) -> NDArray[np.float64]:
     """The feedforward law's weighted mean of ``leader_rate - gamma (w_i - w_j)``, shape (n, 2)."""
-    return _weighted_sum(fraction[:, None] * (leader_rate - gamma * (own.take(follower, axis=0) - leader)), follower, own.shape[0])
+    return _weighted_sum(feedforward_part(fraction[:, None], leader_rate, own.take(follower, axis=0), leader, gamma), follower, own.shape[0])
+
+
+# The estimators' formulas per edge, on floats and arrays alike: the functions above sum them over each
+# follower's edges with bincount, fleet.core.decision.decide_one (one follower) with a loop.
+
+def first_order_part(weight: Scalar, leader: Scalar, own: Scalar) -> Scalar:
+    """One edge's term ``a_ij (w_j - w_i)`` of the first-order rate, float or array."""
+    return weight * (leader - own)
+
+
+def feedforward_part(fraction: Scalar, leader_rate: Scalar, own: Scalar, leader: Scalar, gamma: float) -> Scalar:
+    """One edge's term ``f_ij [d/dt w_j - gamma (w_i - w_j)]`` of the feedforward rate (``f_ij``: its
+    weight over the follower's weighted in-degree), float or array."""
+    return fraction * (leader_rate - gamma * (own - leader))
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 
 def setpoints(
@@ -145,17 +149,45 @@ def tracking_errors(
     n = pose.shape[0]
     cos_t, sin_t = pose_trig if pose_trig is not None else (np.cos(pose[:, 2]), np.sin(pose[:, 2]))
     lead_cos, lead_sin = leader_trig if leader_trig is not None else (np.cos(leader_pose[:, 2]), np.sin(leader_pose[:, 2]))
-    dx = np.bincount(follower, share[:, 0] * (leader_pose[:, 0] - offset[:, 0]), minlength=n) - pose[:, 0]
-    dy = np.bincount(follower, share[:, 1] * (leader_pose[:, 1] - offset[:, 1]), minlength=n) - pose[:, 1]
-    heading_cos = np.bincount(follower, share[:, 2] * lead_cos, minlength=n)
-    heading_sin = np.bincount(follower, share[:, 2] * lead_sin, minlength=n)
+    part_x, part_y, part_cos, part_sin = setpoint_parts(leader_pose[:, 0], leader_pose[:, 1], lead_cos, lead_sin, offset[:, 0], offset[:, 1],
+                                                        share[:, 0], share[:, 1], share[:, 2])
+    dx = np.bincount(follower, part_x, minlength=n) - pose[:, 0]
+    dy = np.bincount(follower, part_y, minlength=n) - pose[:, 1]
+    heading_cos = np.bincount(follower, part_cos, minlength=n)
+    heading_sin = np.bincount(follower, part_sin, minlength=n)
     out = np.empty((n, 3))
-    out[:, 0] = cos_t * dx + sin_t * dy
-    out[:, 1] = cos_t * dy - sin_t * dx
+    out[:, 0], out[:, 1], sine, cosine = error_parts(dx, dy, heading_cos, heading_sin, cos_t, sin_t)
     theta_e = out[:, 2]
-    np.arctan2(heading_sin * cos_t - heading_cos * sin_t, heading_cos * cos_t + heading_sin * sin_t, out=theta_e)
+    np.arctan2(sine, cosine, out=theta_e)
     theta_e[theta_e == -np.pi] = np.pi  # atan2 can return -pi; keep (-pi, pi]
     return out
+
+
+# The two formulas of the fused errors, on floats and arrays alike: tracking_errors sums the first over
+# each follower's edges with bincount, fleet.core.decision.decide_one (one follower) with a loop.
+
+def setpoint_parts(
+    leader_x: Scalar, leader_y: Scalar, leader_cos: Scalar, leader_sin: Scalar,
+    offset_x: Scalar, offset_y: Scalar, share_x: Scalar, share_y: Scalar, share_theta: Scalar,
+) -> tuple[Scalar, Scalar, Scalar, Scalar]:
+    """One edge's share of its follower's setpoint: ``(x, y, cos, sin)`` parts, float or shape (E,) each.
+
+    Summed over the follower's edges they give the setpoint's position (m) and
+    the share-weighted heading vector (its angle is the setpoint's heading).
+    """
+    return share_x * (leader_x - offset_x), share_y * (leader_y - offset_y), share_theta * leader_cos, share_theta * leader_sin
+
+
+def error_parts(
+    dx: Scalar, dy: Scalar, heading_cos: Scalar, heading_sin: Scalar, cos_t: Scalar, sin_t: Scalar,
+) -> tuple[Scalar, Scalar, Scalar, Scalar]:
+    """``(x_e, y_e, sine, cosine)`` of a follower at heading ``(cos_t, sin_t)``, float or shape (n,) each.
+
+    `dx`, `dy`: its setpoint's position minus its own, m; `heading_cos`,
+    `heading_sin`: its setpoint's heading vector. ``theta_e = atan2(sine,
+    cosine)``, taken in (-pi, pi] (atan2's -pi is pi).
+    """
+    return cos_t * dx + sin_t * dy, cos_t * dy - sin_t * dx, heading_sin * cos_t - heading_cos * sin_t, heading_cos * cos_t + heading_sin * sin_t
 
 
 def moving_setpoints(
