@@ -4,7 +4,9 @@
 samples, its reference-velocity estimate) and turns each measurement of its
 own pose into a :class:`Decision` through the core's decision pipeline
 (:mod:`fleet.core.decision`), the same function the simulator runs, with the
-vehicle's own incoming edges and ``n = 1``.
+vehicle's own incoming edges and ``n = 1``; in the common case (every leader
+fresh, the paper's consensus law) through :mod:`fleet.core.one_follower`,
+the same decision on floats, from the same formulas.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from bus.messages import Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
+from fleet.core.one_follower import PoseSample, RefvelSample, decide_one, follower_edges, handles
 from fleet.core.safety import Neighbours
 
 
@@ -55,9 +58,15 @@ class Decision:
 
 
 class VehicleController:
-    """The control law of vehicle `name` of `config`, fed message by message."""
+    """The control law of vehicle `name` of `config`, fed message by message.
 
-    def __init__(self, config: FleetConfig, name: str) -> None:
+    With `floats` (the default) the common case is decided on floats by
+    :func:`fleet.core.one_follower.decide_one`, the pipeline's decisions to
+    the bit in a tenth of the time; False: every decision through the
+    pipeline (what the tests compare it with).
+    """
+
+    def __init__(self, config: FleetConfig, name: str, floats: bool = True) -> None:
         graph = config.graph
         if name not in graph.vehicles:
             raise ValueError(f"'{name}' is not a vehicle of this config (vehicles: {', '.join(graph.vehicles)})")
@@ -77,54 +86,42 @@ class VehicleController:
         self._law = config.law
         self._failsafe = config.links.failsafe
         self._safety = config.safety.params if config.safety is not None else None
-        self.refvel_hat = np.array([config.controller.refvel0], dtype=float)
-        self.refvel_rate = np.zeros((1, 2))
+        # the common case on floats (fleet.core.one_follower), the same decisions as the pipeline's
+        self._one = follower_edges(self._edges) if floats and handles(self._law, self._failsafe, self._safety is not None) else None
+        # the decision state as floats
+        self._estimate: tuple[float, float] = (float(config.controller.refvel0[0]), float(config.controller.refvel0[1]))
+        self._rate: tuple[float, float] = (0.0, 0.0)
+        self._command: tuple[float, float] = (0.0, 0.0)  # the latest command, for its rate
         self.last_t: float | None = None
-        self.command = np.zeros((1, 2))  # the latest command, for its rate
         self.leader_pose: dict[str, Pose] = {}
         self.leader_refvel: dict[str, RefVel] = {}
-        # the latest samples as arrays, one row per leader, updated as they arrive
-        # (off the path from a measurement to its command)
+        # the latest samples, one entry per leader in edge order, updated as they arrive
         self._row = {lead: i for i, lead in enumerate(self.leaders)}
         count = len(self.leaders)
-        self._leader_pose = np.zeros((count, 3))
-        self._leader_error = np.zeros((count, 3))
-        self._leader_speed = np.zeros((count, 2))
-        self._leader_accel = np.zeros((count, 2))
-        self._leader_refvel = np.zeros((count, 2))
-        self._leader_rate = np.zeros((count, 2))
-        self._pose_t = np.zeros(count)
-        self._refvel_t = np.zeros(count)
+        self._poses: list[PoseSample] = [PoseSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)] * count
+        self._speeds: list[tuple[float, float, float, float]] = [(0.0, 0.0, 0.0, 0.0)] * count  # v, omega and their rates
+        self._refvels: list[RefvelSample] = [RefvelSample(0.0, 0.0, 0.0, 0.0, 0.0)] * count
+        self._heard = np.ones(count, dtype=bool)
 
     def estimator_state(self) -> tuple[tuple[float, float], tuple[float, float], float]:
         """``(estimate, its rate, time of the last decision or -1)``: what a decision starts from."""
-        return (
-            (float(self.refvel_hat[0, 0]), float(self.refvel_hat[0, 1])),
-            (float(self.refvel_rate[0, 0]), float(self.refvel_rate[0, 1])),
-            -1.0 if self.last_t is None else float(self.last_t),
-        )
+        return self._estimate, self._rate, -1.0 if self.last_t is None else float(self.last_t)
 
     def set_estimator_state(self, estimate: tuple[float, float], rate: tuple[float, float], t: float) -> None:
         """Restore a state from :meth:`estimator_state` (replay)."""
-        self.refvel_hat = np.array([estimate], dtype=float)
-        self.refvel_rate = np.array([rate], dtype=float)
+        self._estimate = (float(estimate[0]), float(estimate[1]))
+        self._rate = (float(rate[0]), float(rate[1]))
         self.last_t = None if t < 0 else t
 
     def on_leader_pose(self, leader: str, message: Pose) -> None:
         self.leader_pose[leader] = message
         row = self._row[leader]
-        self._leader_pose[row] = (message.x, message.y, message.theta)
-        self._leader_error[row] = (message.xe, message.ye, message.thetae)
-        self._leader_speed[row] = (message.v, message.omega)
-        self._leader_accel[row] = (message.v_rate, message.omega_rate)
-        self._pose_t[row] = message.header.t
+        self._poses[row] = PoseSample(message.header.t, message.x, message.y, message.theta, message.xe, message.ye, message.thetae)
+        self._speeds[row] = (message.v, message.omega, message.v_rate, message.omega_rate)
 
     def on_leader_refvel(self, leader: str, message: RefVel) -> None:
         self.leader_refvel[leader] = message
-        row = self._row[leader]
-        self._leader_refvel[row] = (message.v_hat, message.omega_hat)
-        self._leader_rate[row] = (message.v_hat_rate, message.omega_hat_rate)
-        self._refvel_t[row] = message.header.t
+        self._refvels[self._row[leader]] = RefvelSample(message.header.t, message.v_hat, message.omega_hat, message.v_hat_rate, message.omega_hat_rate)
 
     @property
     def ready(self) -> bool:
@@ -133,9 +130,9 @@ class VehicleController:
 
     def fresh(self, t: float) -> bool:
         """Whether every leader's latest pose and refvel are from `t` or later."""
-        # plain floats: asked on every message, and numpy's reductions cost microseconds on two-element arrays
         limit = t - 1e-9
-        return self.ready and min(self._pose_t.tolist()) >= limit and min(self._refvel_t.tolist()) >= limit
+        return (self.ready and min(sample.t for sample in self._poses) >= limit
+                and min(sample.t for sample in self._refvels) >= limit)
 
     def missing(self) -> tuple[str, ...]:
         return tuple(lead for lead in self.leaders if lead not in self.leader_pose or lead not in self.leader_refvel)
@@ -155,18 +152,37 @@ class VehicleController:
         if not self.ready:
             return None
         t = message.header.t
-        age = np.maximum(t - self._pose_t, 0.0)
+        pose = (message.x, message.y, message.theta)
+        one = None
+        if self._one is not None:
+            one = decide_one(t, pose, self._estimate, self._rate, self.last_t, self._command, self._one, self._poses, self._refvels,
+                             self._law, self._failsafe)
+        if one is not None:
+            if on_command is not None:
+                on_command(t, one.command)
+            self._estimate, self._rate, self._command, self.last_t = one.estimate, one.rate, one.command, t
+            return self._decision(t, pose, one.error, one.command, one.estimate, one.rate, one.age, "track", one.command_rate)
+        return self._through_pipeline(message, t, pose, on_command)
+
+    def _through_pipeline(
+        self, message: WorldPose, t: float, pose: tuple[float, float, float], on_command: Callable[[float, tuple[float, float]], None] | None,
+    ) -> Decision | None:
+        """The decision through the core's pipeline with n = 1 (every case)."""
+        poses, speeds, refvels = self._poses, self._speeds, self._refvels
+        age = np.maximum(t - np.array([sample.t for sample in poses]), 0.0)
         samples = EdgeSamples(
-            self._leader_pose, self._leader_error, self._leader_speed, self._leader_refvel, self._leader_rate,
-            age, np.maximum(t - self._refvel_t, 0.0), np.ones(len(self.leaders), dtype=bool), accel=self._leader_accel,
+            np.array([(p.x, p.y, p.theta) for p in poses]), np.array([(p.x_e, p.y_e, p.theta_e) for p in poses]),
+            np.array([speed[:2] for speed in speeds]), np.array([(r.v_hat, r.omega_hat) for r in refvels]),
+            np.array([(r.v_hat_rate, r.omega_hat_rate) for r in refvels]),
+            age, np.maximum(t - np.array([r.t for r in refvels]), 0.0), self._heard, accel=np.array([speed[2:] for speed in speeds]),
         )
         last_t = np.array([np.nan if self.last_t is None else self.last_t])
-        pose = np.array([[message.x, message.y, message.theta]])
         neighbours = None
         if self._safety is not None:  # what the world's range sensor saw at this measurement
             seen = np.array(message.neighbours, dtype=float).reshape(-1, 5)
             neighbours = Neighbours(np.zeros(len(seen), dtype=np.intp), seen[:, :2], seen[:, 2], seen[:, 3:5])
-        decided = decide_commands(t, pose, self.refvel_hat, self.refvel_rate, last_t, self._edges, samples, self._law, self._failsafe,
+        refvel_hat, refvel_rate = np.array([self._estimate]), np.array([self._rate])
+        decided = decide_commands(t, np.array([pose]), refvel_hat, refvel_rate, last_t, self._edges, samples, self._law, self._failsafe,
                                   safety=self._safety, neighbours=neighbours)
         command = (float(decided.command[0, 0]), float(decided.command[0, 1]))
         if on_command is not None:
@@ -175,23 +191,20 @@ class VehicleController:
         mode = int(decided.mode[0])
         if mode == WAIT:  # cannot happen once ready; kept for completeness
             return None
-        self.refvel_hat = decided.refvel_hat
-        self.refvel_rate = rate
-        command_rate = command_rates(t, decided.mode, decided.command, self.command, last_t)
-        self.command = decided.command
+        estimate = (float(decided.refvel_hat[0, 0]), float(decided.refvel_hat[0, 1]))
+        rate_pair = (float(rate[0, 0]), float(rate[0, 1]))
+        command_rate = command_rates(t, decided.mode, decided.command, np.array([self._command]), last_t)
+        self._estimate, self._rate, self._command = estimate, rate_pair, command
         after = next_last_t(t, decided.mode, last_t)[0]
         self.last_t = None if np.isnan(after) else float(after)
-        poses = [self.leader_pose[lead] for lead in self.leaders]
-        refvels = [self.leader_refvel[lead] for lead in self.leaders]
-        return Decision(
-            t=t,
-            pose=(message.x, message.y, message.theta),
-            error=tuple(decided.error[0].tolist()),  # type: ignore[arg-type]
-            command=command,
-            refvel_hat=tuple(decided.refvel_hat[0].tolist()),  # type: ignore[arg-type]
-            refvel_rate=tuple(rate[0].tolist()),  # type: ignore[arg-type]
-            used=tuple((lead, p.header.seq, r.header.seq, p.header.boot) for lead, p, r in zip(self.leaders, poses, refvels)),
-            leader_age=tuple(age.tolist()),
-            mode=MODE_NAMES[mode],
-            command_rate=(float(command_rate[0, 0]), float(command_rate[0, 1])),
-        )
+        return self._decision(t, pose, tuple(decided.error[0].tolist()), command, estimate, rate_pair,  # type: ignore[arg-type]
+                              tuple(age.tolist()), MODE_NAMES[mode], (float(command_rate[0, 0]), float(command_rate[0, 1])))
+
+    def _decision(
+        self, t: float, pose: tuple[float, float, float], error: tuple[float, float, float], command: tuple[float, float],
+        estimate: tuple[float, float], rate: tuple[float, float], age: tuple[float, ...], mode: str, command_rate: tuple[float, float],
+    ) -> Decision:
+        poses, refvels = self.leader_pose, self.leader_refvel
+        used = tuple((lead, poses[lead].header.seq, refvels[lead].header.seq, poses[lead].header.boot) for lead in self.leaders)
+        return Decision(t=t, pose=pose, error=error, command=command, refvel_hat=estimate, refvel_rate=rate, used=used,
+                        leader_age=age, mode=mode, command_rate=command_rate)

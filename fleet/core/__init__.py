@@ -11,6 +11,8 @@ in-process simulator, the distributed agents and the replay checker:
 - :mod:`fleet.core.estimators` -- reference-velocity consensus estimators.
 - :mod:`fleet.core.decision` -- the one decision pipeline (failsafe mode,
   errors, command, estimate) that the simulator and every vehicle run.
+- :mod:`fleet.core.one_follower` -- its common case for one vehicle on
+  floats (the same formulas, the same results, a tenth of the time).
 - :mod:`fleet.core.safety` -- the collision-avoidance filter (a CBF on
   look-ahead points).
 - :mod:`fleet.core.links` -- the link fault model (drops, delays, blackouts).

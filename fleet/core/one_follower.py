@@ -1,0 +1,191 @@
+"""The decision pipeline's common case for one follower, on plain floats.
+
+A vehicle process decides for itself alone, 20 to 100 times a second. Through
+:func:`fleet.core.decision.decide_commands` and
+:func:`fleet.core.decision.estimate_rates` with ``n = 1`` that costs about
+200 us: some 150 numpy calls on one-row arrays, each of about a microsecond.
+:func:`decide_one` makes the same decision on floats, in the case a running
+vehicle is in almost always: every leader heard and no sample older than
+``max_age``, its estimator running, the paper's consensus law (15) on the
+estimate, no delay compensation and no collision avoidance. In every other
+case it returns ``None`` and the caller runs the pipeline.
+
+It is not a second copy of the law: the formulas are the core's own kernels,
+which take floats and arrays alike
+(:func:`fleet.core.formation.setpoint_parts`,
+:func:`fleet.core.formation.error_parts`,
+:func:`fleet.core.control.coupling_part`,
+:func:`fleet.core.control.consensus_inputs`,
+:func:`fleet.core.estimators.first_order_part`,
+:func:`fleet.core.estimators.feedforward_part`); what is here is the sum over
+the follower's edges that the pipeline does with ``bincount``, in the same
+order, so the results are the pipeline's to the bit (tested, case by case).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from fleet.core.control import coupling_part, consensus_inputs
+from fleet.core.decision import EdgeSet, FailsafeParams, LawParams
+from fleet.core.estimators import Estimator, feedforward_part, first_order_part
+from fleet.core.formation import error_parts, setpoint_parts
+
+
+class PoseSample(NamedTuple):
+    """A leader's latest pose message: stamp (s), posture (m, m, rad) and the errors it published."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    x_e: float
+    y_e: float
+    theta_e: float
+
+
+class RefvelSample(NamedTuple):
+    """A leader's latest estimate of ``(v_r, omega_r)`` (m/s, rad/s) and its rate, with its stamp (s)."""
+
+    t: float
+    v_hat: float
+    omega_hat: float
+    v_hat_rate: float
+    omega_hat_rate: float
+
+
+@dataclass(frozen=True)
+class FollowerEdges:
+    """One follower's incoming edges as floats, E of them (build with :func:`follower_edges`).
+
+    Attributes
+    ----------
+    offset : tuple of (float, float), length E
+        Formation offsets, m (world frame).
+    share : tuple of (float, float, float), length E
+        Shares in the x, y and heading setpoints.
+    weight : tuple of float, length E
+        Edge weights ``a_ij``.
+    fraction : tuple of float, length E
+        Each weight over the weighted in-degree (the feedforward estimator's).
+    """
+
+    offset: tuple[tuple[float, float], ...]
+    share: tuple[tuple[float, float, float], ...]
+    weight: tuple[float, ...]
+    fraction: tuple[float, ...]
+
+
+def follower_edges(edges: EdgeSet) -> FollowerEdges:
+    """The edges of a one-follower :class:`EdgeSet` as floats (the pipeline's in-degree sum, in edge order)."""
+    if edges.n != 1:
+        raise ValueError(f"follower_edges needs the edges of one follower, got n = {edges.n}")
+    weight = tuple(edges.weight.tolist())
+    in_degree = 0.0
+    for w in weight:
+        in_degree += w
+    return FollowerEdges(
+        offset=tuple((x, y) for x, y in edges.offset.tolist()),
+        share=tuple((x, y, theta) for x, y, theta in edges.share.tolist()),
+        weight=weight,
+        fraction=tuple(w / in_degree for w in weight),
+    )
+
+
+def handles(law: LawParams, failsafe: FailsafeParams, with_safety: bool) -> bool:
+    """Whether :func:`decide_one` can decide under these parameters (else it always returns None)."""
+    return law.law == "consensus" and law.tracking == "paper" and law.feedforward == "estimate" and not failsafe.compensate and not with_safety
+
+
+class OneDecision(NamedTuple):
+    """A follower's decision in TRACK mode, as :func:`decide_one` makes it (floats)."""
+
+    error: tuple[float, float, float]
+    command: tuple[float, float]
+    estimate: tuple[float, float]
+    rate: tuple[float, float]
+    command_rate: tuple[float, float]
+    age: tuple[float, ...]
+
+
+def decide_one(
+    t: float,
+    pose: tuple[float, float, float],
+    estimate: tuple[float, float],
+    rate: tuple[float, float],
+    last_t: float | None,
+    previous_command: tuple[float, float],
+    edges: FollowerEdges,
+    poses: Sequence[PoseSample],
+    refvels: Sequence[RefvelSample],
+    law: LawParams,
+    failsafe: FailsafeParams,
+) -> OneDecision | None:
+    """One follower's decision at `t` in the common case; None in any other (then run the pipeline).
+
+    Parameters
+    ----------
+    t : float
+        Time of the measurement `pose` ``(x, y, theta)``, s (m, m, rad).
+    estimate, rate : tuple of float
+        ``(v_hat_r, omega_hat_r)`` as of the last decision (m/s, rad/s) and its rate.
+    last_t : float or None
+        Time of that decision (None: no running estimate).
+    previous_command : tuple of float
+        The last command ``(v, omega)``, for the command's rate.
+    edges : FollowerEdges
+    poses, refvels : sequence, length E
+        The latest sample of each edge's leader, in the order of `edges`.
+    law, failsafe
+        As for the pipeline; the caller checks :func:`handles` once.
+
+    Returns
+    -------
+    OneDecision or None
+        The values ``decide_commands``, ``estimate_rates``, ``command_rates``
+        and ``next_last_t`` give (the next ``last_t`` is `t`).
+    """
+    if last_t is None:
+        return None  # no running estimate: the pipeline starts one from the leaders'
+    age = tuple(max(t - sample.t, 0.0) for sample in poses)
+    if max(age) > failsafe.max_age:
+        return None  # a late leader: the failsafe modes
+    elapsed = max(t - last_t, 0.0)
+    v_hat = estimate[0] + elapsed * rate[0]
+    omega_hat = estimate[1] + elapsed * rate[1]
+    # the setpoint: each edge's parts summed in edge order, as bincount adds them
+    sum_x = sum_y = heading_cos = heading_sin = 0.0
+    for sample, (offset_x, offset_y), (share_x, share_y, share_theta) in zip(poses, edges.offset, edges.share):
+        part_x, part_y, part_cos, part_sin = setpoint_parts(sample.x, sample.y, math.cos(sample.theta), math.sin(sample.theta),
+                                                            offset_x, offset_y, share_x, share_y, share_theta)
+        sum_x += part_x
+        sum_y += part_y
+        heading_cos += part_cos
+        heading_sin += part_sin
+    x, y, theta = pose
+    x_e, y_e, sine, cosine = error_parts(sum_x - x, sum_y - y, heading_cos, heading_sin, math.cos(theta), math.sin(theta))
+    theta_e = math.atan2(sine, cosine)
+    if theta_e == -math.pi:  # keep (-pi, pi], as the pipeline does
+        theta_e = math.pi
+    coupling_x = coupling_theta = 0.0
+    for sample, weight in zip(poses, edges.weight):
+        coupling_x += coupling_part(weight, sample.x_e, x_e)
+        coupling_theta += coupling_part(weight, sample.theta_e, theta_e)
+    sign = law.coupling.sign
+    v, omega = consensus_inputs(v_hat, omega_hat, x_e, theta_e, sign * coupling_x, sign * coupling_theta, law.c1, law.c2)
+    rate_v = rate_omega = 0.0
+    if law.estimator is Estimator.FIRST_ORDER:
+        for sample, weight in zip(refvels, edges.weight):
+            rate_v += first_order_part(weight, sample.v_hat, v_hat)
+            rate_omega += first_order_part(weight, sample.omega_hat, omega_hat)
+    else:
+        gamma = law.gamma
+        for sample, fraction in zip(refvels, edges.fraction):
+            rate_v += feedforward_part(fraction, sample.v_hat_rate, v_hat, sample.v_hat, gamma)
+            rate_omega += feedforward_part(fraction, sample.omega_hat_rate, omega_hat, sample.omega_hat, gamma)
+    span = t - last_t
+    command_rate = ((v - previous_command[0]) / span, (omega - previous_command[1]) / span) if span > 0.0 else (0.0, 0.0)
+    return OneDecision((x_e, y_e, theta_e), (v, omega), (v_hat, omega_hat), (rate_v, rate_omega), command_rate, age)
