@@ -138,7 +138,9 @@ class ZenohBus:
             if reply.ok is not None:
                 on_reply(reply.ok.payload.to_bytes())
 
-        self._session.get(key, on_answer, payload=payload, timeout=timeout)
+        # on Zenoh's own thread: given a plain function, zenoh-python starts a Python thread for every get
+        # and waits for it to start, a stall of milliseconds on a loaded machine, with the caller's locks held
+        self._session.get(key, zenoh.handlers.Callback(on_answer, indirect=False), payload=payload, timeout=timeout)
 
     @property
     def secured(self) -> bool:

@@ -77,3 +77,35 @@ def test_callbacks_run_on_a_thread_per_subscription_or_on_the_transports(callbac
 def test_an_unknown_callback_mode_is_refused() -> None:
     with pytest.raises(ValueError, match="callbacks must be one of thread, transport"):
         ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ()), callbacks="inline")
+
+
+def test_asking_starts_no_python_thread_and_every_answer_arrives() -> None:
+    """A vehicle asks each leader's clock every heartbeat, under its lock: zenoh-python, given a plain function,
+    starts a Python thread for every get and waits for it to start (milliseconds on a loaded machine)."""
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    answers: list[tuple[bytes, bool]] = []
+    asks = 20
+    with ZenohBus(BusSettings("peer", (hub,), ())) as server, ZenohBus(BusSettings("peer", (), (hub,))) as client:
+        server.serve("test/ask/time", lambda request: b"answer to " + request)
+        assert wait_for(lambda: client.peers() > 0, timeout=20, poll=0.05)
+        # the queryable's declaration reaches the client after the link: ask until one answer comes back
+        probes: list[bytes] = []
+        assert wait_for(lambda: client.ask("test/ask/time", b"probe", probes.append) or bool(probes), timeout=20, poll=0.2)
+        started: list[str] = []
+        original = threading.Thread.start
+
+        def counting_start(thread: threading.Thread) -> None:
+            started.append(thread.name)
+            original(thread)
+
+        threading.Thread.start = counting_start  # type: ignore[method-assign]
+        try:
+            for index in range(asks):
+                client.ask("test/ask/time", str(index).encode(), lambda payload: answers.append(
+                    (payload, not isinstance(threading.current_thread(), threading._DummyThread))))
+            assert wait_for(lambda: len(answers) >= asks, timeout=20, poll=0.05)
+        finally:
+            threading.Thread.start = original  # type: ignore[method-assign]
+        assert started == []
+    assert sorted(payload for payload, _ in answers) == sorted(b"answer to " + str(index).encode() for index in range(asks))
+    assert {python_thread for _, python_thread in answers} == {False}  # on Zenoh's own thread
