@@ -252,7 +252,8 @@ class VehicleAgent:
                 raw = r.latency_ms
                 # latency in simulated milliseconds, like the delays a fault injects, the clock offset taken out
                 # (a shift and a scale: the quantiles of the raw values, shifted and scaled); 0 before any sample
-                p50, p95, top = ((raw.quantile(0.5) + offset_ms) * self.speed, (raw.quantile(0.95) + offset_ms) * self.speed,
+                raw_p50, raw_p95 = raw.quantiles((0.5, 0.95))
+                p50, p95, top = ((raw_p50 + offset_ms) * self.speed, (raw_p95 + offset_ms) * self.speed,
                                  (raw.max + offset_ms) * self.speed) if raw.count else (0.0, 0.0, 0.0)
                 latest_t = r.latest.header.t if r.latest is not None else None
                 entries.append({
@@ -261,7 +262,7 @@ class VehicleAgent:
                     "restarts": r.restarts, "outliers": r.outliers,
                     "injected_drops": link.injected_drops.get(kind, 0),
                     "latency_p50_ms": p50, "latency_p95_ms": p95, "latency_max_ms": top,
-                    "latency_raw_p50_ms": raw.quantile(0.5) * self.speed,
+                    "latency_raw_p50_ms": raw_p50 * self.speed,
                     "clock_offset_ms": offset_ms,
                     "clock_offset_uncertainty_ms": estimate.uncertainty / 1e6 if estimate is not None else 0.0,
                     "clock_exchanges": estimate.exchanges if estimate is not None else 0,

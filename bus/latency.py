@@ -3,8 +3,10 @@
 A link report gives percentiles over a whole run. Keeping every sample and
 sorting them once a second cost 4.8 ms per topic once 100 000 had gathered,
 under the vehicle's decision lock. Here each sample only increments a bin
-(O(1), a fraction of a microsecond) and a quantile walks the few hundred
-occupied bins; the answer is within ``relative_error`` of the exact sample
+(O(1), a fraction of a microsecond) and the quantiles of a report take one
+cumulative sum over the few hundred bins and a bisection (numpy); the
+answer is within
+``relative_error`` of the exact sample
 quantile (the bins are geometric, as in HdrHistogram and DDSketch). Values
 may be negative (latencies between hosts whose clocks differ): the bins
 mirror around zero. The maximum is exact.
@@ -13,6 +15,9 @@ mirror around zero. The maximum is exact.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+
+import numpy as np
 
 
 class LatencyHistogram:
@@ -35,7 +40,10 @@ class LatencyHistogram:
         self._growth = (1.0 + relative_error) / (1.0 - relative_error)
         self._log_growth = math.log(self._growth)
         self._floor = floor
-        self._counts: dict[int, int] = {}
+        # the counts of bins low, low + 1, ... (negative bins hold negative values): dense, so that the
+        # quantiles' cumulative sum is one numpy call (a dict's sorted walk took 59 us with 600 bins)
+        self._low = 0
+        self._counts = np.zeros(0, dtype=np.int64)
         self.count = 0
         self.max = -math.inf
 
@@ -48,10 +56,25 @@ class LatencyHistogram:
             key = 1 + int(math.log(magnitude / self._floor) / self._log_growth)
             if value < 0:
                 key = -key
-        self._counts[key] = self._counts.get(key, 0) + 1
+        index = key - self._low
+        if not 0 <= index < self._counts.shape[0]:
+            index = self._cover(key)
+        self._counts[index] += 1
         self.count += 1
         if value > self.max:
             self.max = value
+
+    def _cover(self, key: int) -> int:
+        """Widen the bins to hold `key` (rare: the range grows by a bin at a time); its index."""
+        counts = self._counts
+        if counts.shape[0] == 0:
+            self._low, self._counts = key, np.zeros(1, dtype=np.int64)
+        elif key < self._low:
+            self._counts = np.concatenate([np.zeros(self._low - key, dtype=np.int64), counts])
+            self._low = key
+        else:
+            self._counts = np.concatenate([counts, np.zeros(key - self._low - counts.shape[0] + 1, dtype=np.int64)])
+        return key - self._low
 
     def _value(self, key: int) -> float:
         if key == 0:
@@ -62,14 +85,22 @@ class LatencyHistogram:
 
     def quantile(self, q: float) -> float:
         """The `q`-quantile (0 <= q <= 1) of the values so far, as ``numpy.quantile(values, q, method="lower")``; 0.0 if none."""
-        if not 0.0 <= q <= 1.0:
-            raise ValueError(f"q must be in [0, 1], got {q}")
+        return self.quantiles((q,))[0]
+
+    def quantiles(self, qs: Sequence[float]) -> list[float]:
+        """:meth:`quantile` of each of `qs`, from one pass over the bins (a vehicle's link report asks several
+        of every topic once a second: one walk each cost 59 us with 600 bins, and 1.5 ms a report)."""
+        for q in qs:
+            if not 0.0 <= q <= 1.0:
+                raise ValueError(f"q must be in [0, 1], got {q}")
         if self.count == 0:
-            return 0.0
-        rank = q * (self.count - 1)  # 0-based rank of the wanted value
-        seen = 0
-        for key in sorted(self._counts):
-            seen += self._counts[key]
-            if seen > rank:
-                return min(self._value(key), self.max)
-        return self.max
+            return [0.0 for _ in qs]
+        running = np.cumsum(self._counts)  # values in the bins up to each
+        # the first bin holding the value of each 0-based rank
+        found = np.searchsorted(running, [q * (self.count - 1) for q in qs], side="right").tolist()
+        return [min(self._value(self._low + index), self.max) if index < running.shape[0] else self.max for index in found]
+
+    @property
+    def bins(self) -> int:
+        """Bins held (memory), from the lowest to the highest occupied."""
+        return len(self._counts)

@@ -25,7 +25,7 @@ def test_memory_is_bounded_by_the_range_not_the_count() -> None:
     histogram = LatencyHistogram(relative_error=0.01)
     for k in range(200_000):
         histogram.add(0.1 + (k % 1000) * 0.01)  # 0.1 .. 10 ms
-    assert len(histogram._counts) < 300  # log(100) / log(1.02) ~ 233 bins
+    assert histogram.bins < 300  # log(100) / log(1.02) ~ 233 bins
 
 
 def test_empty_and_bad_arguments() -> None:
@@ -34,3 +34,17 @@ def test_empty_and_bad_arguments() -> None:
         LatencyHistogram(relative_error=0.0)
     with pytest.raises(ValueError, match="q must be"):
         LatencyHistogram().quantile(1.5)
+
+
+def test_several_quantiles_at_once_are_each_of_them_and_the_order_of_adding_does_not_matter() -> None:
+    values = np.random.default_rng(2).normal(0.0, 5.0, size=5_000)  # both signs: bins grow below and above
+    forward, backward = LatencyHistogram(), LatencyHistogram()
+    for value in values.tolist():
+        forward.add(value)
+    for value in sorted(values.tolist(), reverse=True):
+        backward.add(value)
+    qs = (0.0, 0.25, 0.5, 0.95, 1.0)
+    assert forward.quantiles(qs) == [forward.quantile(q) for q in qs] == backward.quantiles(qs)
+    for q, estimate in zip(qs, forward.quantiles(qs)):
+        assert estimate == pytest.approx(float(np.quantile(values, q, method="lower")), rel=0.005, abs=1e-3)
+    assert LatencyHistogram().quantiles(qs) == [0.0] * len(qs)
