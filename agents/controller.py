@@ -101,7 +101,8 @@ class VehicleController:
         self._poses: list[PoseSample] = [PoseSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)] * count
         self._speeds: list[tuple[float, float, float, float]] = [(0.0, 0.0, 0.0, 0.0)] * count  # v, omega and their rates
         self._refvels: list[RefvelSample] = [RefvelSample(0.0, 0.0, 0.0, 0.0, 0.0)] * count
-        self._heard = np.ones(count, dtype=bool)
+        self._heard = np.ones(count, dtype=bool)  # every leader heard (the pipeline runs only once ready)
+        self._heard.flags.writeable = False
 
     def estimator_state(self) -> tuple[tuple[float, float], tuple[float, float], float]:
         """``(estimate, its rate, time of the last decision or -1)``: what a decision starts from."""

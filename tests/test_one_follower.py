@@ -118,7 +118,8 @@ def test_the_common_case_is_decided_on_floats_and_the_others_are_not() -> None:
     assert decide(1.0 + failsafe.max_age, 0.95) is not None  # exactly max_age old still tracks, as in the pipeline
     assert not handles(law, dataclasses.replace(failsafe, compensate=True), False)
     assert not handles(law, failsafe, True)
-    assert not handles(dataclasses.replace(law, tracking="kanayama"), failsafe, False)
-    assert not handles(dataclasses.replace(law, feedforward="setpoint"), failsafe, False)
+    assert handles(dataclasses.replace(law, tracking="kanayama"), failsafe, False)
+    assert handles(dataclasses.replace(law, law="basic"), failsafe, False)
+    assert not handles(dataclasses.replace(law, feedforward="setpoint"), failsafe, False)  # body-frame formations
     with pytest.raises(ValueError, match="one follower"):
         follower_edges(dataclasses.replace(controller._edges, reference_edge=np.array([-1, -1])))

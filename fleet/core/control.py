@@ -68,8 +68,7 @@ def basic_ftc(
     """
     error = np.asarray(error, dtype=float)
     command = np.empty(error.shape[:-1] + (2,))
-    command[..., 0] = v_ref + c2 * error[..., 0]
-    command[..., 1] = omega_ref + c1 * error[..., 2]
+    command[..., 0], command[..., 1] = basic_inputs(v_ref, omega_ref, error[..., 0], error[..., 2], c1, c2)  # type: ignore[arg-type]
     return command
 
 
@@ -118,12 +117,25 @@ def consensus_ftc(
     return command
 
 
-# The consensus law's formulas, on floats and arrays alike: consensus_ftc applies them to whole columns,
-# fleet.core.decision.decide_one to one follower's floats (summing coupling_part over its edges).
+# The laws' formulas, on floats and arrays alike: the functions above apply them to whole columns,
+# fleet.core.one_follower.decide_one to one follower's floats (summing coupling_part over its edges).
 
 def coupling_part(weight: Scalar, leader_error: Scalar, own_error: Scalar) -> Scalar:
     """One edge's term ``a_ij (e_j - e_i)`` of a coupling sum (of ``x_e`` or ``theta_e``), float or shape (E,)."""
     return weight * (leader_error - own_error)
+
+
+def basic_inputs(v_ref: Scalar, omega_ref: Scalar, x_e: Scalar, theta_e: Scalar, c1: float, c2: float) -> tuple[Scalar, Scalar]:
+    """``(v, omega)`` of (13), float or shape (n,) each."""
+    return v_ref + c2 * x_e, omega_ref + c1 * theta_e
+
+
+def kanayama_inputs(
+    v_ref: Scalar, omega_ref: Scalar, x_e: Scalar, y_e: Scalar, cos_e: Scalar, sin_e: Scalar, c1: float, c2: float, c3: float,
+) -> tuple[Scalar, Scalar]:
+    """``(v, omega)`` of Kanayama's law (``cos_e``, ``sin_e``: of ``theta_e``), float or shape (n,) each; its
+    consensus form adds the coupling sums."""
+    return v_ref * cos_e + c2 * x_e, omega_ref + v_ref * (c3 * y_e + c1 * sin_e)
 
 
 def consensus_inputs(
@@ -180,8 +192,8 @@ def kanayama_ftc(
     error = np.asarray(error, dtype=float)
     v_ref = np.asarray(v_ref, dtype=float)
     command = np.empty(error.shape[:-1] + (2,))
-    command[..., 0] = v_ref * np.cos(error[..., 2]) + c2 * error[..., 0]
-    command[..., 1] = omega_ref + v_ref * (c3 * error[..., 1] + c1 * np.sin(error[..., 2]))
+    command[..., 0], command[..., 1] = kanayama_inputs(v_ref, omega_ref, error[..., 0], error[..., 1],  # type: ignore[arg-type]
+                                                       np.cos(error[..., 2]), np.sin(error[..., 2]), c1, c2, c3)
     return command
 
 

@@ -135,7 +135,7 @@ def _feedforward_sum(
 
 
 # The estimators' formulas per edge, on floats and arrays alike: the functions above sum them over each
-# follower's edges with bincount, fleet.core.decision.decide_one (one follower) with a loop.
+# follower's edges with bincount, fleet.core.one_follower.decide_one (one follower) with a loop.
 
 def first_order_part(weight: Scalar, leader: Scalar, own: Scalar) -> Scalar:
     """One edge's term ``a_ij (w_j - w_i)`` of the first-order rate, float or array."""

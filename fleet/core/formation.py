@@ -164,7 +164,7 @@ def tracking_errors(
 
 
 # The two formulas of the fused errors, on floats and arrays alike: tracking_errors sums the first over
-# each follower's edges with bincount, fleet.core.decision.decide_one (one follower) with a loop.
+# each follower's edges with bincount, fleet.core.one_follower.decide_one (one follower) with a loop.
 
 def setpoint_parts(
     leader_x: Scalar, leader_y: Scalar, leader_cos: Scalar, leader_sin: Scalar,

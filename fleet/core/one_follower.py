@@ -6,9 +6,12 @@ A vehicle process decides for itself alone, 20 to 100 times a second. Through
 200 us: some 150 numpy calls on one-row arrays, each of about a microsecond.
 :func:`decide_one` makes the same decision on floats, in the case a running
 vehicle is in almost always: every leader heard and no sample older than
-``max_age``, its estimator running, the paper's consensus law (15) on the
-estimate, no delay compensation and no collision avoidance. In every other
-case it returns ``None`` and the caller runs the pipeline.
+``max_age``, a decision before this one (its estimator running), the law
+fed forward with the estimate (or, under the basic law, the reference's
+values), no delay compensation and no collision avoidance; either law, the
+paper's tracking or Kanayama's. In every other case (the failsafe's modes,
+the setpoint feedforward of body-frame formations, compensation, safety) it
+returns ``None`` and the caller runs the pipeline.
 
 It is not a second copy of the law: the formulas are the core's own kernels,
 which take floats and arrays alike
@@ -16,6 +19,8 @@ which take floats and arrays alike
 :func:`fleet.core.formation.error_parts`,
 :func:`fleet.core.control.coupling_part`,
 :func:`fleet.core.control.consensus_inputs`,
+:func:`fleet.core.control.basic_inputs`,
+:func:`fleet.core.control.kanayama_inputs`,
 :func:`fleet.core.estimators.first_order_part`,
 :func:`fleet.core.estimators.feedforward_part`); what is here is the sum over
 the follower's edges that the pipeline does with ``bincount``, in the same
@@ -29,7 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fleet.core.control import coupling_part, consensus_inputs
+from fleet.core.control import basic_inputs, consensus_inputs, coupling_part, kanayama_inputs
 from fleet.core.decision import EdgeSet, FailsafeParams, LawParams
 from fleet.core.estimators import Estimator, feedforward_part, first_order_part
 from fleet.core.formation import error_parts, setpoint_parts
@@ -71,12 +76,15 @@ class FollowerEdges:
         Edge weights ``a_ij``.
     fraction : tuple of float, length E
         Each weight over the weighted in-degree (the feedforward estimator's).
+    reference_edge : int
+        The edge from the reference (the basic law's; -1: none).
     """
 
     offset: tuple[tuple[float, float], ...]
     share: tuple[tuple[float, float, float], ...]
     weight: tuple[float, ...]
     fraction: tuple[float, ...]
+    reference_edge: int = -1
 
 
 def follower_edges(edges: EdgeSet) -> FollowerEdges:
@@ -92,12 +100,13 @@ def follower_edges(edges: EdgeSet) -> FollowerEdges:
         share=tuple((x, y, theta) for x, y, theta in edges.share.tolist()),
         weight=weight,
         fraction=tuple(w / in_degree for w in weight),
+        reference_edge=int(edges.reference_edge[0]),
     )
 
 
 def handles(law: LawParams, failsafe: FailsafeParams, with_safety: bool) -> bool:
     """Whether :func:`decide_one` can decide under these parameters (else it always returns None)."""
-    return law.law == "consensus" and law.tracking == "paper" and law.feedforward == "estimate" and not failsafe.compensate and not with_safety
+    return law.feedforward == "estimate" and not failsafe.compensate and not with_safety
 
 
 class OneDecision(NamedTuple):
@@ -170,12 +179,27 @@ def decide_one(
     theta_e = math.atan2(sine, cosine)
     if theta_e == -math.pi:  # keep (-pi, pi], as the pipeline does
         theta_e = math.pi
+    span = t - last_t
+    if law.law == "basic":  # on the reference's own values, which are also the estimate; no estimator
+        if edges.reference_edge < 0:
+            return None  # (a config check forbids it)
+        reference = refvels[edges.reference_edge]
+        v_ref, omega_ref = reference.v_hat, reference.omega_hat
+        if law.tracking == "kanayama":
+            v, omega = kanayama_inputs(v_ref, omega_ref, x_e, y_e, math.cos(theta_e), math.sin(theta_e), law.c1, law.c2, law.c3)
+        else:
+            v, omega = basic_inputs(v_ref, omega_ref, x_e, theta_e, law.c1, law.c2)
+        return OneDecision((x_e, y_e, theta_e), (v, omega), (v_ref, omega_ref), (0.0, 0.0), _rate(v, omega, previous_command, span), age)
     coupling_x = coupling_theta = 0.0
     for sample, weight in zip(poses, edges.weight):
         coupling_x += coupling_part(weight, sample.x_e, x_e)
         coupling_theta += coupling_part(weight, sample.theta_e, theta_e)
     sign = law.coupling.sign
-    v, omega = consensus_inputs(v_hat, omega_hat, x_e, theta_e, sign * coupling_x, sign * coupling_theta, law.c1, law.c2)
+    if law.tracking == "kanayama":
+        v, omega = kanayama_inputs(v_hat, omega_hat, x_e, y_e, math.cos(theta_e), math.sin(theta_e), law.c1, law.c2, law.c3)
+        v, omega = v + sign * coupling_x, omega + sign * coupling_theta
+    else:
+        v, omega = consensus_inputs(v_hat, omega_hat, x_e, theta_e, sign * coupling_x, sign * coupling_theta, law.c1, law.c2)
     rate_v = rate_omega = 0.0
     if law.estimator is Estimator.FIRST_ORDER:
         for sample, weight in zip(refvels, edges.weight):
@@ -186,6 +210,9 @@ def decide_one(
         for sample, fraction in zip(refvels, edges.fraction):
             rate_v += feedforward_part(fraction, sample.v_hat_rate, v_hat, sample.v_hat, gamma)
             rate_omega += feedforward_part(fraction, sample.omega_hat_rate, omega_hat, sample.omega_hat, gamma)
-    span = t - last_t
-    command_rate = ((v - previous_command[0]) / span, (omega - previous_command[1]) / span) if span > 0.0 else (0.0, 0.0)
-    return OneDecision((x_e, y_e, theta_e), (v, omega), (v_hat, omega_hat), (rate_v, rate_omega), command_rate, age)
+    return OneDecision((x_e, y_e, theta_e), (v, omega), (v_hat, omega_hat), (rate_v, rate_omega), _rate(v, omega, previous_command, span), age)
+
+
+def _rate(v: float, omega: float, previous: tuple[float, float], span: float) -> tuple[float, float]:
+    """The command's rate since the previous decision (``command_rates``: zero over no time)."""
+    return ((v - previous[0]) / span, (omega - previous[1]) / span) if span > 0.0 else (0.0, 0.0)
