@@ -24,6 +24,7 @@ With ``compensate`` every sample is dead-reckoned by its age, in any mode.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +37,7 @@ from fleet.core.kinematics import integrate_unicycle
 from fleet.core.safety import Neighbours, SafetyParams, safety_filter
 
 Array = NDArray[np.float64]
+Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 WAIT, TRACK, PREDICT, STOP = 0, 1, 2, 3
 MODE_NAMES = ("wait", "track", "predict", "stop")
@@ -303,12 +305,11 @@ def decide_commands(
     no_estimate = np.isnan(last_t)
     if all_acting and not no_estimate.any():
         # explicit Euler over the time since the last decision
-        estimate = refvel_hat + np.maximum(t - last_t, 0.0)[:, None] * refvel_rate
+        estimate = advanced(refvel_hat, refvel_rate, np.maximum(t - last_t, 0.0)[:, None])
     else:
-        estimate = refvel_hat.copy()
         running = acting & ~no_estimate
         step = np.where(running, np.maximum(t - np.where(running, last_t, t), 0.0), 0.0)
-        estimate += step[:, None] * refvel_rate
+        estimate = advanced(refvel_hat, refvel_rate, step[:, None])  # a new array: refvel_hat stays as it was
         fresh = acting & no_estimate & (t > 0.0)
         if fresh.any():
             # no running estimate (joined a run under way, or back from a stop): start from the leaders'
@@ -399,11 +400,23 @@ def command_rates(t: float, mode: NDArray[np.int8], command: Array, previous_com
     span = t - last_t
     valid = acting & (span > 0.0)  # NaN last_t compares False
     if valid.all():  # the common case, without the masks (the same values)
-        return (command - previous_command) / span[:, None]
+        return backward_rate(command, previous_command, span[:, None])
     out = np.zeros(command.shape)
     if valid.any():
-        out[valid] = (command[valid] - previous_command[valid]) / span[valid, None]
+        out[valid] = backward_rate(command[valid], previous_command[valid], span[valid, None])
     return out
+
+
+# Two formulas of the decision on floats and arrays alike (fleet.core.one_follower uses them on floats).
+
+def advanced(estimate: Scalar, rate: Scalar, elapsed: Scalar) -> Scalar:
+    """An estimate carried forward by `elapsed` seconds at its rate: the explicit Euler step of the estimators."""
+    return estimate + elapsed * rate
+
+
+def backward_rate(value: Scalar, previous: Scalar, span: Scalar) -> Scalar:
+    """The rate of `value` since `previous`, `span` seconds before (> 0): a backward difference."""
+    return (value - previous) / span
 
 
 def next_last_t(t: float, mode: NDArray[np.int8], last_t: Array) -> Array:

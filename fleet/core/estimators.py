@@ -115,12 +115,12 @@ def feedforward_rate(
     leader_rate = np.asarray(leader_rate, dtype=float)
     weight = np.asarray(weight, dtype=float)
     follower = np.asarray(follower, dtype=np.intp)
-    fraction = _fractions(weight, follower, own.shape[0])
+    fraction = in_degree_fractions(weight, follower, own.shape[0])
     return _feedforward_sum(own, leader, leader_rate, fraction, follower, gamma)
 
 
-def _fractions(weight: NDArray[np.float64], follower: NDArray[np.intp], n: int) -> NDArray[np.float64]:
-    """Each edge's weight over its follower's weighted in-degree, shape (E,)."""
+def in_degree_fractions(weight: NDArray[np.float64], follower: NDArray[np.intp], n: int) -> NDArray[np.float64]:
+    """Each edge's weight over its follower's weighted in-degree, shape (E,) (the feedforward estimator's ``f_ij``)."""
     # normalise per edge first: one pass of sums instead of a sum and a divide
     in_degree = np.bincount(follower, weight, minlength=n)
     return weight / in_degree.take(follower)
@@ -240,7 +240,7 @@ def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike
 
 def _sweep_plan(weight: NDArray[np.float64], follower: NDArray[np.intp], chained_leader: NDArray[np.intp], n: int) -> ChainPlan:
     """The plan's constants without the closed form (empty paths): what the sweeps use."""
-    fraction = _fractions(weight, follower, n)
+    fraction = in_degree_fractions(weight, follower, n)
     chained = chained_leader >= 0
     chained_follower = follower[chained]
     empty = np.zeros(0, dtype=np.intp)

@@ -22,7 +22,9 @@ which take floats and arrays alike
 :func:`fleet.core.control.basic_inputs`,
 :func:`fleet.core.control.kanayama_inputs`,
 :func:`fleet.core.estimators.first_order_part`,
-:func:`fleet.core.estimators.feedforward_part`); what is here is the sum over
+:func:`fleet.core.estimators.feedforward_part`,
+:func:`fleet.core.decision.advanced`,
+:func:`fleet.core.decision.backward_rate`); what is here is the sum over
 the follower's edges that the pipeline does with ``bincount``, in the same
 order, so the results are the pipeline's to the bit (tested, case by case).
 """
@@ -35,8 +37,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from fleet.core.control import basic_inputs, consensus_inputs, coupling_part, kanayama_inputs
-from fleet.core.decision import EdgeSet, FailsafeParams, LawParams
-from fleet.core.estimators import Estimator, feedforward_part, first_order_part
+from fleet.core.decision import EdgeSet, FailsafeParams, LawParams, advanced, backward_rate
+from fleet.core.estimators import Estimator, feedforward_part, first_order_part, in_degree_fractions
 from fleet.core.formation import error_parts, setpoint_parts
 
 
@@ -88,18 +90,14 @@ class FollowerEdges:
 
 
 def follower_edges(edges: EdgeSet) -> FollowerEdges:
-    """The edges of a one-follower :class:`EdgeSet` as floats (the pipeline's in-degree sum, in edge order)."""
+    """The edges of a one-follower :class:`EdgeSet` as floats (the fractions: the pipeline's own)."""
     if edges.n != 1:
         raise ValueError(f"follower_edges needs the edges of one follower, got n = {edges.n}")
-    weight = tuple(edges.weight.tolist())
-    in_degree = 0.0
-    for w in weight:
-        in_degree += w
     return FollowerEdges(
         offset=tuple((x, y) for x, y in edges.offset.tolist()),
         share=tuple((x, y, theta) for x, y, theta in edges.share.tolist()),
-        weight=weight,
-        fraction=tuple(w / in_degree for w in weight),
+        weight=tuple(edges.weight.tolist()),
+        fraction=tuple(in_degree_fractions(edges.weight, edges.follower, 1).tolist()),
         reference_edge=int(edges.reference_edge[0]),
     )
 
@@ -163,8 +161,7 @@ def decide_one(
     if max(age) > failsafe.max_age:
         return None  # a late leader: the failsafe modes
     elapsed = max(t - last_t, 0.0)
-    v_hat = estimate[0] + elapsed * rate[0]
-    omega_hat = estimate[1] + elapsed * rate[1]
+    v_hat, omega_hat = advanced(estimate[0], rate[0], elapsed), advanced(estimate[1], rate[1], elapsed)
     # the setpoint: each edge's parts summed in edge order, as bincount adds them
     sum_x = sum_y = heading_cos = heading_sin = 0.0
     for sample, (offset_x, offset_y), (share_x, share_y, share_theta) in zip(poses, edges.offset, edges.share):
@@ -215,4 +212,4 @@ def decide_one(
 
 def _rate(v: float, omega: float, previous: tuple[float, float], span: float) -> tuple[float, float]:
     """The command's rate since the previous decision (``command_rates``: zero over no time)."""
-    return ((v - previous[0]) / span, (omega - previous[1]) / span) if span > 0.0 else (0.0, 0.0)
+    return (backward_rate(v, previous[0], span), backward_rate(omega, previous[1], span)) if span > 0.0 else (0.0, 0.0)
