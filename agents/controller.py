@@ -5,8 +5,9 @@ samples, its reference-velocity estimate) and turns each measurement of its
 own pose into a :class:`Decision` through the core's decision pipeline
 (:mod:`fleet.core.decision`), the same function the simulator runs, with the
 vehicle's own incoming edges and ``n = 1``; in the common case (every leader
-fresh, the paper's consensus law) through :mod:`fleet.core.one_follower`,
-the same decision on floats, from the same formulas.
+fresh, no compensation, safety filter or body-frame feedforward) through
+:mod:`fleet.core.one_follower`, the same decision on floats, from the same
+formulas.
 """
 
 from __future__ import annotations
@@ -62,8 +63,8 @@ class VehicleController:
 
     With `floats` (the default) the common case is decided on floats by
     :func:`fleet.core.one_follower.decide_one`, the pipeline's decisions to
-    the bit in a tenth of the time; False: every decision through the
-    pipeline (what the tests compare it with).
+    the bit in a tenth of the time (a quarter from cold caches); False:
+    every decision through the pipeline (what the tests compare it with).
     """
 
     def __init__(self, config: FleetConfig, name: str, floats: bool = True) -> None:

@@ -63,6 +63,12 @@ def adopt_instance(bus: Bus, run: str, clock: Clock, stop: Stop, timeout: float)
     return found[0] if found else None
 
 
+def check_nice(increment: int, option: str) -> None:
+    """Raise ValueError naming `option` unless `increment` is a nice increment fleet applies (0 to 19)."""
+    if not 0 <= increment <= MAX_NICE:
+        raise ValueError(f"{option} must be from 0 to {MAX_NICE}, got {increment}")
+
+
 def lower_priority(increment: int) -> None:
     """Lower this process's CPU priority by `increment`, every thread of it.
 
@@ -111,8 +117,7 @@ def run_role(
     """
     if role not in ROLES:
         raise ValueError(f"unknown role '{role}' (roles: {', '.join(ROLES)})")
-    if not 0 <= nice <= MAX_NICE:
-        raise ValueError(f"--nice must be from 0 to {MAX_NICE}, got {nice}")
+    check_nice(nice, "--nice")
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")

@@ -5,9 +5,8 @@ sorting them once a second cost 4.8 ms per topic once 100 000 had gathered,
 under the vehicle's decision lock. Here each sample only increments a bin
 (O(1), a fraction of a microsecond) and the quantiles of a report take one
 cumulative sum over the few hundred bins and a bisection (numpy); the
-answer is within
-``relative_error`` of the exact sample
-quantile (the bins are geometric, as in HdrHistogram and DDSketch). Values
+answer is within ``relative_error`` of the exact sample quantile (the bins
+are geometric, as in HdrHistogram and DDSketch). Values
 may be negative (latencies between hosts whose clocks differ): the bins
 mirror around zero. The maximum is exact.
 """
@@ -65,7 +64,7 @@ class LatencyHistogram:
             self.max = value
 
     def _cover(self, key: int) -> int:
-        """Widen the bins to hold `key` (rare: the range grows by a bin at a time); its index."""
+        """Widen the bins to hold `key` (rare: only a value beyond every earlier one does it); its index."""
         counts = self._counts
         if counts.shape[0] == 0:
             self._low, self._counts = key, np.zeros(1, dtype=np.int64)

@@ -624,10 +624,12 @@ def up(
         raise _fail(f"--speed must be > 0, got {speed}")
     if restart < 0:
         raise _fail(f"--restarts must be >= 0, got {restart}")
-    from agents.process import MAX_NICE
+    from agents.process import check_nice
 
-    if not 0 <= vehicle_nice <= MAX_NICE:
-        raise _fail(f"--vehicle-nice must be from 0 to {MAX_NICE}, got {vehicle_nice}")
+    try:
+        check_nice(vehicle_nice, "--vehicle-nice")
+    except ValueError as error:
+        raise _fail(str(error)) from None
     try:
         config = config.with_duration(duration)
     except ConfigError as error:
