@@ -37,7 +37,7 @@ from bus.clock import SystemClock
 from bus.link import LinkPublisher, Sender
 from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
 from bus.settings import BusSettings
-from bus.zenoh_bus import ZenohBus, zenoh_config
+from bus.zenoh_bus import ZenohBus, use_fleet_runtime, zenoh_config
 from fleet.config import parse_config
 from fleet.foxglove_layout import layout_topics
 from fleet.generate import dump_toml
@@ -195,7 +195,10 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None) -
                 model = config.reference_model
                 sent: dict[float, float] = {}
                 warmup = 50
+                cpu_before = 0.0
                 for k in range(warmup + int(rate * seconds)):
+                    if k == warmup:  # the vehicle's CPU over the measured ticks only (not its start-up)
+                        cpu_before = cpu_seconds(vehicle.pid)
                     t = k * 0.01
                     s = model.state(t)
                     ref_pose.send(t, (float(s.x[0]), float(s.y[0]), float(s.theta[0]), 0.0, 0.0, 0.0, float(s.v[0]), float(s.omega[0]), float(s.v_dot[0]), float(s.omega_dot[0])))
@@ -205,6 +208,7 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None) -
                     if k >= warmup:
                         sent[t] = start
                     time.sleep(max(0.0, start + 1.0 / rate - time.perf_counter()))
+                cpu["vehicle_per_tick"] = (cpu_seconds(vehicle.pid) - cpu_before) / int(rate * seconds)
                 time.sleep(0.3)
                 cpu["vehicle"] = cpu_seconds(vehicle.pid)
                 if view is not None and client is not None:
@@ -228,7 +232,13 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="per run")
     parser.add_argument("--foxglove", action="store_true", help="also measure with the live view (fleet up --foxglove) serving a client")
     parser.add_argument("--rounds", type=int, default=3, help="rounds of (raw, fleet); with --foxglove also of (without, layout, all)")
+    parser.add_argument("--zenoh-defaults", action="store_true",
+                        help="every process on Zenoh's default runtime (ZENOH_RUNTIME='()') instead of fleet's")
     args = parser.parse_args()
+    if args.zenoh_defaults:
+        os.environ["ZENOH_RUNTIME"] = "()"
+    # one runtime for both sides: this process (pinger and world), the ponger and the vehicle inherit it
+    runtime = use_fleet_runtime()
     # raw and fleet in interleaved rounds (the order turning each round): this VM's noise drifts over minutes
     raw_rounds, fleet_rounds, missing = [], [], 0
     for k in range(args.rounds):
@@ -236,8 +246,8 @@ def main() -> None:
             if which == "raw":
                 raw_rounds.append(percentiles(raw_ping_pong(args.rate, args.seconds)))
             else:
-                samples, lost, _, _ = fleet_round_trip(args.rate, args.seconds)
-                fleet_rounds.append(percentiles(samples))
+                samples, lost, _, cpu = fleet_round_trip(args.rate, args.seconds)
+                fleet_rounds.append(percentiles(samples) | {"vehicle_cpu_per_tick_us": cpu["vehicle_per_tick"] * 1e6})
                 missing += lost
     ratios = [f["p50_us"] / r["p50_us"] for f, r in zip(fleet_rounds, raw_rounds)]
     p99_ratios = [f["p99_us"] / r["p99_us"] for f, r in zip(fleet_rounds, raw_rounds)]
@@ -248,13 +258,16 @@ def main() -> None:
         "raw_ping_pong_p50_us": raw["p50_us"], "raw_ping_pong_p99_us": raw["p99_us"],
         "fleet_pose_to_cmd_p50_us": fleet["p50_us"], "fleet_pose_to_cmd_p99_us": fleet["p99_us"],
         "fleet_missing_commands": missing,
+        "vehicle_cpu_per_tick_us": float(np.median([f["vehicle_cpu_per_tick_us"] for f in fleet_rounds])),
+        "vehicle_cpu_per_tick_us_rounds": [f["vehicle_cpu_per_tick_us"] for f in fleet_rounds],
+        "zenoh_runtime": runtime,
         "p50_ratio_fleet_to_raw": float(np.median(ratios)), "p50_ratios_fleet_to_raw": ratios,
         "p99_ratio_fleet_to_raw": float(np.median(p99_ratios)),
         "cpu_count": os.cpu_count(),
     }
     for k, (r, f) in enumerate(zip(raw_rounds, fleet_rounds)):
         print(f"round {k + 1}: raw zenoh ping-pong p50 {r['p50_us']:6.0f} us  fleet world pose -> cmd p50 {f['p50_us']:6.0f} us  "
-              f"ratio {ratios[k]:.2f}")
+              f"ratio {ratios[k]:.2f}  vehicle CPU {f['vehicle_cpu_per_tick_us']:5.0f} us a tick")
     print(f"median ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 1.5); {missing} commands missing")
     if args.foxglove:
         modes: list[str | None] = [None, "layout", "all"]

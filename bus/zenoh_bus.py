@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import threading
 
@@ -49,6 +50,27 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     return config
 
 
+RUNTIME_VARIABLE = "ZENOH_RUNTIME"
+# Zenoh's receiving, accepting and network tasks on its application runtime's one worker thread; the
+# transmitting runtime keeps its own, so that a put which must wait for the queue (a blocking query or
+# reply under congestion) waits for a thread that is free to drain it. Zenoh's default adds two
+# receiving workers and two more runtimes: each message then crossed threads, and on two cores that
+# cost a vehicle 8-15 % of its CPU per tick (2026-12-17, see the README's benchmarks).
+FLEET_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
+
+
+def use_fleet_runtime() -> str:
+    """Give Zenoh fleet's runtime layout unless the environment names one; returns the one in force.
+
+    Zenoh reads ``ZENOH_RUNTIME`` (RON) once, when its first session opens, for the whole
+    process, and processes started later inherit it. ``ZENOH_RUNTIME='()'`` keeps Zenoh's
+    own defaults.
+    """
+    if not os.environ.get(RUNTIME_VARIABLE):  # empty counts as unset: Zenoh cannot parse it
+        os.environ[RUNTIME_VARIABLE] = FLEET_RUNTIME
+    return os.environ[RUNTIME_VARIABLE]
+
+
 CALLBACKS = ("thread", "transport")
 
 
@@ -80,6 +102,7 @@ class ZenohBus:
             raise ValueError(f"callbacks must be one of {', '.join(CALLBACKS)}, got {callbacks!r}")
         self.settings = settings
         self.callbacks = callbacks
+        self.runtime = use_fleet_runtime()
         try:
             self._session = zenoh.open(zenoh_config(settings))
         except zenoh.ZError as error:

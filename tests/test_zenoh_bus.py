@@ -1,15 +1,19 @@
-"""The real Zenoh bus on loopback: closing while other threads publish; where callbacks run."""
+"""The real Zenoh bus on loopback: closing while other threads publish; where callbacks run; Zenoh's runtime."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 from e2e import free_port, wait_for
 
 from bus.settings import BusSettings
-from bus.zenoh_bus import ZenohBus
+from bus.zenoh_bus import FLEET_RUNTIME, ZenohBus
 
 
 def _isolated_peer() -> ZenohBus:
@@ -109,3 +113,41 @@ def test_asking_starts_no_python_thread_and_every_answer_arrives() -> None:
         assert started == []
     assert sorted(payload for payload, _ in answers) == sorted(b"answer to " + str(index).encode() for index in range(asks))
     assert {python_thread for _, python_thread in answers} == {False}  # on Zenoh's own thread
+
+
+_THREADS_OF_A_RUN = """
+import os, sys
+from e2e import free_port, wait_for
+from bus.settings import BusSettings
+from bus.zenoh_bus import ZenohBus
+hub = f"tcp/127.0.0.1:{free_port()}"
+heard = []
+with ZenohBus(BusSettings("peer", (hub,), ())) as a, ZenohBus(BusSettings("peer", (), (hub,)), callbacks="transport") as b:
+    b.subscribe("test/threads", lambda key, payload: heard.append(payload))
+    if not wait_for(lambda: a.publish("test/threads", b"x") or bool(heard), timeout=20, poll=0.1):
+        sys.exit("nothing heard")
+    names = sorted({open(f"/proc/self/task/{task}/comm").read().strip() for task in os.listdir("/proc/self/task")})
+    print(os.environ["ZENOH_RUNTIME"], "|", " ".join(names))
+"""
+
+
+@pytest.mark.parametrize("given", [None, "", "()"])
+def test_sessions_run_on_fleets_runtime_unless_the_environment_names_one(given: str | None) -> None:
+    """Fleet hands Zenoh's receiving tasks to its application runtime's one worker (no rx threads);
+    ``ZENOH_RUNTIME`` set by the user wins (``()``: Zenoh's defaults), an empty one counts as unset."""
+    env = {key: value for key, value in os.environ.items() if key != "ZENOH_RUNTIME"}
+    if given is not None:
+        env["ZENOH_RUNTIME"] = given
+    tests = Path(__file__).parent
+    env["PYTHONPATH"] = os.pathsep.join([str(tests), str(tests.parent), env.get("PYTHONPATH", "")])
+    done = subprocess.run([sys.executable, "-c", _THREADS_OF_A_RUN], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    runtime, names = done.stdout.strip().rsplit("|", 1)
+    threads = names.split()
+    if given == "()":
+        assert runtime.strip() == "()"
+        assert any(name.startswith("rx-") for name in threads), threads
+    else:
+        assert runtime.strip() == FLEET_RUNTIME
+        assert not any(name.startswith(("rx-", "acc-", "net-")) for name in threads), threads
+        assert "app-0" in threads and any(name.startswith("tx-") for name in threads), threads
