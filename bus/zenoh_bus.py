@@ -54,9 +54,9 @@ RUNTIME_VARIABLE = "ZENOH_RUNTIME"
 # Zenoh's receiving, accepting and network tasks on its application runtime's one worker thread; the
 # transmitting runtime keeps its own, so that a put which must wait for the queue (a blocking query or
 # reply under congestion) waits for a thread that is free to drain it. Zenoh's default adds two
-# receiving workers and two more runtimes, and each message crossed more threads: on two cores the
-# latency benchmark went from 1.83 to about 1.5 x raw Zenoh and 25 vehicles from 135 to 124 % of the
-# machine (2026-12-17, the README's benchmarks).
+# receiving workers and two more runtimes, and each message crossed more threads: on two cores a
+# world pose -> command round trip through a vehicle took 9-17 % less, and 25 vehicles used a tenth
+# less CPU (2026-12-17, the README's benchmarks).
 FLEET_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
