@@ -55,7 +55,7 @@ RUNTIME_VARIABLE = "ZENOH_RUNTIME"
 # transmitting runtime keeps its own, so that a put which must wait for the queue (a blocking query or
 # reply under congestion) waits for a thread that is free to drain it. Zenoh's default adds two
 # receiving workers and two more runtimes, and each message crossed more threads: on two cores a
-# world pose -> command round trip through a vehicle took 9-17 % less, and 25 vehicles used a tenth
+# world pose -> command round trip through a vehicle took 11-24 % less, and 25 vehicles used a tenth
 # less CPU (2026-12-17, the README's benchmarks).
 FLEET_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
