@@ -103,7 +103,7 @@ class ZenohBus:
             raise ValueError(f"callbacks must be one of {', '.join(CALLBACKS)}, got {callbacks!r}")
         self.settings = settings
         self.callbacks = callbacks
-        self.runtime = use_fleet_runtime()
+        use_fleet_runtime()  # before the process's first session: Zenoh reads it once
         try:
             self._session = zenoh.open(zenoh_config(settings))
         except zenoh.ZError as error:
