@@ -138,6 +138,15 @@ def kanayama_inputs(
     return v_ref * cos_e + c2 * x_e, omega_ref + v_ref * (c3 * y_e + c1 * sin_e)
 
 
+def consensus_kanayama_inputs(
+    v_hat: Scalar, omega_hat: Scalar, x_e: Scalar, y_e: Scalar, cos_e: Scalar, sin_e: Scalar, coupling_x: Scalar, coupling_theta: Scalar,
+    c1: float, c2: float, c3: float,
+) -> tuple[Scalar, Scalar]:
+    """``(v, omega)`` of Kanayama's law on the estimates plus the signed coupling sums, float or shape (n,) each."""
+    v, omega = kanayama_inputs(v_hat, omega_hat, x_e, y_e, cos_e, sin_e, c1, c2, c3)
+    return v + coupling_x, omega + coupling_theta
+
+
 def consensus_inputs(
     v_hat: Scalar, omega_hat: Scalar, x_e: Scalar, theta_e: Scalar, coupling_x: Scalar, coupling_theta: Scalar, c1: float, c2: float,
 ) -> tuple[Scalar, Scalar]:
@@ -226,7 +235,8 @@ def consensus_kanayama_ftc(
         Commands ``(v, omega)``, m/s and rad/s.
     """
     error, refvel_hat, coupling_x, coupling_theta = _consensus_terms(error, refvel_hat, leader_error, weight, follower, coupling)
-    command = kanayama_ftc(error, refvel_hat[:, 0], refvel_hat[:, 1], c1, c2, c3)
-    command[:, 0] += coupling_x
-    command[:, 1] += coupling_theta
+    command = np.empty((error.shape[0], 2))
+    command[:, 0], command[:, 1] = consensus_kanayama_inputs(refvel_hat[:, 0], refvel_hat[:, 1], error[:, 0], error[:, 1],
+                                                             np.cos(error[:, 2]), np.sin(error[:, 2]), coupling_x, coupling_theta,
+                                                             c1, c2, c3)
     return command

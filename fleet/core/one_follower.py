@@ -21,6 +21,7 @@ which take floats and arrays alike
 :func:`fleet.core.control.consensus_inputs`,
 :func:`fleet.core.control.basic_inputs`,
 :func:`fleet.core.control.kanayama_inputs`,
+:func:`fleet.core.control.consensus_kanayama_inputs`,
 :func:`fleet.core.estimators.first_order_part`,
 :func:`fleet.core.estimators.feedforward_part`,
 :func:`fleet.core.decision.advanced`,
@@ -36,7 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fleet.core.control import basic_inputs, consensus_inputs, coupling_part, kanayama_inputs
+from fleet.core.control import basic_inputs, consensus_inputs, consensus_kanayama_inputs, coupling_part, kanayama_inputs
 from fleet.core.decision import EdgeSet, FailsafeParams, LawParams, advanced, backward_rate
 from fleet.core.estimators import Estimator, feedforward_part, first_order_part, in_degree_fractions
 from fleet.core.formation import error_parts, setpoint_parts
@@ -193,8 +194,8 @@ def decide_one(
         coupling_theta += coupling_part(weight, sample.theta_e, theta_e)
     sign = law.coupling.sign
     if law.tracking == "kanayama":
-        v, omega = kanayama_inputs(v_hat, omega_hat, x_e, y_e, math.cos(theta_e), math.sin(theta_e), law.c1, law.c2, law.c3)
-        v, omega = v + sign * coupling_x, omega + sign * coupling_theta
+        v, omega = consensus_kanayama_inputs(v_hat, omega_hat, x_e, y_e, math.cos(theta_e), math.sin(theta_e),
+                                             sign * coupling_x, sign * coupling_theta, law.c1, law.c2, law.c3)
     else:
         v, omega = consensus_inputs(v_hat, omega_hat, x_e, theta_e, sign * coupling_x, sign * coupling_theta, law.c1, law.c2)
     rate_v = rate_omega = 0.0
