@@ -95,7 +95,7 @@ def main() -> None:
     parser.add_argument("--rates", default="20000,50000,65000,80000")
     parser.add_argument("--seconds", type=float, default=5.0)
     args = parser.parse_args()
-    use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
+    runtime = use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rate in (int(x) for x in args.rates.split(",")):
@@ -107,7 +107,7 @@ def main() -> None:
     figures = {f"rate{r['rate_target']}_{k}": v for r in rows for k, v in r.items() if k != "rate_target"}
     figures["max_lossless_msgs_per_s"] = max(lossless) if lossless else 0.0
     figures["cpu_count"] = os.cpu_count()
-    figures["zenoh_runtime"] = os.environ["ZENOH_RUNTIME"]
+    figures["zenoh_runtime"] = runtime
     print(json.dumps(figures))
 
 

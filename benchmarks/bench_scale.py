@@ -181,7 +181,7 @@ def main() -> None:
     parser.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode of the agents (client: via a router)")
     parser.add_argument("--vehicle-nice", type=int, default=0, help="fleet up --vehicle-nice: the vehicles' nice increment")
     args = parser.parse_args()
-    use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
+    runtime = use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
@@ -194,7 +194,7 @@ def main() -> None:
                   f"the log holds {row['logged_pct']:.1f} % of the messages sent, max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)
     figures = {f"n{r['n']}_{k}": v for r in results for k, v in r.items() if k != "n"}
     figures["cpu_count"] = os.cpu_count()
-    figures["zenoh_runtime"] = os.environ["ZENOH_RUNTIME"]
+    figures["zenoh_runtime"] = runtime
     figures["mode"] = args.mode
     figures["vehicle_nice"] = args.vehicle_nice
     print(json.dumps(figures))
