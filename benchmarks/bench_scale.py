@@ -6,7 +6,10 @@ for), late world ticks, CPU (over the run itself: the world's last
 error, and how much of what was sent the log holds. Prints a table, then
 one JSON line.
 
-    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5]
+    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--null-vehicles]
+
+With ``--null-vehicles`` the vehicles are `null_vehicle.py` processes (a vehicle's traffic on raw
+zenoh-python, no control) and the rest of the fleet is its own: the floor a vehicle process pays.
 """
 
 from __future__ import annotations
@@ -89,7 +92,12 @@ def logged_pct(out: Path) -> float:
     return 100.0 * held / sent if sent else float("nan")
 
 
-def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0) -> dict[str, float]:
+NULL_VEHICLE = Path(__file__).with_name("null_vehicle.py")
+
+
+def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0, null: bool = False) -> dict[str, float]:
+    """One `fleet up` of an N-vehicle tree; with `null`, its vehicles are :mod:`null_vehicle` processes
+    (a vehicle's traffic on raw zenoh-python) and the rest is fleet's own."""
     data = tree_config_data(n, duration=duration, dt=0.01, log_rate=2.0, name=f"scale{n}")
     data["run"]["control_rate"] = 20.0
     data["bus"] = {"mode": mode}
@@ -98,8 +106,18 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     hub = f"tcp/127.0.0.1:{free_port()}"
     out = tmp / f"scale{n}.mcap"
     argv = [sys.executable, "-m", "fleet", "up", str(config_path), "--out", str(out), "--hub", hub, "-q", "--vehicle-nice", str(vehicle_nice)]
+    if null:
+        argv += ["--only", "world,reference,recorder"]  # the router comes with the world in client mode
     started = time.monotonic()
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    nulls: dict[int, tuple[subprocess.Popen[bytes], Path]] = {}
+    if null:
+        for name in (v["name"] for v in data["vehicles"]):
+            log = tmp / f"null-{n}-{name}.log"
+            with open(log, "wb") as stream:
+                child = subprocess.Popen([sys.executable, str(NULL_VEHICLE), str(config_path), name, hub],
+                                         stdout=stream, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            nulls[child.pid] = (child, log)
     # CPU time of every agent, sampled each second: (wall time, CPU seconds)
     samples: dict[int, list[tuple[float, float]]] = {}
     rss_peak: dict[int, float] = {}
@@ -107,6 +125,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     while process.poll() is None:
         agents = children_of(hub)
         agents[process.pid] = " launcher "  # fleet up itself (in peer mode it also holds the hub)
+        agents.update({pid: " agent vehicle (null) " for pid in nulls})
         for pid, cmdline in agents.items():
             try:
                 cpu = cpu_seconds(pid)
@@ -118,21 +137,32 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
         time.sleep(1.0)
     output = process.stdout.read().decode(errors="replace") if process.stdout else ""
     wall = time.monotonic() - started
+    for child, _log in nulls.values():  # they end on the world's last heartbeat
+        try:
+            child.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
     if process.returncode != 0:
         raise RuntimeError(f"fleet up failed for N = {n}:\n{output}")
     logs = out.with_name(out.stem + ".logs")
     world_line = (logs / "world.log").read_text().strip().splitlines()[-1]
     ticks, late = (int(x) for x in re.search(r"world: (\d+) ticks, (\d+) late", world_line).groups())
     decisions = []
-    for name in (v["name"] for v in data["vehicles"]):
-        line = (logs / f"{name}.log").read_text().strip().splitlines()[-1]
-        decisions.append(int(re.search(r"(\d+) decisions", line).group(1)))
+    vehicle_logs = [log for _child, log in nulls.values()] if null else [logs / f"{v['name']}.log" for v in data["vehicles"]]
+    for log in vehicle_logs:
+        text = log.read_text().strip()
+        found = re.search(r"(\d+) decisions", text.splitlines()[-1]) if text else None
+        decisions.append(int(found.group(1)) if found else 0)
     missed = sum(max(0, ticks - d) for d in decisions)
     worst_answered = 100.0 * min(min(d, ticks) for d in decisions) / ticks
-    errors = [r.final_formation_error for r in report(load_run(out))]
-    config = parse_config(data)
-    final = Simulation(config).run()
-    sim_errors = np.hypot(*(final.reference[None, :2] + config.graph.formation_offsets() - final.pose[:, :2]).T)
+    if null:  # null vehicles stand still: no formation to compare
+        errors, sim_errors = [float("nan")], np.array([float("nan")])
+    else:
+        errors = [r.final_formation_error for r in report(load_run(out))]
+        config = parse_config(data)
+        final = Simulation(config).run()
+        sim_errors = np.hypot(*(final.reference[None, :2] + config.graph.formation_offsets() - final.pose[:, :2]).T)
     # CPU over the run itself: the world's last `duration` seconds (it runs that long, then exits),
     # not its wait for the fleet, while the vehicles import and start
     world_pids = [p for p, r in roles.items() if r == "world"]
@@ -180,12 +210,14 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode of the agents (client: via a router)")
     parser.add_argument("--vehicle-nice", type=int, default=0, help="fleet up --vehicle-nice: the vehicles' nice increment")
+    parser.add_argument("--null-vehicles", action="store_true",
+                        help="the floor: each vehicle a null_vehicle.py process (its traffic on raw zenoh-python, no control)")
     args = parser.parse_args()
     runtime = use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
-            row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice)
+            row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles)
             results.append(row)
             print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
@@ -197,6 +229,7 @@ def main() -> None:
     figures["zenoh_runtime"] = runtime
     figures["mode"] = args.mode
     figures["vehicle_nice"] = args.vehicle_nice
+    figures["null_vehicles"] = args.null_vehicles
     print(json.dumps(figures))
 
 

@@ -1,0 +1,159 @@
+"""A null vehicle: a vehicle's traffic on raw zenoh-python, with next to no Python work.
+
+The floor of ``bench_scale.py --null-vehicles``: one process per vehicle, in
+the fleet's own Zenoh mode and thread layout, with a vehicle's subscriptions
+(its world pose, each leader's pose and refvel, the world's heartbeat) and a
+vehicle's sends per decision (``cmd``, ``pose``, ``refvel`` and ``decision``
+payloads of the real sizes, valid headers, so that the world, the recorder
+and the benchmark's count of the log take them as a vehicle's). It decides
+as a vehicle does, once its world pose and every leader's samples of that
+instant are in (or on the next world pose), but its decision is a standstill
+and its bodies are constants. What a real vehicle costs above this is
+fleet's Python.
+
+    python benchmarks/null_vehicle.py CONFIG VEHICLE HUB
+
+It takes the run instance from the world's heartbeat, beats once a second,
+and ends when the world's heartbeat says the run is finished (or on SIGTERM),
+printing ``N decisions``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh  # a raw baseline: fleet itself talks through bus/
+
+from bus import keys
+from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, encode_fields
+from bus.settings import BusSettings
+from bus.zenoh_bus import use_fleet_runtime, zenoh_config
+from fleet.config import load_config
+
+HEADER = b'{"header":{"sysid":%d,"compid":%d,"seq":%d,"stamp":%d,"t":%r,"boot":%d,"instance":%d}'
+
+
+def body_of(kind: str, values: list[object]) -> bytes:
+    """The bytes after the header of a `kind` message with these body values (fleet's encoder)."""
+    payload = encode_fields(kind, 0, 0, 0, 0, 0.0, values)
+    return payload[payload.index(b"}") + 1:]  # the header holds numbers only: its first closing brace ends it
+
+
+def bodies_of(leaders: list[str], boot: int) -> dict[str, bytes]:
+    """The constant bodies of a null vehicle's four messages per decision, by kind (a vehicle's sizes)."""
+    return {
+        "cmd": body_of("cmd", [0.0, 0.0]),  # a standstill
+        "pose": body_of("pose", [0.123456789] * 10),
+        "refvel": body_of("refvel", [0.123456789] * 4),
+        "decision": body_of("decision", [0, "track", [{"leader": leader, "pose_seq": 12345, "refvel_seq": 12345, "boot": boot}
+                                                      for leader in leaders], 0.123456789, 0.123456789,
+                                         [0.123456789] * 2, [0.123456789] * 2, 0.123456789]),
+    }
+
+
+def message_of(body: bytes, sysid: int, seq: int, stamp: int, t: float, boot: int, instance: int) -> bytes:
+    """A fleet payload: the header, then a body from :func:`bodies_of`."""
+    return HEADER % (sysid, COMPID_CONTROLLER, seq, stamp, t, boot, instance) + body
+
+
+def time_of(payload: bytes) -> float:
+    """The header's simulated time of a fleet payload, without parsing the rest."""
+    start = payload.index(b'"t":') + 4
+    return float(payload[start:payload.index(b",", start)])
+
+
+class NullVehicle:
+    def __init__(self, config_path: Path, name: str, hub: str) -> None:
+        config = load_config(config_path)
+        run = config.run.name
+        self.sysid = config.sysids[name]
+        self.boot = time.time_ns()
+        self.instance = 0
+        self.leaders = list(config.graph.leaders(name))
+        self.latest = {(leader, kind): -1.0 for leader in self.leaders for kind in ("pose", "refvel")}
+        self.pending: float | None = None
+        self.decisions = 0
+        self.finished = threading.Event()
+        self.lock = threading.Lock()
+        bodies = bodies_of(self.leaders, self.boot)
+        settings = BusSettings(config.bus.mode, (), (hub,)) if config.bus.mode == "client" else BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,))
+        use_fleet_runtime()
+        self.session = zenoh.open(zenoh_config(settings))
+        self.out = [(self.session.declare_publisher(key), bodies[kind], [0]) for kind, key in (
+            ("cmd", keys.cmd(run, name)), ("pose", keys.pose(run, name)), ("refvel", keys.refvel(run, name)),
+            ("decision", keys.decision(run, name)))]
+        self.heartbeat = self.session.declare_publisher(keys.heartbeat(run, name))
+        self.heartbeat_seq = 0
+        subscriptions = [keys.world_pose(run, name)] + [
+            getattr(keys, kind)(run, leader) for leader in self.leaders for kind in ("pose", "refvel", "heartbeat")]
+        self.subscriptions = subscriptions
+        transport = lambda f: zenoh.handlers.Callback(f, indirect=False)  # noqa: E731  on Zenoh's thread, as a vehicle's
+        self.handles = [self.session.declare_subscriber(keys.world_pose(run, name), transport(self.on_world))]
+        for leader in self.leaders:
+            for kind in ("pose", "refvel"):
+                self.handles.append(self.session.declare_subscriber(
+                    getattr(keys, kind)(run, leader), transport(lambda sample, k=(leader, kind): self.on_leader(k, sample))))
+            self.handles.append(self.session.declare_subscriber(keys.heartbeat(run, leader), transport(lambda sample: None)))
+        self.handles.append(self.session.declare_subscriber(keys.heartbeat(run, keys.WORLD), transport(self.on_world_heartbeat)))
+
+    def on_world_heartbeat(self, sample: zenoh.Sample) -> None:
+        message = json.loads(sample.payload.to_bytes())
+        if message["header"]["sysid"] == WORLD_SYSID and not self.instance:
+            self.instance = message["header"]["instance"]
+        if message["header"]["instance"] == self.instance and message.get("status") == "finished":
+            self.finished.set()
+
+    def on_world(self, sample: zenoh.Sample) -> None:
+        t = time_of(sample.payload.to_bytes())
+        with self.lock:
+            if self.pending is not None:
+                self.decide()
+            self.pending = t
+            if all(seen >= t for seen in self.latest.values()):
+                self.decide()
+
+    def on_leader(self, which: tuple[str, str], sample: zenoh.Sample) -> None:
+        t = time_of(sample.payload.to_bytes())
+        with self.lock:
+            self.latest[which] = t
+            if self.pending is not None and all(seen >= self.pending for seen in self.latest.values()):
+                self.decide()
+
+    def decide(self) -> None:
+        t, self.pending = self.pending, None
+        if not self.instance:
+            return
+        for publisher, body, seq in self.out:
+            publisher.put(message_of(body, self.sysid, seq[0], time.time_ns(), t, self.boot, self.instance))
+            seq[0] += 1
+        self.decisions += 1
+
+    def beat(self) -> None:
+        if not self.instance:
+            return
+        payload = encode_fields("heartbeat", self.sysid, COMPID_CONTROLLER, self.heartbeat_seq, time.time_ns(), 0.0,
+                                ["vehicle", "running", self.subscriptions, {}, 0.0, 0.0, {}, os.getpid(), socket.gethostname(),
+                                 False, []], self.boot, self.instance)
+        self.heartbeat.put(payload)
+        self.heartbeat_seq += 1
+
+
+def main() -> None:
+    config_path, name, hub = sys.argv[1:4]
+    vehicle = NullVehicle(Path(config_path), name, hub)
+    signal.signal(signal.SIGTERM, lambda *_: vehicle.finished.set())
+    while not vehicle.finished.wait(1.0):
+        vehicle.beat()
+    vehicle.session.close()
+    print(f"vehicle {name}: {vehicle.decisions} decisions", flush=True)
+
+
+if __name__ == "__main__":
+    main()
