@@ -4,7 +4,10 @@ Beside it, in the same process and at the same message rate, a raw
 zenoh-python ping-pong between two processes (the floor any Zenoh-based
 design pays), in interleaved rounds: the ratio is the median of the rounds'.
 The vehicle is a real `fleet agent vehicle` process; this process plays the
-world and the reference. Prints a table, then one JSON line.
+world and the reference. A third run in each round puts a null vehicle
+(`null_vehicle.py`: a vehicle's subscriptions and sends on raw zenoh-python,
+no control) in its place: what the same traffic costs without fleet's Python.
+Prints a table, then one JSON line.
 
 With ``--foxglove``, rounds of three runs each, in turn: without the live
 view; with it and a client (its own process) taking what Foxglove takes with
@@ -142,10 +145,15 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None) -> tuple[list[float], int, int, dict[str, float]]:
+NULL_VEHICLE = Path(__file__).with_name("null_vehicle.py")
+
+
+def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
+                     null: bool = False) -> tuple[list[float], int, int, dict[str, float]]:
     """Pose -> cmd samples (s), commands missing, messages the client got, CPU seconds per process.
 
     `foxglove`: None (no live view), ``"layout"`` or ``"all"`` (what its client takes).
+    `null`: the vehicle is a :mod:`null_vehicle` process.
     """
     hub = f"tcp/127.0.0.1:{free_port()}"
     data = {
@@ -169,10 +177,9 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None) -
 
             bus.subscribe(keys.cmd("latency", "v1"), on_cmd)
             bus.subscribe(keys.heartbeat("latency", "v1"), lambda k, p: heard.set())
-            vehicle = subprocess.Popen(
-                [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            )
+            argv = ([sys.executable, str(NULL_VEHICLE), str(path), "v1", hub, "1"] if null else
+                    [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"])
+            vehicle = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             view = client = None
             received = 0
             if foxglove is not None:  # the live view of fleet up --foxglove, and a client (its own process)
@@ -239,17 +246,21 @@ def main() -> None:
         os.environ["ZENOH_RUNTIME"] = "()"
     # one runtime for both sides: this process (pinger and world), the ponger and the vehicle inherit it
     runtime = use_fleet_runtime()
-    # raw and fleet in interleaved rounds (the order turning each round): this VM's noise drifts over minutes
-    raw_rounds, fleet_rounds, missing = [], [], 0
+    # raw, null and fleet in interleaved rounds (the order turning each round): this VM's noise drifts over minutes
+    raw_rounds, null_rounds, fleet_rounds, missing = [], [], [], 0
+    kinds = ["raw", "null", "fleet"]
     for k in range(args.rounds):
-        for which in (("raw", "fleet") if k % 2 == 0 else ("fleet", "raw")):
+        for which in kinds[k % 3:] + kinds[:k % 3]:
             if which == "raw":
                 raw_rounds.append(percentiles(raw_ping_pong(args.rate, args.seconds)))
             else:
-                samples, lost, _, cpu = fleet_round_trip(args.rate, args.seconds)
-                fleet_rounds.append(percentiles(samples) | {"vehicle_cpu_per_tick_us": cpu["vehicle_per_tick"] * 1e6})
-                missing += lost
+                samples, lost, _, cpu = fleet_round_trip(args.rate, args.seconds, null=which == "null")
+                stats = percentiles(samples) | {"vehicle_cpu_per_tick_us": cpu["vehicle_per_tick"] * 1e6}
+                (null_rounds if which == "null" else fleet_rounds).append(stats)
+                missing += lost if which == "fleet" else 0
     ratios = [f["p50_us"] / r["p50_us"] for f, r in zip(fleet_rounds, raw_rounds)]
+    null_ratios = [n["p50_us"] / r["p50_us"] for n, r in zip(null_rounds, raw_rounds)]
+    fleet_to_null = [f["p50_us"] / n["p50_us"] for f, n in zip(fleet_rounds, null_rounds)]
     p99_ratios = [f["p99_us"] / r["p99_us"] for f, r in zip(fleet_rounds, raw_rounds)]
     raw = {key: float(np.median([r[key] for r in raw_rounds])) for key in ("p50_us", "p99_us")}
     fleet = {key: float(np.median([f[key] for f in fleet_rounds])) for key in ("p50_us", "p99_us")}
@@ -261,13 +272,18 @@ def main() -> None:
         "vehicle_cpu_per_tick_us": float(np.median([f["vehicle_cpu_per_tick_us"] for f in fleet_rounds])),
         "vehicle_cpu_per_tick_us_rounds": [f["vehicle_cpu_per_tick_us"] for f in fleet_rounds],
         "zenoh_runtime": runtime,
+        "null_vehicle_pose_to_cmd_p50_us": float(np.median([n["p50_us"] for n in null_rounds])),
+        "null_vehicle_cpu_per_tick_us": float(np.median([n["vehicle_cpu_per_tick_us"] for n in null_rounds])),
+        "null_vehicle_cpu_per_tick_us_rounds": [n["vehicle_cpu_per_tick_us"] for n in null_rounds],
+        "p50_ratio_null_to_raw": float(np.median(null_ratios)), "p50_ratio_fleet_to_null": float(np.median(fleet_to_null)),
         "p50_ratio_fleet_to_raw": float(np.median(ratios)), "p50_ratios_fleet_to_raw": ratios,
         "p99_ratio_fleet_to_raw": float(np.median(p99_ratios)),
         "cpu_count": os.cpu_count(),
     }
-    for k, (r, f) in enumerate(zip(raw_rounds, fleet_rounds)):
-        print(f"round {k + 1}: raw zenoh ping-pong p50 {r['p50_us']:6.0f} us  fleet world pose -> cmd p50 {f['p50_us']:6.0f} us  "
-              f"ratio {ratios[k]:.2f}  vehicle CPU {f['vehicle_cpu_per_tick_us']:5.0f} us a tick")
+    for k, (r, n, f) in enumerate(zip(raw_rounds, null_rounds, fleet_rounds)):
+        print(f"round {k + 1}: raw zenoh ping-pong p50 {r['p50_us']:6.0f} us  null vehicle {n['p50_us']:6.0f} us  "
+              f"fleet world pose -> cmd p50 {f['p50_us']:6.0f} us  ratio {ratios[k]:.2f}  "
+              f"vehicle CPU {f['vehicle_cpu_per_tick_us']:5.0f} us a tick (null {n['vehicle_cpu_per_tick_us']:5.0f})")
     print(f"median ratio p50 {figures['p50_ratio_fleet_to_raw']:.2f} (target <= 1.5); {missing} commands missing")
     if args.foxglove:
         modes: list[str | None] = [None, "layout", "all"]

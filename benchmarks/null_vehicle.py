@@ -11,9 +11,9 @@ instant are in (or on the next world pose), but its decision is a standstill
 and its bodies are constants. What a real vehicle costs above this is
 fleet's Python.
 
-    python benchmarks/null_vehicle.py CONFIG VEHICLE HUB
+    python benchmarks/null_vehicle.py CONFIG VEHICLE HUB [INSTANCE]
 
-It takes the run instance from the world's heartbeat, beats once a second,
+It takes the run instance from the world's heartbeat (unless given), beats once a second,
 and ends when the world's heartbeat says the run is finished (or on SIGTERM),
 printing ``N decisions``.
 """
@@ -70,12 +70,12 @@ def time_of(payload: bytes) -> float:
 
 
 class NullVehicle:
-    def __init__(self, config_path: Path, name: str, hub: str) -> None:
+    def __init__(self, config_path: Path, name: str, hub: str, instance: int = 0) -> None:
         config = load_config(config_path)
         run = config.run.name
         self.sysid = config.sysids[name]
         self.boot = time.time_ns()
-        self.instance = 0
+        self.instance = instance
         self.leaders = list(config.graph.leaders(name))
         self.latest = {(leader, kind): -1.0 for leader in self.leaders for kind in ("pose", "refvel")}
         self.pending: float | None = None
@@ -147,8 +147,9 @@ class NullVehicle:
 
 def main() -> None:
     config_path, name, hub = sys.argv[1:4]
-    vehicle = NullVehicle(Path(config_path), name, hub)
+    vehicle = NullVehicle(Path(config_path), name, hub, int(sys.argv[4]) if len(sys.argv) > 4 else 0)
     signal.signal(signal.SIGTERM, lambda *_: vehicle.finished.set())
+    vehicle.beat()
     while not vehicle.finished.wait(1.0):
         vehicle.beat()
     vehicle.session.close()
