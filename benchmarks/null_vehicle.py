@@ -7,7 +7,8 @@ vehicle's sends per decision (``cmd``, ``pose``, ``refvel`` and ``decision``
 payloads of the real sizes, valid headers, so that the world, the recorder
 and the benchmark's count of the log take them as a vehicle's). It decides
 as a vehicle does, once its world pose and every leader's samples of that
-instant are in (or on the next world pose), but its decision is a standstill
+instant are in (or on the next world pose: there is no deadline, so the last
+measurement of a run may go unanswered), but its decision is a standstill
 and its bodies are constants. What a real vehicle costs above this is
 fleet's Python.
 
