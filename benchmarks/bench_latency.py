@@ -149,11 +149,11 @@ NULL_VEHICLE = Path(__file__).with_name("null_vehicle.py")
 
 
 def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
-                     null: bool = False) -> tuple[list[float], int, int, dict[str, float]]:
+                     null: bool = False, null_codec: bool = False) -> tuple[list[float], int, int, dict[str, float]]:
     """Pose -> cmd samples (s), commands missing, messages the client got, CPU seconds per process.
 
     `foxglove`: None (no live view), ``"layout"`` or ``"all"`` (what its client takes).
-    `null`: the vehicle is a :mod:`null_vehicle` process.
+    `null`: the vehicle is a :mod:`null_vehicle` process (`null_codec`: with fleet's codec).
     """
     hub = f"tcp/127.0.0.1:{free_port()}"
     data = {
@@ -177,7 +177,7 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
 
             bus.subscribe(keys.cmd("latency", "v1"), on_cmd)
             bus.subscribe(keys.heartbeat("latency", "v1"), lambda k, p: heard.set())
-            argv = ([sys.executable, str(NULL_VEHICLE), str(path), "v1", hub, "1"] if null else
+            argv = ([sys.executable, str(NULL_VEHICLE), str(path), "v1", hub, "1"] + (["--codec"] if null_codec else []) if null else
                     [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"])
             vehicle = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             view = client = None
@@ -241,6 +241,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="rounds of (raw, fleet); with --foxglove also of (without, layout, all)")
     parser.add_argument("--zenoh-defaults", action="store_true",
                         help="every process on Zenoh's default runtime (ZENOH_RUNTIME='()') instead of fleet's")
+    parser.add_argument("--null-codec", action="store_true", help="the null vehicle decodes and encodes with fleet's codec")
     args = parser.parse_args()
     if args.zenoh_defaults:
         os.environ["ZENOH_RUNTIME"] = "()"
@@ -254,7 +255,7 @@ def main() -> None:
             if which == "raw":
                 raw_rounds.append(percentiles(raw_ping_pong(args.rate, args.seconds)))
             else:
-                samples, lost, _, cpu = fleet_round_trip(args.rate, args.seconds, null=which == "null")
+                samples, lost, _, cpu = fleet_round_trip(args.rate, args.seconds, null=which == "null", null_codec=args.null_codec)
                 stats = percentiles(samples) | {"vehicle_cpu_per_tick_us": cpu["vehicle_per_tick"] * 1e6}
                 (null_rounds if which == "null" else fleet_rounds).append(stats)
                 missing += lost if which == "fleet" else 0
@@ -271,7 +272,7 @@ def main() -> None:
         "fleet_missing_commands": missing,
         "vehicle_cpu_per_tick_us": float(np.median([f["vehicle_cpu_per_tick_us"] for f in fleet_rounds])),
         "vehicle_cpu_per_tick_us_rounds": [f["vehicle_cpu_per_tick_us"] for f in fleet_rounds],
-        "zenoh_runtime": runtime,
+        "zenoh_runtime": runtime, "null_vehicle_codec": "fleet" if args.null_codec else "none",
         "null_vehicle_pose_to_cmd_p50_us": float(np.median([n["p50_us"] for n in null_rounds])),
         "null_vehicle_cpu_per_tick_us": float(np.median([n["vehicle_cpu_per_tick_us"] for n in null_rounds])),
         "null_vehicle_cpu_per_tick_us_rounds": [n["vehicle_cpu_per_tick_us"] for n in null_rounds],

@@ -12,7 +12,11 @@ measurement of a run may go unanswered), but its decision is a standstill
 and its bodies are constants. What a real vehicle costs above this is
 fleet's Python.
 
-    python benchmarks/null_vehicle.py CONFIG VEHICLE HUB [INSTANCE]
+    python benchmarks/null_vehicle.py CONFIG VEHICLE HUB [INSTANCE] [--codec]
+
+With ``--codec`` it decodes what it hears with fleet's decoder and encodes
+what it sends with fleet's encoder (a standstill and the constant values): the
+floor plus fleet's codec, nothing else of fleet's.
 
 It takes the run instance from the world's heartbeat (unless given), beats once a second,
 and ends when the world's heartbeat says the run is finished (or on SIGTERM),
@@ -33,11 +37,12 @@ from pathlib import Path
 import zenoh  # a raw baseline: fleet itself talks through bus/
 
 from bus import keys
-from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, encode_fields
+from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, decode, encode_fields
 from bus.settings import BusSettings
 from bus.zenoh_bus import use_fleet_runtime, zenoh_config
 from fleet.config import load_config
 
+BODY_VALUES = 0.123456789  # every float of a body: a vehicle's digits
 HEADER = b'{"header":{"sysid":%d,"compid":%d,"seq":%d,"stamp":%d,"t":%r,"boot":%d,"instance":%d}'
 
 
@@ -47,16 +52,23 @@ def body_of(kind: str, values: list[object]) -> bytes:
     return payload[payload.index(b"}") + 1:]  # the header holds numbers only: its first closing brace ends it
 
 
+KINDS = ("cmd", "pose", "refvel", "decision")  # a decision's sends, in a vehicle's order
+
+
+def body_values(leaders: list[str], boot: int) -> dict[str, list[object]]:
+    """The body values of a null vehicle's four messages per decision, by kind."""
+    return {
+        "cmd": [0.0, 0.0],  # a standstill
+        "pose": [BODY_VALUES] * 10,
+        "refvel": [BODY_VALUES] * 4,
+        "decision": [0, "track", [{"leader": leader, "pose_seq": 12345, "refvel_seq": 12345, "boot": boot} for leader in leaders],
+                     BODY_VALUES, BODY_VALUES, [BODY_VALUES] * 2, [BODY_VALUES] * 2, BODY_VALUES],
+    }
+
+
 def bodies_of(leaders: list[str], boot: int) -> dict[str, bytes]:
     """The constant bodies of a null vehicle's four messages per decision, by kind (a vehicle's sizes)."""
-    return {
-        "cmd": body_of("cmd", [0.0, 0.0]),  # a standstill
-        "pose": body_of("pose", [0.123456789] * 10),
-        "refvel": body_of("refvel", [0.123456789] * 4),
-        "decision": body_of("decision", [0, "track", [{"leader": leader, "pose_seq": 12345, "refvel_seq": 12345, "boot": boot}
-                                                      for leader in leaders], 0.123456789, 0.123456789,
-                                         [0.123456789] * 2, [0.123456789] * 2, 0.123456789]),
-    }
+    return {kind: body_of(kind, values) for kind, values in body_values(leaders, boot).items()}
 
 
 def message_of(body: bytes, sysid: int, seq: int, stamp: int, t: float, boot: int, instance: int) -> bytes:
@@ -71,12 +83,13 @@ def time_of(payload: bytes) -> float:
 
 
 class NullVehicle:
-    def __init__(self, config_path: Path, name: str, hub: str, instance: int = 0) -> None:
+    def __init__(self, config_path: Path, name: str, hub: str, instance: int = 0, codec: bool = False) -> None:
         config = load_config(config_path)
         run = config.run.name
         self.sysid = config.sysids[name]
         self.boot = time.time_ns()
         self.instance = instance
+        self.codec = codec
         self.leaders = list(config.graph.leaders(name))
         self.latest = {(leader, kind): -1.0 for leader in self.leaders for kind in ("pose", "refvel")}
         self.pending: float | None = None
@@ -84,6 +97,7 @@ class NullVehicle:
         self.finished = threading.Event()
         self.lock = threading.Lock()
         bodies = bodies_of(self.leaders, self.boot)
+        self.values = body_values(self.leaders, self.boot)
         settings = BusSettings(config.bus.mode, (), (hub,)) if config.bus.mode == "client" else BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,))
         use_fleet_runtime()
         self.session = zenoh.open(zenoh_config(settings))
@@ -112,7 +126,8 @@ class NullVehicle:
             self.finished.set()
 
     def on_world(self, sample: zenoh.Sample) -> None:
-        t = time_of(sample.payload.to_bytes())
+        payload = sample.payload.to_bytes()
+        t = decode("world_pose", payload).header.t if self.codec else time_of(payload)
         with self.lock:
             if self.pending is not None:
                 self.decide()
@@ -121,7 +136,8 @@ class NullVehicle:
                 self.decide()
 
     def on_leader(self, which: tuple[str, str], sample: zenoh.Sample) -> None:
-        t = time_of(sample.payload.to_bytes())
+        payload = sample.payload.to_bytes()
+        t = decode(which[1], payload).header.t if self.codec else time_of(payload)
         with self.lock:
             self.latest[which] = t
             if self.pending is not None and all(seen >= self.pending for seen in self.latest.values()):
@@ -131,8 +147,12 @@ class NullVehicle:
         t, self.pending = self.pending, None
         if not self.instance:
             return
-        for publisher, body, seq in self.out:
-            publisher.put(message_of(body, self.sysid, seq[0], time.time_ns(), t, self.boot, self.instance))
+        for (publisher, body, seq), kind in zip(self.out, KINDS):
+            if self.codec:
+                publisher.put(encode_fields(kind, self.sysid, COMPID_CONTROLLER, seq[0], time.time_ns(), t, self.values[kind],
+                                            self.boot, self.instance))
+            else:
+                publisher.put(message_of(body, self.sysid, seq[0], time.time_ns(), t, self.boot, self.instance))
             seq[0] += 1
         self.decisions += 1
 
@@ -147,8 +167,10 @@ class NullVehicle:
 
 
 def main() -> None:
-    config_path, name, hub = sys.argv[1:4]
-    vehicle = NullVehicle(Path(config_path), name, hub, int(sys.argv[4]) if len(sys.argv) > 4 else 0)
+    codec = "--codec" in sys.argv
+    args = [a for a in sys.argv[1:] if a != "--codec"]
+    config_path, name, hub = args[:3]
+    vehicle = NullVehicle(Path(config_path), name, hub, int(args[3]) if len(args) > 3 else 0, codec)
     signal.signal(signal.SIGTERM, lambda *_: vehicle.finished.set())
     vehicle.beat()
     while not vehicle.finished.wait(1.0):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from bus.link import LinkReceiver
-from bus.messages import Command, DecisionRecord, Pose, RefVel, encode_fields
+from bus.messages import COMPID_CONTROLLER, Command, DecisionRecord, Pose, RefVel, encode_fields
 
 NULL_VEHICLE = Path(__file__).resolve().parents[1] / "benchmarks" / "null_vehicle.py"
 
@@ -38,6 +38,17 @@ def test_its_messages_pass_a_fleet_receiver_in_sequence(null_vehicle) -> None:
     # the body is as long as a vehicle's: the same encoder, the same field count
     real = encode_fields("pose", 5, 1, 0, 1, 0.0, [0.123456789] * 10, 77, 9)
     assert len(null_vehicle.message_of(bodies["pose"], 5, 0, 1, 0.0, 77, 9)) == len(real)
+
+
+def test_with_fleets_codec_it_sends_the_same_bytes(null_vehicle) -> None:
+    """--codec only adds fleet's encoder's work: the payloads are those of the constant bodies."""
+    values = null_vehicle.body_values(["r"], boot=3)
+    bodies = null_vehicle.bodies_of(["r"], boot=3)
+    for kind in null_vehicle.KINDS:
+        for seq in range(3):
+            t = 0.05 * seq
+            encoded = encode_fields(kind, 4, COMPID_CONTROLLER, seq, 10**18 + seq, t, values[kind], 3, 8)
+            assert encoded == null_vehicle.message_of(bodies[kind], 4, seq, 10**18 + seq, t, 3, 8), kind
 
 
 def test_it_reads_the_time_of_any_fleet_payload(null_vehicle) -> None:
