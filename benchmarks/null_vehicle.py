@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import sys
 import threading
@@ -37,6 +36,7 @@ from pathlib import Path
 import zenoh  # a raw baseline: fleet itself talks through bus/
 
 from bus import keys
+from agents.common import StopFlag, stop_on_signals
 from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, decode, encode_fields
 from bus.settings import BusSettings
 from bus.zenoh_bus import use_fleet_runtime, zenoh_config
@@ -83,7 +83,7 @@ def time_of(payload: bytes) -> float:
 
 
 class NullVehicle:
-    def __init__(self, config_path: Path, name: str, hub: str, instance: int = 0, codec: bool = False) -> None:
+    def __init__(self, config_path: Path, name: str, hub: str, finished: StopFlag, instance: int = 0, codec: bool = False) -> None:
         config = load_config(config_path)
         run = config.run.name
         self.sysid = config.sysids[name]
@@ -94,16 +94,15 @@ class NullVehicle:
         self.latest = {(leader, kind): -1.0 for leader in self.leaders for kind in ("pose", "refvel")}
         self.pending: float | None = None
         self.decisions = 0
-        self.finished = threading.Event()
+        self.finished = finished  # the world's last heartbeat sets it, or SIGTERM
         self.lock = threading.Lock()
         bodies = bodies_of(self.leaders, self.boot)
         self.values = body_values(self.leaders, self.boot)
         settings = BusSettings(config.bus.mode, (), (hub,)) if config.bus.mode == "client" else BusSettings("peer", ("tcp/127.0.0.1:0",), (hub,))
         use_fleet_runtime()
         self.session = zenoh.open(zenoh_config(settings))
-        self.out = [(self.session.declare_publisher(key), bodies[kind], [0]) for kind, key in (
-            ("cmd", keys.cmd(run, name)), ("pose", keys.pose(run, name)), ("refvel", keys.refvel(run, name)),
-            ("decision", keys.decision(run, name)))]
+        # (publisher, constant body, next seq) of each kind, in a vehicle's order of sends
+        self.out = [(self.session.declare_publisher(getattr(keys, kind)(run, name)), bodies[kind], [0]) for kind in KINDS]
         self.heartbeat = self.session.declare_publisher(keys.heartbeat(run, name))
         self.heartbeat_seq = 0
         subscriptions = [keys.world_pose(run, name)] + [
@@ -170,8 +169,7 @@ def main() -> None:
     codec = "--codec" in sys.argv
     args = [a for a in sys.argv[1:] if a != "--codec"]
     config_path, name, hub = args[:3]
-    vehicle = NullVehicle(Path(config_path), name, hub, int(args[3]) if len(args) > 3 else 0, codec)
-    signal.signal(signal.SIGTERM, lambda *_: vehicle.finished.set())
+    vehicle = NullVehicle(Path(config_path), name, hub, stop_on_signals(), int(args[3]) if len(args) > 3 else 0, codec)
     vehicle.beat()
     while not vehicle.finished.wait(1.0):
         vehicle.beat()
