@@ -177,8 +177,10 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
 
             bus.subscribe(keys.cmd("latency", "v1"), on_cmd)
             bus.subscribe(keys.heartbeat("latency", "v1"), lambda k, p: heard.set())
-            argv = ([sys.executable, str(NULL_VEHICLE), str(path), "v1", hub, "1"] + (["--codec"] if null_codec else []) if null else
-                    [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"])
+            if null:
+                argv = [sys.executable, str(NULL_VEHICLE), str(path), "v1", hub, "1"] + (["--codec"] if null_codec else [])
+            else:
+                argv = [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"]
             vehicle = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             view = client = None
             received = 0

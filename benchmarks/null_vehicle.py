@@ -31,12 +31,13 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import zenoh  # a raw baseline: fleet itself talks through bus/
 
-from bus import keys
 from agents.common import StopFlag, stop_on_signals
+from bus import keys
 from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, decode, encode_fields
 from bus.settings import BusSettings
 from bus.zenoh_bus import use_fleet_runtime, zenoh_config
@@ -105,17 +106,17 @@ class NullVehicle:
         self.out = [(self.session.declare_publisher(getattr(keys, kind)(run, name)), bodies[kind], [0]) for kind in KINDS]
         self.heartbeat = self.session.declare_publisher(keys.heartbeat(run, name))
         self.heartbeat_seq = 0
-        subscriptions = [keys.world_pose(run, name)] + [
-            getattr(keys, kind)(run, leader) for leader in self.leaders for kind in ("pose", "refvel", "heartbeat")]
-        self.subscriptions = subscriptions
-        transport = lambda f: zenoh.handlers.Callback(f, indirect=False)  # noqa: E731  on Zenoh's thread, as a vehicle's
-        self.handles = [self.session.declare_subscriber(keys.world_pose(run, name), transport(self.on_world))]
+        # a vehicle's subscriptions, each with its callback
+        callbacks: dict[str, Callable[[zenoh.Sample], None]] = {keys.world_pose(run, name): self.on_world}
         for leader in self.leaders:
             for kind in ("pose", "refvel"):
-                self.handles.append(self.session.declare_subscriber(
-                    getattr(keys, kind)(run, leader), transport(lambda sample, k=(leader, kind): self.on_leader(k, sample))))
-            self.handles.append(self.session.declare_subscriber(keys.heartbeat(run, leader), transport(lambda sample: None)))
-        self.handles.append(self.session.declare_subscriber(keys.heartbeat(run, keys.WORLD), transport(self.on_world_heartbeat)))
+                callbacks[getattr(keys, kind)(run, leader)] = lambda sample, k=(leader, kind): self.on_leader(k, sample)
+            callbacks[keys.heartbeat(run, leader)] = lambda sample: None
+        callbacks[keys.heartbeat(run, keys.WORLD)] = self.on_world_heartbeat
+        self.subscriptions = list(callbacks)  # reported in its heartbeat, as a vehicle reports its bus's
+        # on Zenoh's thread, as a vehicle's
+        self.handles = [self.session.declare_subscriber(key, zenoh.handlers.Callback(callback, indirect=False))
+                        for key, callback in callbacks.items()]
 
     def on_world_heartbeat(self, sample: zenoh.Sample) -> None:
         message = json.loads(sample.payload.to_bytes())
