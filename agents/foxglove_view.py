@@ -43,6 +43,7 @@ from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+NO_INSTANCE = -1  # a view not yet told its run's instance serves nothing (instances are >= 0)
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -192,9 +193,15 @@ class FoxgloveView:
 
 
 def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-        instance: int = 0) -> ViewStats:
-    """Serve the run at ``host:port`` until `stop` is set or the run ends."""
-    view = FoxgloveView(config, bus, clock, host, port, instance)
+        instance: int = 0, view: FoxgloveView | None = None) -> ViewStats:
+    """Serve the run at ``host:port`` until `stop` is set or the run ends.
+
+    `view` is one already listening (the process starts it before it knows the
+    run's instance, so that clients can connect at once); it is closed here.
+    """
+    if view is None:
+        view = FoxgloveView(config, bus, clock, host, port, instance)
+    view.instance = instance
     watch = RunWatch(config.run.name, clock, instance)
     bus.subscribe(watch.key, watch.on_payload)
     try:

@@ -121,10 +121,7 @@ def run_role(
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
-    if role == "foxglove":
-        # the live view is best effort: it takes the CPU the fleet leaves
-        lower_priority(VIEW_NICENESS)
-    elif nice > 0:
+    if nice > 0 and role != "foxglove":
         lower_priority(nice)
     stop = stop_on_signals()
     die_with_launcher()
@@ -142,9 +139,21 @@ def run_role(
                 return RoleResult(1, f"{summary}; never heard {', '.join(stats.never_heard)} deciding (no command, "
                                      "or only waiting for leaders)")
             return RoleResult(0, summary)
+        view = None
+        if role == "foxglove":
+            from agents import foxglove_view  # only this process serves Foxglove: the others never load the SDK's server
+
+            host, port = foxglove_address if foxglove_address is not None else (foxglove_view.DEFAULT_HOST, foxglove_view.DEFAULT_PORT)
+            # listening before the run starts, at full priority (on a loaded machine a niced start can miss a short
+            # run); then the live view is best effort: it takes the CPU the fleet leaves
+            view = foxglove_view.FoxgloveView(config, bus, clock, host, port,
+                                              instance=foxglove_view.NO_INSTANCE if instance is None else instance)
+            lower_priority(VIEW_NICENESS)
         if instance is None:
             instance = adopt_instance(bus, run, clock, stop, start_timeout)
             if instance is None:
+                if view is not None:
+                    view.close()
                 code = 0 if stop.is_set() else 1
                 return RoleResult(code, f"{role}: never heard a world of run '{run}' within {start_timeout:g} s")
         if role == "reference":
@@ -153,12 +162,9 @@ def run_role(
             if ticks == 0 and not stop.is_set() and _failed(agent.watch):
                 return RoleResult(1, f"reference: never heard the world's clock ({agent.ended or 'stopped'})")
             return RoleResult(0, f"reference: {ticks} ticks ({agent.ended or 'stopped'})")
-        if role == "foxglove":
-            from agents import foxglove_view  # only this process serves Foxglove: the others never load the SDK's server
-
-            host, port = foxglove_address if foxglove_address is not None else (foxglove_view.DEFAULT_HOST, foxglove_view.DEFAULT_PORT)
-            view = foxglove_view.run(config, bus, clock, stop, host, port, instance)
-            return RoleResult(0, f"foxglove: served {view.served} messages and {view.scenes} scenes at ws://{host}:{port}")
+        if view is not None:
+            shown = foxglove_view.run(config, bus, clock, stop, instance=instance, view=view)
+            return RoleResult(0, f"foxglove: served {shown.served} messages and {shown.scenes} scenes at ws://{host}:{view.port}")
         if role == "recorder":
             rec = recorder.RecorderAgent(config, bus, clock, out, instance=instance)
             stats = rec.run(stop)

@@ -135,3 +135,14 @@ def _leave():
     _say("closed" if not closing.is_alive() else "its session was still closing after 10 s: left")
     os._exit(0)
 """
+
+
+def thread_niceness(pid: int) -> set[int]:
+    """The nice value of every thread of process `pid` (Linux /proc)."""
+    values = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            values.add(int((task / "stat").read_text().rsplit(")", 1)[1].split()[16]))
+        except (OSError, IndexError, ValueError):
+            pass  # a thread that ended meanwhile
+    return values

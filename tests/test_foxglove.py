@@ -6,6 +6,8 @@ import json
 import math
 import os
 import re
+import signal
+import subprocess
 import tarfile
 import threading
 from pathlib import Path
@@ -14,16 +16,19 @@ from types import SimpleNamespace
 import jsonschema
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, launched
-from foxglove_client import advertised_schema, collect
+from e2e import fleet_argv, free_port, launched, thread_niceness, wait_for
+from foxglove_client import Received, advertised_schema, collect
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from agents.foxglove_view import parse_address, serve_log
+from agents.launcher import default_log_dir
+from agents.process import VIEW_NICENESS
 from bus import keys
 from fleet.cli import app
 from fleet.config import parse_config
 from fleet.foxglove_schemas import SUPPORTED, json_schema, json_schema_bytes
+from fleet.generate import dump_toml
 from fleet.sim_log import simulate_to_log
 
 OFFICIAL = {name: json_schema_bytes(name) for name in ("foxglove.FrameTransforms", "foxglove.SceneUpdate")}
@@ -178,6 +183,20 @@ def test_fleet_replay_serves_a_log_to_a_foxglove_client(tmp_path: Path) -> None:
     assert served == [summary.statistics.message_count]
 
 
+def _collect_live(process: subprocess.Popen[bytes], out: Path, url: str, wanted: set[str]) -> Received:
+    """`collect` from a ``fleet up`` being run; if its view never listens, fail with what fleet up and the view said."""
+    try:
+        return collect(url, wanted, count=5, timeout=60.0, connect_timeout=60.0)
+    except OSError as error:
+        if process.poll() is None:
+            process.kill()
+        output, _ = process.communicate(timeout=60)
+        view_log = default_log_dir(out) / "foxglove.log"
+        said = view_log.read_text(errors="replace") if view_log.is_file() else "(no foxglove.log)"
+        pytest.fail(f"{url} never listened ({error}); fleet up (exit {process.returncode}) said:\n"
+                    f"{output.decode(errors='replace')}\nthe view's log:\n{said}")
+
+
 @pytest.mark.slow
 def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_channels(tmp_path: Path) -> None:
     hub = f"tcp/127.0.0.1:{free_port()}"
@@ -188,7 +207,7 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
     wanted = {keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle"), keys.pose("triangle", "v3"),
               keys.link("triangle", "v3")}
     with launched(argv, hub) as process:
-        got = collect(f"ws://127.0.0.1:{port}", wanted, count=5, timeout=60.0, connect_timeout=60.0)
+        got = _collect_live(process, out, f"ws://127.0.0.1:{port}", wanted)
         output, _ = process.communicate(timeout=240)
     assert process.returncode == 0, output.decode(errors="replace")
     channels = got.topic_channels()
@@ -224,11 +243,12 @@ def test_a_secured_run_is_served_live_through_the_routers_access_control(tmp_pat
     folder = tmp_path / "secrets"
     assert CliRunner().invoke(app, ["secrets", str(CONFIGS / "triangle.toml"), "--hub", hub, "--out", str(folder)]).exit_code == 0
     port = free_port()
+    out = tmp_path / "run.mcap"
     argv = fleet_argv("up", str(CONFIGS / "triangle.toml"), "--secrets", str(folder), "--duration", "30", "--speed", "2",
-                      "--out", str(tmp_path / "run.mcap"), "-q", "--foxglove", f"127.0.0.1:{port}")
+                      "--out", str(out), "-q", "--foxglove", f"127.0.0.1:{port}")
     wanted = {keys.foxglove_scene("triangle"), keys.pose("triangle", "v3"), keys.link("triangle", "v3")}
     with launched(argv, hub) as process:
-        got = collect(f"ws://127.0.0.1:{port}", wanted, count=5, timeout=60.0, connect_timeout=60.0)
+        got = _collect_live(process, out, f"ws://127.0.0.1:{port}", wanted)
         output, _ = process.communicate(timeout=240)
     text = " ".join(output.decode(errors="replace").split())
     assert process.returncode == 0, text
@@ -351,3 +371,25 @@ def test_the_live_view_hears_only_what_its_clients_take() -> None:
         assert bus.subscriptions == ()
     finally:
         view.close()
+
+
+@pytest.mark.slow
+def test_the_view_process_listens_before_the_run_starts_then_gives_way(tmp_path: Path) -> None:
+    """Before any world exists the view already serves (a client can connect at once, on any machine load), and
+    once it listens every thread of it runs at the view's lower priority; SIGTERM ends it cleanly."""
+    data = config_dict("triangle")
+    data["bus"] = {"mode": "client", "hub": f"tcp/127.0.0.1:{free_port()}"}
+    config = tmp_path / "client.toml"
+    config.write_text(dump_toml(data))
+    port = free_port()
+    with launched(fleet_argv("router", str(config)), data["bus"]["hub"]), \
+            launched(fleet_argv("agent", "foxglove", str(config), "--foxglove", f"127.0.0.1:{port}", "--start-timeout", "120"),
+                     f"127.0.0.1:{port}") as view:
+        got = collect(f"ws://127.0.0.1:{port}", set(), count=0, timeout=2.0, connect_timeout=60.0)
+        assert got.server_info.get("name") == "fleet triangle", got.log
+        assert {keys.pose("triangle", "v1"), keys.foxglove_scene("triangle")} <= set(got.topic_channels())
+        assert wait_for(lambda: thread_niceness(view.pid) == {VIEW_NICENESS}, timeout=10), thread_niceness(view.pid)
+        assert view.poll() is None  # still waiting for a world
+        view.send_signal(signal.SIGTERM)
+        output, _ = view.communicate(timeout=30)
+    assert view.returncode == 0, output.decode(errors="replace")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentioning, wait_for
+from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentioning, thread_niceness, wait_for
 
 from bus import keys
 from bus.messages import Heartbeat
@@ -160,17 +160,6 @@ def test_two_launchers_split_the_fleet_like_two_hosts(tmp_path: Path) -> None:
         assert abs(rows[name].final_formation_error - sim[name]) < 0.1
 
 
-def _niceness(pid: int) -> set[int]:
-    """The nice value of every thread of process `pid` (Linux /proc)."""
-    values = set()
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            values.add(int((task / "stat").read_text().rsplit(")", 1)[1].split()[16]))
-        except (OSError, IndexError, ValueError):
-            pass  # a thread that ended meanwhile
-    return values
-
-
 def test_vehicle_nice_lowers_every_vehicle_thread_and_nothing_else(tmp_path: Path) -> None:
     argv, hub, out = _up(tmp_path, "--vehicle-nice", "7", duration=20.0)
     with launched(argv, hub) as process:
@@ -181,7 +170,7 @@ def test_vehicle_nice_lowers_every_vehicle_thread_and_nothing_else(tmp_path: Pat
         vehicles = [pid for pid, line in agents.items() if " agent vehicle " in line]
         others = [pid for pid, line in agents.items() if " agent vehicle " not in line and " agent " in line]
         assert len(vehicles) == 3 and len(others) == 3, agents  # v1-v3; world, recorder, reference
-        threads = {pid: _niceness(pid) for pid in vehicles + others}
+        threads = {pid: thread_niceness(pid) for pid in vehicles + others}
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
     assert all(threads[pid] == {7} for pid in vehicles), threads
