@@ -382,9 +382,9 @@ def test_the_view_process_listens_before_the_run_starts_then_gives_way(tmp_path:
     config = tmp_path / "client.toml"
     config.write_text(dump_toml(data))
     port = free_port()
-    with launched(fleet_argv("router", str(config)), data["bus"]["hub"]), \
+    with launched(fleet_argv("router", str(config)), str(config)), \
             launched(fleet_argv("agent", "foxglove", str(config), "--foxglove", f"127.0.0.1:{port}", "--start-timeout", "120"),
-                     f"127.0.0.1:{port}") as view:
+                     str(config)) as view:
         got = collect(f"ws://127.0.0.1:{port}", set(), count=0, timeout=2.0, connect_timeout=60.0)
         assert got.server_info.get("name") == "fleet triangle", got.log
         assert {keys.pose("triangle", "v1"), keys.foxglove_scene("triangle")} <= set(got.topic_channels())
