@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from bus import keys
 from bus.messages import DecisionRecord, Event, Heartbeat, LinkReport, decode
 from fleet.config import FleetConfig
+from fleet.core.reference import ReferenceState
 from fleet.log_columns import Columns, decode_columns
 from fleet.logfile import LogRecord, read_config, scan_log
 
@@ -61,8 +62,10 @@ class RunLog:
     events: tuple[Event, ...] = ()
     links: tuple[LinkRow, ...] = ()  # the per-link table (logs of fleet up)
     secured: dict[str, bool] = field(default_factory=dict)  # per process heard: did its session authenticate
-    # body-frame formations, composed once per set of sample times (a simulator's vehicles share theirs)
-    _places: dict[bytes, Array] = field(default_factory=dict, repr=False, compare=False)
+    # the reference's state and the body-frame formation at the last sample times asked for: a simulator's
+    # vehicles share their times, so they are made once, not once per vehicle (the state: 0.09 s of 1000);
+    # only the last is kept, as a fleet up log's vehicles each have their own times
+    _at_times: dict[bytes, tuple[ReferenceState, Array | None]] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def vehicles(self) -> tuple[str, ...]:
@@ -88,12 +91,15 @@ class RunLog:
         """
         graph = self.config.graph
         s = self.series[vehicle]
-        ref = self.config.reference_model.state(s.t)
-        if graph.has_body_frame:
-            key = s.t.tobytes()
-            places = self._places.get(key)
-            if places is None:
-                places = self._places[key] = graph.formation_positions(ref.pose, ref.refvel)
+        key = s.t.tobytes()
+        known = self._at_times.get(key)
+        if known is None:
+            state = self.config.reference_model.state(s.t)
+            known = (state, graph.formation_positions(state.pose, state.refvel) if graph.has_body_frame else None)
+            self._at_times.clear()
+            self._at_times[key] = known
+        ref, places = known
+        if places is not None:
             place = places[:, graph.index(vehicle)]
             return s.t, np.hypot(place[:, 0] - s.pose[:, 0], place[:, 1] - s.pose[:, 1])
         offset = graph.formation_offsets()[graph.index(vehicle)]

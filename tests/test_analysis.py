@@ -3,11 +3,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import config_dict
 
 from bus import keys
 from bus.messages import encode_fields
-from fleet.analysis import _sent, load_run
+from fleet.analysis import RunLog, Series, _sent, load_run
 from fleet.config import parse_config
 from fleet.logfile import LogWriter
 
@@ -48,3 +49,25 @@ def test_the_link_table_is_the_same_whether_or_not_the_velocities_are_read(tmp_p
     full, lean = load_run(path).links, load_run(path, velocities=False).links
     assert {(row.topic, row.sent) for row in full} == {("pose", 20), ("refvel", 20)}
     assert [row.as_dict() for row in lean] == [row.as_dict() for row in full]
+
+
+@pytest.mark.parametrize("config_name", ["triangle", "wedge_body"])
+def test_formation_error_is_the_formations_own_place_whatever_times_each_vehicle_has(config_name: str) -> None:
+    """||place_i(t) - p_i(t)|| with the place from the graph at the reference's exact state, for vehicles that
+    share their sample times (a simulator's log) and for vehicles with times of their own (fleet up's), asked
+    in any order: the reference's state made once for shared times is never reused for other times."""
+    config = parse_config(config_dict(config_name))
+    graph, names = config.graph, config.graph.vehicles
+    rng = np.random.default_rng(1)
+    shared = np.linspace(0.0, 10.0, 41)
+    times = {name: (shared if k % 2 == 0 else np.sort(rng.uniform(0.0, 10.0, 30 + k))) for k, name in enumerate(names)}
+    series = {name: Series(t, rng.normal(size=(t.size, 3)), np.zeros((t.size, 3)), np.zeros((t.size, 2)), np.zeros((t.size, 2)))
+              for name, t in times.items()}
+    run = RunLog(config, series)
+    for name in list(names) + list(reversed(names)):
+        t, error = run.formation_error(name)
+        state = config.reference_model.state(t)
+        place = graph.formation_positions(state.pose, state.refvel)[:, graph.index(name)]
+        expected = np.hypot(place[:, 0] - series[name].pose[:, 0], place[:, 1] - series[name].pose[:, 1])
+        assert t is times[name] and np.allclose(error, expected, rtol=0, atol=1e-12), name
+        assert error.shape == (times[name].size,) and error.min() > 0
