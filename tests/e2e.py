@@ -48,10 +48,25 @@ def kill_mentioning(text: str) -> None:
 
 @contextmanager
 def launched(argv: list[str], marker: str, **popen: object) -> Iterator[subprocess.Popen[bytes]]:
-    """Start `argv`; on the way out kill it and every process whose command line has `marker`."""
+    """Start `argv`; on the way out kill it and every process whose command line has `marker`.
+
+    A test that fails inside gets the end of what the process printed (unless the test read it) as a note on
+    its error: an asynchronous failure is hard to tell apart from another without it.
+    """
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **popen)  # type: ignore[call-overload]
     try:
         yield process
+    except BaseException as error:
+        if process.poll() is None:
+            process.kill()
+        if process.stdout is not None and not process.stdout.closed:
+            try:
+                output, _ = process.communicate(timeout=30)
+            except (subprocess.TimeoutExpired, ValueError, OSError):
+                output = b"(unreadable)"
+            text = (output or b"").decode(errors="replace")
+            error.add_note(f"{' '.join(argv[:6])} ... (exit {process.returncode}) printed, at the end:\n{text[-4000:]}")
+        raise
     finally:
         if process.poll() is None:
             process.kill()
