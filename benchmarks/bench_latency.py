@@ -45,6 +45,8 @@ from fleet.config import parse_config
 from fleet.foxglove_layout import layout_topics
 from fleet.generate import dump_toml
 
+import null_vehicle  # beside this file (the script's folder is on sys.path)
+
 PONGER = """
 import json, sys, threading, zenoh
 conf = zenoh.Config()
@@ -145,9 +147,6 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-NULL_VEHICLE = Path(__file__).with_name("null_vehicle.py")
-
-
 def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
                      null: bool = False, null_codec: bool = False) -> tuple[list[float], int, int, dict[str, float]]:
     """Pose -> cmd samples (s), commands missing, messages the client got, CPU seconds per process.
@@ -178,7 +177,7 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
             bus.subscribe(keys.cmd("latency", "v1"), on_cmd)
             bus.subscribe(keys.heartbeat("latency", "v1"), lambda k, p: heard.set())
             if null:
-                argv = [sys.executable, str(NULL_VEHICLE), str(path), "v1", hub, "1"] + (["--codec"] if null_codec else [])
+                argv = null_vehicle.command(path, "v1", hub, instance=1, codec=null_codec)
             else:
                 argv = [sys.executable, "-m", "fleet", "agent", "vehicle", str(path), "--vehicle", "v1", "--hub", hub, "--instance", "1"]
             vehicle = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -34,6 +34,8 @@ from fleet.generate import dump_toml, tree_config_data
 from fleet.logfile import iter_records
 from fleet.simulator import Simulation
 
+import null_vehicle  # beside this file (the script's folder is on sys.path)
+
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -92,9 +94,6 @@ def logged_pct(out: Path) -> float:
     return 100.0 * held / sent if sent else float("nan")
 
 
-NULL_VEHICLE = Path(__file__).with_name("null_vehicle.py")
-
-
 def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0, null: bool = False) -> dict[str, float]:
     """One `fleet up` of an N-vehicle tree; with `null`, its vehicles are :mod:`null_vehicle` processes
     (a vehicle's traffic on raw zenoh-python) and the rest is fleet's own."""
@@ -115,7 +114,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
         for name in (v["name"] for v in data["vehicles"]):
             log = tmp / f"null-{n}-{name}.log"
             with open(log, "wb") as stream:
-                child = subprocess.Popen([sys.executable, str(NULL_VEHICLE), str(config_path), name, hub],
+                child = subprocess.Popen(null_vehicle.command(config_path, name, hub),
                                          stdout=stream, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
             nulls[child.pid] = (child, log)
     # CPU time of every agent, sampled each second: (wall time, CPU seconds)

@@ -83,6 +83,12 @@ def time_of(payload: bytes) -> float:
     return float(payload[start:payload.index(b",", start)])
 
 
+def command(config_path: str | Path, name: str, hub: str, instance: int | None = None, codec: bool = False) -> list[str]:
+    """The command line of a null vehicle process (what the benchmarks start)."""
+    return ([sys.executable, str(Path(__file__).resolve()), str(config_path), name, hub]
+            + ([str(instance)] if instance is not None else []) + (["--codec"] if codec else []))
+
+
 class NullVehicle:
     def __init__(self, config_path: Path, name: str, hub: str, finished: StopFlag, instance: int = 0, codec: bool = False) -> None:
         config = load_config(config_path)
