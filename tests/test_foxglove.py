@@ -7,7 +7,6 @@ import math
 import os
 import re
 import signal
-import subprocess
 import tarfile
 import threading
 from pathlib import Path
@@ -183,18 +182,15 @@ def test_fleet_replay_serves_a_log_to_a_foxglove_client(tmp_path: Path) -> None:
     assert served == [summary.statistics.message_count]
 
 
-def _collect_live(process: subprocess.Popen[bytes], out: Path, url: str, wanted: set[str]) -> Received:
-    """`collect` from a ``fleet up`` being run; if its view never listens, fail with what fleet up and the view said."""
+def _collect_live(out: Path, url: str, wanted: set[str]) -> Received:
+    """`collect` from the view of a ``fleet up`` writing `out`; if the view never listens, its own log goes on the
+    error as a note (``launched`` adds what fleet up printed)."""
     try:
         return collect(url, wanted, count=5, timeout=60.0, connect_timeout=60.0)
     except OSError as error:
-        if process.poll() is None:
-            process.kill()
-        output, _ = process.communicate(timeout=60)
         view_log = default_log_dir(out) / "foxglove.log"
-        said = view_log.read_text(errors="replace") if view_log.is_file() else "(no foxglove.log)"
-        pytest.fail(f"{url} never listened ({error}); fleet up (exit {process.returncode}) said:\n"
-                    f"{output.decode(errors='replace')}\nthe view's log:\n{said}")
+        error.add_note("the view's log:\n" + (view_log.read_text(errors="replace") if view_log.is_file() else "(no foxglove.log)"))
+        raise
 
 
 @pytest.mark.slow
@@ -207,7 +203,7 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
     wanted = {keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle"), keys.pose("triangle", "v3"),
               keys.link("triangle", "v3")}
     with launched(argv, hub) as process:
-        got = _collect_live(process, out, f"ws://127.0.0.1:{port}", wanted)
+        got = _collect_live(out, f"ws://127.0.0.1:{port}", wanted)
         output, _ = process.communicate(timeout=240)
     assert process.returncode == 0, output.decode(errors="replace")
     channels = got.topic_channels()
@@ -248,7 +244,7 @@ def test_a_secured_run_is_served_live_through_the_routers_access_control(tmp_pat
                       "--out", str(out), "-q", "--foxglove", f"127.0.0.1:{port}")
     wanted = {keys.foxglove_scene("triangle"), keys.pose("triangle", "v3"), keys.link("triangle", "v3")}
     with launched(argv, hub) as process:
-        got = _collect_live(process, out, f"ws://127.0.0.1:{port}", wanted)
+        got = _collect_live(out, f"ws://127.0.0.1:{port}", wanted)
         output, _ = process.communicate(timeout=240)
     text = " ".join(output.decode(errors="replace").split())
     assert process.returncode == 0, text
