@@ -72,10 +72,11 @@ def check_nice(increment: int, option: str) -> None:
 def lower_priority(increment: int) -> None:
     """Lower this process's CPU priority by `increment`, every thread of it.
 
-    Call before the agent's threads start (the launcher watch's, zenoh's): on
-    Linux a thread inherits its creator's niceness, and ``os.nice`` sets the
-    calling thread's only; the threads already there (numpy's BLAS pool, from
-    the imports) are set one by one.
+    On Linux a thread inherits its creator's niceness, and ``os.nice`` sets
+    the calling thread's only: the threads already there (numpy's BLAS pool,
+    zenoh's, a server's) are set one by one, and those started later inherit
+    it. (The view process calls it once its server listens, the others before
+    their threads start.)
     """
     os.nice(increment)
     me = threading.get_native_id()
