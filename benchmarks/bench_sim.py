@@ -3,7 +3,8 @@
 Compares against a bare vectorised numpy unicycle step loop of the same size,
 measured in the same process (the floor): the simulator's stepping, stepping
 with the log, and the whole ``fleet sim`` and ``fleet report`` processes
-(start-up, the log, the printed report) as a user runs them. Prints a table
+(start-up, the log, the printed report) as a user runs them, and what the
+report reads both ways (the series stored in the log, every message). Prints a table
 and, last, one JSON line with the figures.
 
     python benchmarks/bench_sim.py [--n 1000] [--duration 100] [--dt 0.01]
@@ -21,6 +22,7 @@ import time
 
 import numpy as np
 
+from fleet.analysis import load_run
 from fleet.config import parse_config
 from fleet.generate import dump_toml, tree_config_data
 from fleet.sim_log import simulate_to_log
@@ -85,6 +87,13 @@ def main() -> None:
             figures[f"{name}_s"] = elapsed
             figures[f"{name}_ratio_to_floor"] = elapsed / floor
             print(f"{name.replace('_', ' '):12s} whole process {elapsed:.2f} s ({elapsed / floor:.1f}x floor)")
+        # what fleet report reads, both ways: the series the simulator stored in its log, and every message
+        for name, stored in (("read_stored_series_s", True), ("read_messages_s", False)):
+            start = time.perf_counter()
+            load_run(log, velocities=False, stored=stored)
+            figures[name] = time.perf_counter() - start
+        print(f"fleet report's reading: the stored series {figures['read_stored_series_s']:.2f} s, "
+              f"every message {figures['read_messages_s']:.2f} s")
         start = time.perf_counter()
         subprocess.run([sys.executable, "-m", "fleet", "--version"], check=True, stdout=subprocess.DEVNULL)
         figures["fleet_startup_s"] = time.perf_counter() - start

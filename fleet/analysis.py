@@ -20,7 +20,8 @@ from bus.messages import DecisionRecord, Event, Heartbeat, LinkReport, decode
 from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
 from fleet.log_columns import Columns, decode_columns
-from fleet.logfile import LogRecord, read_config, scan_log
+from fleet.log_series import StoredSeries
+from fleet.logfile import LogRecord, read_config, read_stored_series, scan_log
 
 Array = NDArray[np.float64]
 
@@ -121,8 +122,11 @@ def _as_of(base_t: Array, t: Array, values: Array) -> Array:
 _SERIES_KINDS = ("pose", "cmd", "refvel")
 
 
-def load_run(path: str | Path, velocities: bool = True) -> RunLog:
+def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> RunLog:
     """Read a fleet log into per-vehicle :class:`Series`, in one pass over the file.
+
+    A simulator's log also stores its series as columns (:mod:`fleet.log_series`):
+    those are read instead of the messages, the same numbers.
 
     Parameters
     ----------
@@ -131,9 +135,15 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
         ``Series.refvel``; without them (what ``fleet report`` needs) only the
         poses and the small topics are decoded (and ``refvel`` when the log has
         link reports, for their sent counts), and the columns not read are NaN.
+    stored : bool
+        Use a simulator's stored series where the log has them (False: always
+        the messages).
     """
     config = read_config(path)
     names = set(config.graph.vertex_names)
+    columns = read_stored_series(path) if stored else None
+    if columns is not None and set(columns.names) == names:
+        return run_from_series(config, columns, velocities)  # a simulator's log: its columns, no message decoded
     # without velocities the commands are not read at all (a third of a big log); refvel is kept for link reports
     found = scan_log(path, None if velocities else _not_commands)
     topics = []
@@ -194,6 +204,27 @@ def load_run(path: str | Path, velocities: bool = True) -> RunLog:
             command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
         series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured)
+
+
+def run_from_series(config: FleetConfig, stored: StoredSeries, velocities: bool = True) -> RunLog:
+    """The :class:`RunLog` of a simulator's series: what :func:`load_run` reads from its messages, to the bit.
+
+    Without `velocities`, ``command`` and ``refvel`` are NaN, as :func:`load_run` leaves them
+    when it does not read those topics.
+    """
+    series: dict[str, Series] = {}
+    for name, i in sorted((name, i) for i, name in enumerate(stored.names)):  # load_run's order: by name
+        if velocities:
+            command, refvel = stored.command[i], stored.refvel[i]
+        else:
+            command = refvel = np.full((stored.t.size, 2), np.nan)
+        series[name] = Series(stored.t, stored.pose[i], stored.error[i], command.copy(), refvel.copy())
+    events: list[Event] = []
+    for payload in stored.events:
+        message = decode("event", payload)
+        if isinstance(message, Event):
+            events.append(message)
+    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)))
 
 
 def _not_commands(topic: str) -> bool:

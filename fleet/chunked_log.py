@@ -114,6 +114,10 @@ class ChunkedLogWriter:
         channel.log(payload, log_time=log_time)
         self.count += 1
 
+    def attach(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
+        """Store `data` as an MCAP attachment (created at `log_time` too, ns: the same run, the same bytes)."""
+        self._writer.attach(log_time=log_time, create_time=log_time, name=name, media_type=media_type, data=data)
+
     def flush(self) -> None:
         """Close the open chunk and push everything written to the operating system."""
         self._writer.flush()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,9 @@ from mcap.writer import CompressionType, Writer
 from bus import keys
 from bus.messages import MESSAGE_TYPES, Message, decode, json_schema, schema_name
 from fleet.config import ConfigError, FleetConfig, parse_config
-from fleet.mcap_scan import Scan, ScanError, read_metadata, scan
+from fleet.log_series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries
+from fleet.log_series import decode as decode_series
+from fleet.mcap_scan import Scan, ScanError, read_attachment, read_metadata, scan
 
 CONFIG_METADATA = "fleet.config"
 PROFILE = "fleet"
@@ -36,6 +39,10 @@ PROFILE = "fleet"
 
 class LogError(ValueError):
     """A file that is not a readable fleet log."""
+
+
+class LogWarning(UserWarning):
+    """A log readable only in part, or only the slow way."""
 
 
 class LogLocked(LogError):
@@ -146,6 +153,10 @@ class LogWriter:
         self._writer.add_message(self.channel(topic), log_time, payload, publish_time, sequence % (1 << 32))
         self.count += 1
 
+    def attach(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
+        """Store `data` as an MCAP attachment (created at `log_time` too, ns: the same run, the same bytes)."""
+        self._writer.add_attachment(create_time=log_time, log_time=log_time, name=name, media_type=media_type, data=data)
+
     def flush(self) -> None:
         """Push what was written so far to the operating system (unchunked mode: all of it)."""
         self._stream.flush()
@@ -193,6 +204,30 @@ def read_config(path: str | Path) -> FleetConfig:
         raise
     except (KeyError, ValueError) as error:
         raise LogError(f"{path}: unreadable metadata ({error})") from None
+
+
+def read_stored_series(path: str | Path) -> StoredSeries | None:
+    """The series a simulator stored in its log (:mod:`fleet.log_series`), if they are evidently this file's.
+
+    None when the log has none (a run's, a cut one), when they are not of
+    this fleet's format, or when the file holds another number of messages
+    than when they were stored (filtered or merged since): then read the
+    messages. A damaged attachment is also None, with a warning.
+    """
+    with open(path, "rb") as stream:
+        try:
+            attachment = read_attachment(stream, ATTACHMENT)
+        except ScanError as error:
+            warnings.warn(f"{path}: {error}; reading its messages instead", LogWarning, stacklevel=2)
+            return None
+    if attachment is None or attachment.media_type != MEDIA_TYPE:
+        return None
+    try:
+        stored = decode_series(attachment.data)
+    except SeriesFormatError as error:
+        warnings.warn(f"{path}: {error}; reading its messages instead", LogWarning, stacklevel=2)
+        return None
+    return stored if stored.message_count == attachment.message_count else None
 
 
 def scan_log(path: str | Path, wanted: Callable[[str], bool] | None = None) -> Scan:

@@ -15,6 +15,7 @@ cut is kept. Format: https://mcap.dev/spec (records, chunks, opcodes).
 from __future__ import annotations
 
 import struct
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import IO
@@ -25,12 +26,15 @@ import zstandard
 from numpy.typing import NDArray
 
 MAGIC = b"\x89MCAP0\r\n"
-_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x04, 0x05, 0x06, 0x0C, 0x0F
+_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
+_OP_ATTACHMENT, _OP_ATTACHMENT_INDEX, _OP_STATISTICS = 0x09, 0x0A, 0x0B
 _RECORD = struct.Struct("<BQ")  # opcode, content length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHANNEL_ID = struct.Struct("<H")
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc; then the compression's name
 _U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length (20), summary start, summary offset start, summary crc
 
 
 class ScanError(ValueError):
@@ -204,3 +208,77 @@ def read_metadata(stream: IO[bytes], name: str) -> dict[str, str] | None:
             return entries
         except (struct.error, UnicodeDecodeError) as error:
             raise ScanError(f"damaged metadata record ({error})") from None
+
+
+@dataclass(frozen=True)
+class StoredAttachment:
+    """An attachment of a finished MCAP file, checked against its CRC."""
+
+    name: str
+    media_type: str
+    log_time: int
+    data: bytes
+    message_count: int  # the file's messages, from its summary's statistics
+
+
+def read_attachment(stream: IO[bytes], name: str) -> StoredAttachment | None:
+    """The attachment called `name` of a finished MCAP stream, through its summary; None if there is none.
+
+    Only a file that was closed properly has a summary (a cut one has none:
+    None). Reads the footer, the summary section (no chunk is opened) and the
+    attachment's record. An attachment whose CRC does not match is damaged:
+    :class:`ScanError`.
+    """
+    stream.seek(0, 2)
+    size = stream.tell()
+    tail = len(MAGIC) + _FOOTER.size
+    if size < len(MAGIC) + tail:
+        return None
+    stream.seek(size - tail)
+    end = stream.read(tail)
+    if end[-len(MAGIC):] != MAGIC:
+        return None  # a cut file
+    opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(end)
+    footer_at = size - tail
+    if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
+        return None
+    stream.seek(summary_start)
+    summary = stream.read((summary_offset_start or footer_at) - summary_start)
+    found: tuple[int, int] | None = None
+    message_count: int | None = None
+    position = 0
+    try:
+        while position + 9 <= len(summary):
+            opcode, length = _RECORD.unpack_from(summary, position)
+            body = position + 9
+            position = body + length
+            if opcode == _OP_ATTACHMENT_INDEX and found is None:
+                offset, record_length = struct.unpack_from("<QQ", summary, body)
+                index_name, _ = _string(summary, body + 40)  # after offset, length, log time, create time, data size
+                if index_name == name:
+                    found = (offset, record_length)
+            elif opcode == _OP_STATISTICS:
+                (message_count,) = _U64.unpack_from(summary, body)
+    except (struct.error, UnicodeDecodeError) as error:
+        raise ScanError(f"damaged summary section ({error})") from None
+    if found is None or message_count is None:
+        return None
+    stream.seek(found[0])
+    record = stream.read(found[1])
+    try:
+        opcode, length = _RECORD.unpack_from(record, 0)
+        if opcode != _OP_ATTACHMENT or 9 + length != len(record):
+            raise ScanError(f"attachment {name!r}: its index points at no attachment record")
+        log_time, _create_time = struct.unpack_from("<QQ", record, 9)
+        record_name, at = _string(record, 25)
+        media_type, at = _string(record, at)
+        (data_size,) = _U64.unpack_from(record, at)
+        data_at = at + 8
+        data = record[data_at:data_at + data_size]
+        (crc,) = _U32.unpack_from(record, data_at + data_size)
+    except (struct.error, UnicodeDecodeError) as error:
+        raise ScanError(f"attachment {name!r}: damaged record ({error})") from None
+    # the CRC covers the record's fields after its length; 0 means the writer computed none
+    if record_name != name or (crc != 0 and zlib.crc32(record[9:data_at + data_size]) != crc):
+        raise ScanError(f"attachment {name!r}: damaged (its CRC does not match)")
+    return StoredAttachment(record_name, media_type, log_time, data, message_count)

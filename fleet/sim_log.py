@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from bus import keys
-from bus.messages import COMPID_CONTROLLER, Event, decode, encode_fields
-from fleet.analysis import RunLog, Series
+from bus.messages import COMPID_CONTROLLER, encode_fields
+from fleet.analysis import RunLog, run_from_series
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
 from fleet.chunked_log import ChunkedLogWriter
 from fleet.foxglove_scene import SceneBuilder
+from fleet.log_series import ATTACHMENT, MEDIA_TYPE, StoredSeries
 from fleet.logfile import LogWriter
 from fleet.simulator import Simulation, Snapshot
 
@@ -94,21 +95,32 @@ class SnapshotLogger:
             for topic, payload in scene.messages(stamp):
                 self._writer.write_foxglove(topic, payload, stamp)  # type: ignore[union-attr]
 
-    def run_log(self) -> RunLog:
-        """The logged run as :func:`fleet.analysis.load_run` reads it from the file (the same numbers)."""
+    def stored_series(self, message_count: int) -> StoredSeries:
+        """The logged run's columns (the vehicles, then the reference), for a log of `message_count` messages."""
         snaps = self._snapshots
         t = np.array([snap.t for snap in snaps])
         pose = np.stack([snap.pose for snap in snaps], axis=1)  # (N, K, 3)
         error = np.stack([snap.error for snap in snaps], axis=1)
         command = np.stack([snap.command for snap in snaps], axis=1)
         refvel = np.stack([snap.refvel_hat for snap in snaps], axis=1)
-        series = {name: Series(t, pose[i], error[i], command[i], refvel[i]) for i, name in enumerate(self._names)}
-        reference = np.stack([snap.reference for snap in snaps])  # (K, 7)
-        ref_velocity = reference[:, 3:5].copy()
-        series[self._config.reference.name] = Series(t, reference[:, :3].copy(), np.zeros((t.size, 3)), ref_velocity.copy(), ref_velocity)
-        events = [decode("event", payload) for payload in self._event_payloads]
-        events_in_order: list[Event] = sorted(events, key=lambda e: e.header.t)  # type: ignore[arg-type, attr-defined]
-        return RunLog(self._config, series, tuple(events_in_order))
+        reference = np.stack([snap.reference for snap in snaps])[np.newaxis]  # (1, K, 7)
+        return StoredSeries(
+            names=(*self._names, self._config.reference.name), t=t,
+            pose=np.concatenate([pose, reference[:, :, :3]]), error=np.concatenate([error, np.zeros((1, t.size, 3))]),
+            # the reference's command is its true velocity, as is its refvel
+            command=np.concatenate([command, reference[:, :, 3:5]]), refvel=np.concatenate([refvel, reference[:, :, 3:5]]),
+            events=tuple(self._event_payloads), message_count=message_count,
+        )
+
+    def run_log(self) -> RunLog:
+        """The logged run as :func:`fleet.analysis.load_run` reads it from the file (the same numbers)."""
+        return run_from_series(self._config, self.stored_series(0))
+
+    def attach_series(self) -> None:
+        """Store the run's columns in the log (:mod:`fleet.log_series`): call last, when every message is written."""
+        stamp = int(round(self._snapshots[-1].t * 1e9)) if self._snapshots else 0
+        stored = self.stored_series(self._writer.count)
+        self._writer.attach(ATTACHMENT, MEDIA_TYPE, stored.encode(), stamp)
 
 
 @dataclass(frozen=True)
@@ -138,4 +150,5 @@ def simulate_to_log(
         writer.add_config(config)
         logger = SnapshotLogger(writer, config)
         sim.run(logger, progress)
+        logger.attach_series()  # not when the run diverged: then the messages are all there is
     return LoggedSimulation(sim, logger.run_log())
