@@ -30,6 +30,9 @@ from fleet.logfile import CONFIG_METADATA, PROFILE, open_exclusive
 # 3000 channels, nearly one index record per message (4.5 against 1.8 us a message, and twice the file).
 # 8 MiB chunks hold ten messages a channel; a reader holds one chunk at a time.
 DEFAULT_CHUNK_SIZE = 8 << 20
+# zstd level 1 against the default 3, on 9 MB of a fleet log's messages: 15 against 33 ms a chunk, and smaller
+# (1.37 against 1.53 MB); the recorder compresses on its receiving thread, so that is a stall halved
+DEFAULT_COMPRESSION_LEVEL = 1
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
@@ -66,11 +69,16 @@ class ChunkedLogWriter:
     chunk_size : int
         Uncompressed bytes after which a chunk is closed (:meth:`flush` closes
         one sooner), > 0.
+    compression_level : int
+        The compressor's level, 0 for its own default (zstd: 3).
     """
 
-    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 compression_level: int = DEFAULT_COMPRESSION_LEVEL) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {', '.join(_COMPRESSION)}, got {compression!r}")
+        if not 0 <= compression_level <= 22:
+            raise ValueError(f"compression_level must be 0 (the compressor's default) to 22, got {compression_level}")
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be > 0 bytes, got {chunk_size}")
         # the lock (and the truncation) are ours; the SDK then writes the same file
@@ -79,7 +87,7 @@ class ChunkedLogWriter:
         # zstd on the writing thread: by default the SDK starts a worker per core, which on two cores took the
         # CPU from the recorder's callback thread (130 000 msg/s: 3-4 % lost with workers, 0.03-0.1 % without)
         options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE, compression_threads=0,
-                                   chunk_size=chunk_size)
+                                   chunk_size=chunk_size, compression_level=compression_level)
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}

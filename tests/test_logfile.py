@@ -164,6 +164,25 @@ def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path:
         ChunkedLogWriter(tmp_path / "other.mcap", compression="gzip")
     with pytest.raises(ValueError, match="chunk_size must be > 0"):
         ChunkedLogWriter(tmp_path / "other.mcap", chunk_size=0)
+    with pytest.raises(ValueError, match="compression_level must be 0 .* to 22, got 23"):
+        ChunkedLogWriter(tmp_path / "other.mcap", compression_level=23)
+
+
+def test_the_chunked_writer_compresses_at_its_level(tmp_path: Path) -> None:
+    from fleet.chunked_log import ChunkedLogWriter
+
+    rng = np.random.default_rng(0)
+    sizes = {}
+    for level in (1, 19):
+        path = tmp_path / f"run{level}.mcap"
+        with ChunkedLogWriter(path, compression_level=level) as writer:
+            for seq in range(3000):
+                values = [round(float(v), 3) for v in rng.normal(size=2)]
+                writer.write_raw("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, seq, 5 + seq, 0.01 * seq, values), 5 + seq)
+        rng = np.random.default_rng(0)  # the same messages at each level
+        sizes[level] = path.stat().st_size
+        assert [r.message.header.seq for r in iter_records(path)] == list(range(3000))
+    assert sizes[19] < sizes[1]
 
 
 def test_the_chunked_writer_closes_a_chunk_at_its_size(tmp_path: Path) -> None:
