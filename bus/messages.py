@@ -8,6 +8,7 @@ channel schema, so Foxglove can open the logs.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from typing import Annotated, ClassVar, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -287,6 +288,8 @@ def decode(kind: str, payload: bytes) -> Message:
     return MESSAGE_TYPES[kind].model_validate_json(payload)
 
 
+# the kinds whose bodies are numbers only (what encode_rows takes)
+NUMERIC_KINDS = frozenset({"pose", "refvel", "cmd"})
 _BODY_FIELDS: dict[str, tuple[str, ...]] = {
     kind: tuple(name for name in cls.model_fields if name != "header") for kind, cls in MESSAGE_TYPES.items()
 }
@@ -310,6 +313,38 @@ def encode_fields(
     }
     body.update(zip(fields, values, strict=True))
     return to_json(body)
+
+
+def encode_rows(
+    kind: str, sysids: Sequence[int], compid: int, seq: int, stamp: int, t: float, rows: Sequence[Sequence[float]],
+    boot: int = 0, instance: int = 0,
+) -> list[bytes]:
+    """:func:`encode_fields` of many senders' `kind` messages of one instant, the same bytes, at about half the cost.
+
+    For the simulator's log: a tick writes a pose, a refvel and a command of
+    every vehicle. Row ``i`` holds sender ``sysids[i]``'s body values, in the
+    model's order; every value must be a number (the kinds of
+    :data:`NUMERIC_KINDS`). All rows are serialised by one call of the JSON
+    serialiser that :func:`encode_fields` uses, and each message is filled into
+    a template of its kind from the numbers' text.
+    """
+    if kind not in NUMERIC_KINDS:
+        raise ValueError(f"{kind}: not a kind of numbers only ({', '.join(sorted(NUMERIC_KINDS))})")
+    fields = _BODY_FIELDS[kind]
+    if len(sysids) != len(rows):
+        raise ValueError(f"{kind}: {len(sysids)} senders for {len(rows)} rows")
+    if not rows:
+        return []
+    if set(map(len, rows)) != {len(fields)}:
+        raise ValueError(f"{kind}: rows of {sorted(set(map(len, rows)))} values for {len(fields)} fields ({', '.join(fields)})")
+    header = b'"compid":%d,"seq":%d,"stamp":%d,"t":%b,"boot":%d,"instance":%d}' % (compid, seq, stamp, to_json(t), boot, instance)
+    template = (b'{"header":{"sysid":%b,' + header.replace(b"%", b"%%")
+                + b"".join(b',"%b":%%b' % name.encode() for name in fields) + b"}")
+    text = to_json([[sysid, *row] for sysid, row in zip(sysids, rows)])  # [[sysid,v,...],[...]]: numbers and commas only
+    numbers = [row.split(b",") for row in text[2:-2].split(b"],[")]
+    if b'"' in text or len(numbers) != len(rows) or set(map(len, numbers)) != {len(fields) + 1}:
+        raise ValueError(f"{kind}: a value that is not a number")
+    return [template % tuple(row) for row in numbers]
 
 
 _HEADER_FIRST = b'{"header":{'

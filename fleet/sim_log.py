@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import keys
-from bus.messages import COMPID_CONTROLLER, encode_fields
+from bus.messages import COMPID_CONTROLLER, encode_fields, encode_rows
 from fleet.analysis import RunLog, run_from_series
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
@@ -46,6 +46,7 @@ class SnapshotLogger:
             (config.sysids[name], keys.pose(run, name), keys.refvel(run, name), keys.cmd(run, name))
             for name in config.graph.vehicles
         ]
+        self._sysids = [sysid for sysid, *_ in self._vehicles]
         ref = config.reference.name
         self._reference = (config.sysids[ref], keys.pose(run, ref), keys.refvel(run, ref))
         self._names = config.graph.vehicles
@@ -76,12 +77,19 @@ class SnapshotLogger:
         seq, t = self._seq, snap.t
         stamp = int(round(t * 1e9))  # no wall clock in a simulation: stamps are simulated time
         pose, error = snap.pose.tolist(), snap.error.tolist()
-        command, refvel, rate = snap.command.tolist(), snap.refvel_hat.tolist(), snap.refvel_rate.tolist()
-        command_rate = snap.command_rate.tolist()
-        for i, (sysid, pose_key, refvel_key, cmd_key) in enumerate(self._vehicles):
-            write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, pose[i] + error[i] + command[i] + command_rate[i]), stamp, stamp, seq)
-            write(refvel_key, encode_fields("refvel", sysid, COMPID_CONTROLLER, seq, stamp, t, refvel[i] + rate[i]), stamp, stamp, seq)
-            write(cmd_key, encode_fields("cmd", sysid, COMPID_CONTROLLER, seq, stamp, t, command[i]), stamp, stamp, seq)
+        command = snap.command.tolist()
+        # every vehicle's messages of a kind at once (the bytes encode_fields makes, at about half the cost)
+        sysids = self._sysids
+        poses = encode_rows("pose", sysids, COMPID_CONTROLLER, seq, stamp, t,
+                            np.hstack([snap.pose, snap.error, snap.command, snap.command_rate]).tolist())
+        refvels = encode_rows("refvel", sysids, COMPID_CONTROLLER, seq, stamp, t,
+                              np.hstack([snap.refvel_hat, snap.refvel_rate]).tolist())
+        commands = encode_rows("cmd", sysids, COMPID_CONTROLLER, seq, stamp, t, command)
+        for (_sysid, pose_key, refvel_key, cmd_key), pose_payload, refvel_payload, cmd_payload in zip(
+                self._vehicles, poses, refvels, commands, strict=True):
+            write(pose_key, pose_payload, stamp, stamp, seq)
+            write(refvel_key, refvel_payload, stamp, stamp, seq)
+            write(cmd_key, cmd_payload, stamp, stamp, seq)
         sysid, pose_key, refvel_key = self._reference
         ref = snap.reference.tolist()  # x, y, theta, v, omega, v_dot, omega_dot
         write(pose_key, encode_fields("pose", sysid, COMPID_CONTROLLER, seq, stamp, t, ref[:3] + [0.0, 0.0, 0.0] + ref[3:7]), stamp, stamp, seq)

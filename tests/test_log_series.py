@@ -155,3 +155,29 @@ def test_stored_series_name_what_is_wrong() -> None:
         decode(zstandard.ZstdCompressor().compress(raw.replace(b'"version":1', b'"version":2')))
     with pytest.raises(SeriesFormatError, match="damaged"):
         decode(zstandard.ZstdCompressor().compress(raw[:-40]))  # columns cut short
+
+
+def test_a_simulator_logs_the_bytes_encode_fields_makes(tmp_path: Path) -> None:
+    """The log's pose, refvel and cmd payloads (encoded a tick at a time) are encode_fields' of their values."""
+    from bus import keys
+    from bus.messages import MESSAGE_TYPES, encode_fields
+    from bus.messages import decode as decode_message
+    from fleet.logfile import iter_raw
+
+    path = _simulated(tmp_path, duration=3.0)
+    checked = 0
+    for topic, payload, _log_time, _publish_time in iter_raw(path):
+        if topic.startswith("foxglove/"):
+            continue  # Foxglove's own schemas
+        kind = keys.parse(topic).kind
+        if kind not in ("pose", "refvel", "cmd"):
+            continue
+        message = decode_message(kind, payload)
+        h = message.header
+        values = [getattr(message, name) for name in MESSAGE_TYPES[kind].model_fields if name != "header"]
+        assert payload == encode_fields(kind, h.sysid, h.compid, h.seq, h.stamp, h.t, values, h.boot, h.instance), topic
+        checked += 1
+    run = load_run(path)
+    ticks = run.series["v1"].t.size
+    assert ticks == 31  # 3 s logged at 10 Hz, both ends
+    assert checked == ticks * (3 * len(run.vehicles) + 2)  # each vehicle's three kinds and the reference's pose and refvel

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from bus.link import LinkPublisher, Sender
 from bus.clock import ManualClock
 from bus.memory import MemoryBus
-from bus.messages import Envelope, decode_header, encode_fields, header_instance
+from bus.messages import Envelope, decode, decode_header, encode_fields, header_instance
 
 GOOD = encode_fields("pose", 3, 1, 12345, 1_765_000_000_000_000_000, 12.5, [1.0, 2.0, 0.5, 0.1, 0.2, 0.3, 1.0, 0.1, 0.0, 0.0],
                      boot=1_765_000_000_000_000_000, instance=7)
@@ -64,3 +65,36 @@ def test_other_layouts_fall_back_to_the_validated_header(payload: bytes, instanc
 def test_no_readable_instance_is_refused(payload: bytes) -> None:
     with pytest.raises(ValidationError):
         header_instance(payload)
+
+
+@pytest.mark.parametrize("kind", ["pose", "refvel", "cmd"])
+def test_encode_rows_makes_the_bytes_encode_fields_makes(kind: str) -> None:
+    from bus.messages import MESSAGE_TYPES, encode_rows
+
+    width = len(MESSAGE_TYPES[kind].model_fields) - 1
+    rng = np.random.default_rng(3)
+    rows = rng.normal(scale=10.0, size=(50, width)).tolist()
+    # the awkward floats: signed zero, tiny, huge, subnormal, integral
+    rows[0] = ([-0.0, 1e-7, 1e300, 5e-324, 1.0, -2.0] * 2)[:width]
+    rows[1] = ([123456789.125, -1e-300, 0.1, 2.5e16] * 3)[:width]
+    sysids = [int(s) for s in rng.integers(1, 65535, size=50)]
+    for seq, stamp, t, boot, instance in ((0, 0, 0.0, 0, 0), (7, 1_765_000_000_123_456_789, 1234.5678, 99, 3)):
+        made = encode_rows(kind, sysids, 1, seq, stamp, t, rows, boot, instance)
+        assert made == [encode_fields(kind, s, 1, seq, stamp, t, row, boot, instance) for s, row in zip(sysids, rows)]
+        assert [decode(kind, payload).header.sysid for payload in made] == sysids
+    assert encode_rows(kind, [], 1, 0, 0, 0.0, []) == []
+
+
+def test_encode_rows_names_what_is_wrong() -> None:
+    from bus.messages import encode_rows
+
+    with pytest.raises(ValueError, match="event: not a kind of numbers only"):
+        encode_rows("event", [1], 1, 0, 0, 0.0, [["a", "b", "c", "d"]])
+    with pytest.raises(ValueError, match="2 senders for 1 rows"):
+        encode_rows("cmd", [1, 2], 1, 0, 0, 0.0, [[1.0, 2.0]])
+    with pytest.raises(ValueError, match=r"rows of \[1, 2\] values for 2 fields"):
+        encode_rows("cmd", [1, 2], 1, 0, 0, 0.0, [[1.0], [1.0, 2.0]])
+    with pytest.raises(ValueError, match="not a number"):
+        encode_rows("cmd", [1], 1, 0, 0, 0.0, [[1.0, "2"]])
+    with pytest.raises(ValueError, match="not a number"):
+        encode_rows("cmd", [1], 1, 0, 0, 0.0, [[1.0, [2.0, 3.0]]])
