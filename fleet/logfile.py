@@ -8,7 +8,10 @@
   ``fleet sim`` write through foxglove-sdk's Rust writer
   (:mod:`fleet.chunked_log`), whose ``publish_time`` is the log time; the
   :class:`LogWriter` here (mcap's Python writer) writes any binary stream.
-- Readers go through one linear scan of the file (:mod:`fleet.mcap_scan`).
+- Readers go through one linear scan of the file (:mod:`fleet.mcap_scan`);
+  a simulator's log also stores its series as columns, an attachment read
+  instead of the messages where it is evidently the file's
+  (:mod:`fleet.log_series`, :func:`read_stored_series`).
 - The run's config is stored as metadata ``fleet.config`` (JSON), so a log
   alone is enough for ``fleet report``, ``export`` and ``plot``.
 """
