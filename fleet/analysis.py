@@ -221,7 +221,10 @@ def run_from_series(config: FleetConfig, stored: StoredSeries, velocities: bool 
         series[name] = Series(stored.t, stored.pose[i], stored.error[i], command.copy(), refvel.copy())
     events: list[Event] = []
     for payload in stored.events:
-        message = decode("event", payload)
+        try:
+            message = decode("event", payload)
+        except ValueError:
+            continue  # as load_run skips a message that fails validation
         if isinstance(message, Event):
             events.append(message)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)))
