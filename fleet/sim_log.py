@@ -31,9 +31,10 @@ from fleet.simulator import Simulation, Snapshot
 class SnapshotLogger:
     """A simulator sink writing each snapshot to a :class:`LogWriter`.
 
-    It also keeps the snapshots, so that :meth:`run_log` gives what
+    It also keeps the snapshots, so that :meth:`attach_series` stores them
+    in the log as columns and returns them: what
     :func:`fleet.analysis.load_run` would read back from the file, without
-    reading it (a 1000-vehicle log takes seconds to decode).
+    reading it.
     """
 
     def __init__(self, writer: LogWriter | ChunkedLogWriter, config: FleetConfig) -> None:
@@ -120,15 +121,14 @@ class SnapshotLogger:
             events=tuple(self._event_payloads), message_count=message_count,
         )
 
-    def run_log(self) -> RunLog:
-        """The logged run as :func:`fleet.analysis.load_run` reads it from the file (the same numbers)."""
-        return run_from_series(self._config, self.stored_series(0))
-
-    def attach_series(self) -> None:
-        """Store the run's columns in the log (:mod:`fleet.log_series`): call last, when every message is written."""
+    def attach_series(self) -> StoredSeries:
+        """Store the run's columns in the log (:mod:`fleet.log_series`) and return them: call last, when every
+        message is written. :func:`fleet.analysis.run_from_series` of them is what
+        :func:`fleet.analysis.load_run` reads back from the file (the same numbers)."""
         stamp = int(round(self._snapshots[-1].t * 1e9)) if self._snapshots else 0
         stored = self.stored_series(self._writer.count)
         self._writer.attach(ATTACHMENT, MEDIA_TYPE, stored.encode(), stamp)
+        return stored
 
 
 @dataclass(frozen=True)
@@ -158,5 +158,5 @@ def simulate_to_log(
         writer.add_config(config)
         logger = SnapshotLogger(writer, config)
         sim.run(logger, progress)
-        logger.attach_series()  # not when the run diverged: then the messages are all there is
-    return LoggedSimulation(sim, logger.run_log())
+        stored = logger.attach_series()  # not when the run diverged: then the messages are all there is
+    return LoggedSimulation(sim, run_from_series(config, stored))
