@@ -116,13 +116,33 @@ kinds = {
     "old": [encode_fields("pose", 1, 1, 1, now, 0.0, [9.0] * 10, **real)],
     "future": [encode_fields("pose", 1, 1, 10**9 + 5, now + 60 * 10**9, 0.0, [9.0] * 10, **run)],
 }
-for _ in range(3):
-    for payloads in kinds.values():
-        for p in payloads:
-            bus.publish(key, p)
+# Rounds of it until v3's own link report has counted three of every kind: a put can be dropped on the way
+# (the 70 kB one fills the sending queue, and on a loaded machine the message after it went missing), and what
+# is under test is the receiver's counting, not delivery. A receiver that miscounts never gets there.
+wanted = {reason: 3 for reason in kinds if reason != "old"}
+_counted = {}
+def _on_report(key, payload):
+    for entry in json.loads(payload)["links"]:
+        if entry["leader"] == "v1" and entry["topic"] == "pose":
+            _counted.update(entry["dropped"])
+def _enough():
+    dropped = dict(_counted)
+    return all(dropped.get(reason, 0) >= n for reason, n in wanted.items()) and \
+        dropped.get("duplicate", 0) + dropped.get("old", 0) >= 3
+bus.subscribe("fleet/triangle/v3/link", _on_report)
+rounds, waits, deadline = 0, 0, time.monotonic() + 30.0
+while not _enough():
+    if time.monotonic() > deadline:
+        _say(f"after {rounds} rounds v3 had counted only {dict(_counted)}")
+        os._exit(5)
+    if rounds < 3 or waits % 4 == 0:  # three rounds 0.3 s apart, then one more a second until v3 has counted them
+        for payloads in kinds.values():
+            for p in payloads:
+                bus.publish(key, p)
+        rounds += 1
+    waits += 1
     time.sleep(0.3)
-_say(f"published the bad input, {bus.peers()} peers")
-time.sleep(1.0)
+_say(f"published {rounds} rounds of bad input, v3 counted {dict(_counted)}, {bus.peers()} peers")
 _leave()
 """
 
