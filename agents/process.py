@@ -91,6 +91,12 @@ def lower_priority(increment: int) -> None:
             pass
 
 
+# where each role's bus callbacks run (see ZenohBus): a vehicle on Zenoh's own thread (no hand-off); the
+# recorder from a queue that Zenoh fills without the GIL (a stalled write loses nothing); the others on a
+# Python thread per subscription
+CALLBACKS = {"vehicle": "transport", "recorder": "queue"}
+
+
 def run_role(
     role: str,
     config: FleetConfig,
@@ -130,8 +136,7 @@ def run_role(
 
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree
     run = config.run.name
-    # a vehicle handles its messages on Zenoh's own thread (see ZenohBus); the others keep a thread per subscription
-    with ZenohBus(settings, callbacks="transport" if role == "vehicle" else "thread") as bus:
+    with ZenohBus(settings, callbacks=CALLBACKS.get(role, "thread")) as bus:
         if role == "world":
             stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)

@@ -75,8 +75,9 @@ class RecorderAgent:
     def _on_message(self, key: str, payload: bytes) -> None:
         """Bus callback: file the message at once.
 
-        zenoh-python runs callbacks on a Python thread of their own, fed by a
-        channel, so the work here does not hold up the network. Handing each
+        The recorder's bus runs it on a Python thread of the subscription's,
+        fed by a queue that Zenoh fills without the GIL (``callbacks="queue"``),
+        so the work here does not hold up the network. Handing each
         message to the main thread instead (as before) cost the loss of bursts
         at 100 000 msg/s: while the main thread wrote a batch, holding the GIL,
         the callback thread got it back once per switch interval (5 ms) and

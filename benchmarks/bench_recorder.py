@@ -28,6 +28,8 @@ from bus.zenoh_bus import ZenohBus, use_fleet_runtime
 from fleet.generate import dump_toml, tree_config_data
 from fleet.logfile import iter_records
 
+from bench_latency import cpu_seconds  # beside this file (the script's folder is on sys.path)
+
 TOPICS = 20
 
 
@@ -63,6 +65,7 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
                 for i in range(count)
             ]
             batch = max(1, rate // 1000)  # publish in 1 ms bursts
+            cpu_before = cpu_seconds(recorder.pid)
             start = time.perf_counter()
             for first in range(0, count, batch):
                 for key, payload in payloads[first:first + batch]:
@@ -72,6 +75,7 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
                     time.sleep(ahead)
             publish_s = time.perf_counter() - start
             time.sleep(1.0)
+            cpu = cpu_seconds(recorder.pid) - cpu_before  # the messages' share, and 1 s of idling
             drain_start = time.perf_counter()
             recorder.send_signal(signal.SIGTERM)
             recorder.wait(timeout=120)
@@ -87,6 +91,7 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
         "sent": count,
         "lost": count - written,
         "drain_after_stop_s": drain_s,
+        "recorder_cpu_us_per_message": cpu / count * 1e6,
     }
 
 
@@ -102,7 +107,7 @@ def main() -> None:
             row = one_rate(rate, args.seconds, Path(tmp))
             rows.append(row)
             print(f"target {rate:6d} msg/s: published {row['published_per_s']:8.0f}/s, written {row['written']} of {row['sent']} "
-                  f"(lost {row['lost']}), drained {row['drain_after_stop_s']:.1f} s after stop", flush=True)
+                  f"(lost {row['lost']}), recorder CPU {row['recorder_cpu_us_per_message']:.2f} us a message, drained {row['drain_after_stop_s']:.1f} s after stop", flush=True)
     lossless = [r["published_per_s"] for r in rows if r["lost"] == 0]
     figures = {f"rate{r['rate_target']}_{k}": v for r in rows for k, v in r.items() if k != "rate_target"}
     figures["max_lossless_msgs_per_s"] = max(lossless) if lossless else 0.0

@@ -72,7 +72,19 @@ def use_fleet_runtime() -> str:
     return os.environ[RUNTIME_VARIABLE]
 
 
-CALLBACKS = ("thread", "transport")
+CALLBACKS = ("thread", "transport", "queue")
+# samples a "queue" subscription holds while its thread is busy: at 100 000 msg/s, 160 ms of them
+QUEUE_CAPACITY = 16384
+
+
+def _drain(handler: zenoh.Handler, callback: Callback) -> None:
+    """A "queue" subscription's thread: the samples Zenoh queued, in order, until the subscription ends."""
+    while True:
+        try:
+            sample = handler.recv()  # waits without the GIL
+        except zenoh.ZError:  # undeclared: the channel is closed, and empty
+            return
+        callback(str(sample.key_expr), sample.payload.to_bytes())
 
 
 class ZenohBus:
@@ -85,7 +97,7 @@ class ZenohBus:
     Parameters
     ----------
     settings : BusSettings
-    callbacks : {"thread", "transport"}
+    callbacks : {"thread", "transport", "queue"}
         Where subscription callbacks run. ``"thread"`` (zenoh-python's
         default): each subscription gets a Python thread of its own, fed by a
         queue, so a slow callback holds up nothing. ``"transport"``: on
@@ -96,6 +108,14 @@ class ZenohBus:
         (their handling is short, and stale samples are worth nothing): at
         N = 100 on two cores it cut the world ticks they missed from 1.9 % to
         0.7 % (four runs each).
+        ``"queue"``: Zenoh's receiving thread puts each sample into a bounded
+        queue of the subscription's (:data:`QUEUE_CAPACITY` samples, zenoh's
+        ``FifoChannel``), which needs no GIL, and a Python thread of the
+        subscription's takes them from it in order. A callback that stalls
+        (the GIL held elsewhere, a chunk being compressed) holds up nothing
+        until the queue is full. The recorder uses it: at 100 000 msg/s it
+        was lossless in 9 runs of 10 against 3 of 10 with ``"thread"``, in
+        turns (2026-12-18).
     """
 
     def __init__(self, settings: BusSettings, callbacks: str = "thread") -> None:
@@ -111,6 +131,7 @@ class ZenohBus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[tuple[str, zenoh.Subscriber]] = []
         self._queryables: list[zenoh.Queryable] = []
+        self._drains: list[threading.Thread] = []  # the "queue" subscriptions' threads
         self._lock = threading.Lock()
         # puts and close() exclude each other: an undeclare while another thread is inside put() fails
         # ("Already borrowed"), and a put after close must be dropped, not raised, in a late callback
@@ -136,6 +157,16 @@ class ZenohBus:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
+        if self.callbacks == "queue":
+            with self._lock:
+                subscriber = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE_CAPACITY))
+                self._subscribers.append((key, subscriber))
+                # from the handler, not the subscriber: a thread waiting in the subscriber's recv() borrows it,
+                # and its undeclare would then fail ("Already borrowed")
+                drain = threading.Thread(target=_drain, args=(subscriber.handler, callback), name=f"fleet queue {key}", daemon=True)
+                self._drains = [*(thread for thread in self._drains if thread.is_alive()), drain]
+            drain.start()
+            return
         handler = zenoh.handlers.Callback(on_sample, indirect=False) if self.callbacks == "transport" else on_sample
         with self._lock:
             self._subscribers.append((key, self._session.declare_subscriber(key, handler)))
@@ -193,6 +224,9 @@ class ZenohBus:
             subscriber.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
+        for drain in self._drains:  # each ends once its queue, closed now, is empty
+            if drain is not threading.current_thread():
+                drain.join(timeout=10)
         try:
             self._session.close()
         except zenoh.ZError:  # a close that times out (peers already gone) is no failure of the process

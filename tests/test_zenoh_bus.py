@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import pytest
 from e2e import free_port, wait_for
 
 from bus.settings import BusSettings
-from bus.zenoh_bus import FLEET_RUNTIME, ZenohBus
+from bus.zenoh_bus import FLEET_RUNTIME, ZenohBus, zenoh_config
 
 
 def _isolated_peer() -> ZenohBus:
@@ -49,7 +50,7 @@ def test_close_while_other_threads_publish_raises_nowhere() -> None:
 
 
 
-@pytest.mark.parametrize("callbacks", ["thread", "transport"])
+@pytest.mark.parametrize("callbacks", ["thread", "transport", "queue"])
 def test_callbacks_run_on_a_thread_per_subscription_or_on_the_transports(callbacks: str) -> None:
     """A vehicle's bus runs its callbacks on Zenoh's receiving thread: no hand-off to a Python thread of each subscription's."""
     hub = f"tcp/127.0.0.1:{free_port()}"
@@ -71,15 +72,60 @@ def test_callbacks_run_on_a_thread_per_subscription_or_on_the_transports(callbac
 
         assert wait_for(both_heard, timeout=20, poll=0.05)
     python_started = {started for which in heard.values() for _thread, started in which}
-    if callbacks == "thread":
+    if callbacks in ("thread", "queue"):
         assert python_started == {True}
         assert {thread for thread, _ in heard["a"]}.isdisjoint(thread for thread, _ in heard["b"])  # one thread each
     else:
         assert python_started == {False}
 
 
+def test_a_queue_holds_what_a_stalled_callback_cannot_take_yet_and_ends_with_the_bus() -> None:
+    """The recorder's mode: while its callback is stalled, Zenoh keeps queueing (without the GIL); nothing is lost,
+    the order is kept, and each subscription's thread ends when the bus closes.
+
+    On Zenoh's own thread (``"transport"``) the same stall blocks the link, the sender's queue overflows and its
+    puts are dropped: this test then fails.
+    """
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    count = 12_000  # 12 MB: more than the link's socket buffers and Zenoh's queues hold
+    body = b"x" * 1000
+    release = threading.Event()
+    heard: list[int] = []
+
+    def on_message(key: str, payload: bytes) -> None:
+        release.wait(timeout=60)  # stalled until everything is sent
+        heard.append(int.from_bytes(payload[:4], "little"))
+
+    # the sender's own queue made roomier and its puts paced, so that it drops nothing while the receiver reads: a
+    # drop can only come from a receiver that stopped reading (Zenoh's default queue holds ~128 of these messages)
+    sending = zenoh_config(BusSettings("peer", (hub,), ()))
+    sending.insert_json5("transport/link/tx/queue/size/data", "16")
+    receiver = ZenohBus(BusSettings("peer", (), (hub,)), callbacks="queue")
+    with ZenohBus(BusSettings("peer", (hub,), (), zenoh_json=str(sending))) as sender:
+        try:
+            receiver.subscribe("test/queue/data", on_message)
+            probes = iter(range(1_000_000))
+            # the subscription reaches the sender a little after the link: a probe until one is held (callback stalled)
+            assert wait_for(lambda: sender.publish("test/queue/probe", b"") or receiver.peers() > 0, timeout=20, poll=0.05)
+            receiver.subscribe("test/queue/probe", lambda key, payload: heard.append(-1))
+            assert wait_for(lambda: sender.publish("test/queue/probe", next(probes).to_bytes(4, "little")) or -1 in heard,
+                            timeout=20, poll=0.05)
+            for index in range(count):
+                sender.publish("test/queue/data", index.to_bytes(4, "little") + body)
+                if index % 100 == 99:
+                    time.sleep(0.001)
+            release.set()
+            assert wait_for(lambda: len([i for i in heard if i >= 0]) >= count, timeout=60, poll=0.05), (
+                f"{len([i for i in heard if i >= 0])} of {count} heard")
+            assert [i for i in heard if i >= 0] == list(range(count))
+        finally:
+            release.set()
+            receiver.close()
+    assert not [thread.name for thread in threading.enumerate() if thread.name.startswith("fleet queue")]
+
+
 def test_an_unknown_callback_mode_is_refused() -> None:
-    with pytest.raises(ValueError, match="callbacks must be one of thread, transport"):
+    with pytest.raises(ValueError, match="callbacks must be one of thread, transport, queue"):
         ZenohBus(BusSettings("peer", ("tcp/127.0.0.1:0",), ()), callbacks="inline")
 
 
