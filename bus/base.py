@@ -42,7 +42,9 @@ class Bus(Protocol):
         ...
 
     def ask(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout: float = 1.0) -> None:
-        """Query `key` without waiting; ``on_reply(payload)`` runs for each answer (maybe on a transport thread)."""
+        """Query `key` without waiting; ``on_reply(payload)`` runs for each answer, on a transport thread or,
+        when the answer is already there, on the asking thread within this call (Zenoh on a loaded machine):
+        a lock held around `ask` that `on_reply` takes must be reentrant."""
         ...
 
     @property

@@ -131,10 +131,18 @@ def test_an_unknown_callback_mode_is_refused() -> None:
 
 def test_asking_starts_no_python_thread_and_every_answer_arrives() -> None:
     """A vehicle asks each leader's clock every heartbeat, under its lock: zenoh-python, given a plain function,
-    starts a Python thread for every get and waits for it to start (milliseconds on a loaded machine)."""
+    starts a Python thread for every get and waits for it to start (milliseconds on a loaded machine).
+
+    An answer runs on Zenoh's own thread or, on a loaded machine, on the asking thread within `ask` itself
+    (seen beside a busy core: all 20 there); never on a Python thread of zenoh-python's."""
     hub = f"tcp/127.0.0.1:{free_port()}"
-    answers: list[tuple[bytes, bool]] = []
+    answers: list[tuple[bytes, str]] = []
     asks = 20
+    asker = threading.current_thread()
+
+    def where() -> str:
+        thread = threading.current_thread()
+        return "zenoh" if isinstance(thread, threading._DummyThread) else "asker" if thread is asker else thread.name
     with ZenohBus(BusSettings("peer", (hub,), ())) as server, ZenohBus(BusSettings("peer", (), (hub,))) as client:
         server.serve("test/ask/time", lambda request: b"answer to " + request)
         assert wait_for(lambda: client.peers() > 0, timeout=20, poll=0.05)
@@ -151,14 +159,13 @@ def test_asking_starts_no_python_thread_and_every_answer_arrives() -> None:
         threading.Thread.start = counting_start  # type: ignore[method-assign]
         try:
             for index in range(asks):
-                client.ask("test/ask/time", str(index).encode(), lambda payload: answers.append(
-                    (payload, not isinstance(threading.current_thread(), threading._DummyThread))))
+                client.ask("test/ask/time", str(index).encode(), lambda payload: answers.append((payload, where())))
             assert wait_for(lambda: len(answers) >= asks, timeout=20, poll=0.05)
         finally:
             threading.Thread.start = original  # type: ignore[method-assign]
         assert started == []
     assert sorted(payload for payload, _ in answers) == sorted(b"answer to " + str(index).encode() for index in range(asks))
-    assert {python_thread for _, python_thread in answers} == {False}  # on Zenoh's own thread
+    assert {thread for _, thread in answers} <= {"zenoh", "asker"}  # not on a Python thread of zenoh-python's
 
 
 _THREADS_OF_A_RUN = """
