@@ -8,7 +8,7 @@ channel schema, so Foxglove can open the logs.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Annotated, ClassVar, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -390,3 +390,28 @@ def header_instance(payload: bytes) -> int:
             if digits.isdigit():  # ASCII digits only, for bytes
                 return int(digits)
     return decode_header(payload).instance
+
+
+def instance_test(instance: int) -> Callable[[bytes], bool]:
+    """A function telling whether a payload's header holds run instance `instance`.
+
+    ``instance_test(n)(payload)`` is ``header_instance(payload) == n``, and
+    False where that raises (no readable header). For fleet's own layout (the
+    header ending ``,"instance":n}``) it is one search and one comparison of
+    bytes, a third of the cost of :func:`header_instance`: the recorder files
+    every message of a run by it.
+    """
+    if instance < 0:
+        raise ValueError(f"a run instance is >= 0, got {instance}")
+    ending = b',"instance":%d}' % instance
+
+    def holds(payload: bytes) -> bool:
+        end = payload.find(b"}", _HEADER_FIRST_LEN)
+        if end > 0 and payload.endswith(ending, 0, end + 1) and payload.startswith(_HEADER_FIRST):
+            return True
+        try:
+            return header_instance(payload) == instance
+        except ValidationError:
+            return False
+
+    return holds

@@ -9,7 +9,7 @@ from pydantic import ValidationError
 from bus.link import LinkPublisher, Sender
 from bus.clock import ManualClock
 from bus.memory import MemoryBus
-from bus.messages import Envelope, decode, decode_header, encode_fields, header_instance
+from bus.messages import Envelope, decode, decode_header, encode_fields, header_instance, instance_test
 
 GOOD = encode_fields("pose", 3, 1, 12345, 1_765_000_000_000_000_000, 12.5, [1.0, 2.0, 0.5, 0.1, 0.2, 0.3, 1.0, 0.1, 0.0, 0.0],
                      boot=1_765_000_000_000_000_000, instance=7)
@@ -65,6 +65,43 @@ def test_other_layouts_fall_back_to_the_validated_header(payload: bytes, instanc
 def test_no_readable_instance_is_refused(payload: bytes) -> None:
     with pytest.raises(ValidationError):
         header_instance(payload)
+
+
+INSTANCE_CASES = [
+    GOOD,
+    encode_fields("pose", 3, 1, 1, 0, 0.5, [0.0] * 10, instance=0),
+    encode_fields("pose", 3, 1, 1, 0, 0.5, [0.0] * 10, instance=17),  # 7 is its last digit, not its number
+    b'{"header":{"sysid":1,"compid":2,"seq":3,"stamp":4,"t":0.5,"instance":07}}',  # not JSON: a leading zero
+    b'{"x":1,"header":{"sysid":1,"compid":2,"seq":3,"stamp":4,"t":0.5,"instance":7}}',  # another layout
+    b'{"header":{"instance":7,"sysid":1,"compid":2,"seq":3,"stamp":4,"t":0.5}}',  # not last
+    b'{"header":{"sysid":1,"compid":2,"seq":3,"stamp":4,"t":0.5}}',  # none: 0
+    b'{"header":{"sysid":1,"compid":1,"seq":0,"stamp":0,"t":0.0,"extra":",\\"instance\\":7}"}}',  # in a string
+    b'{"header":{"sysid":1,"compid":2,"seq":3,"stamp":4,"t":0.5,"instance":-7}}',
+    b'not json',
+    b'',
+]
+
+
+def _reference(payload: bytes, instance: int) -> bool:
+    try:
+        return header_instance(payload) == instance
+    except ValidationError:
+        return False
+
+
+@pytest.mark.parametrize("instance", [0, 7, 17])
+@pytest.mark.parametrize("payload", INSTANCE_CASES)
+def test_the_instance_test_is_header_instance_compared(payload: bytes, instance: int) -> None:
+    assert instance_test(instance)(payload) is _reference(payload, instance)
+
+
+def test_the_instance_test_accepts_its_own_and_no_other() -> None:
+    seven, zero = instance_test(7), instance_test(0)
+    assert [seven(payload) for payload in INSTANCE_CASES[:7]] == [True, False, False, True, True, True, False]
+    assert [zero(payload) for payload in INSTANCE_CASES[:7]] == [False, True, False, False, False, False, True]
+    assert not any(seven(payload) or zero(payload) for payload in INSTANCE_CASES[8:])
+    with pytest.raises(ValueError, match="instance"):
+        instance_test(-1)
 
 
 @pytest.mark.parametrize("kind", ["pose", "refvel", "cmd"])
