@@ -16,22 +16,30 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
-
-from pydantic import ValidationError
 
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.link import Sender
-from bus.messages import COMPID_RECORDER, RECORDER_SYSID, header_instance
+from bus.messages import COMPID_RECORDER, RECORDER_SYSID, instance_test
 from fleet.config import FleetConfig
 from fleet.chunked_log import ChunkedLogWriter
 from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
 
+ROUTES_KEPT = 1 << 16  # keys whose parse the recorder keeps (a run has a few per process)
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
+
+
+class _Route:
+    """How the recorder files one key: whose heartbeat or pose it is, if either (None otherwise)."""
+
+    __slots__ = ("heartbeat_of", "pose_of")
+
+    def __init__(self, heartbeat_of: str | None, pose_of: str | None) -> None:
+        self.heartbeat_of = heartbeat_of
+        self.pose_of = pose_of
 
 
 @dataclass
@@ -55,8 +63,12 @@ class RecorderAgent:
         self.writer = ChunkedLogWriter(out)
         self.writer.add_config(config)
         self.writer.flush()
-        # a run has a few keys per process: parse each once (bounded, so that junk keys cannot grow it)
-        self._parse_key = lru_cache(maxsize=1 << 16)(keys.parse)
+        # a run has a few keys per process: each parsed once into what filing it needs (bounded, so that junk
+        # keys cannot grow it); at 100 000 msg/s every step of this callback counts
+        self._routes: dict[str, _Route] = {}
+        self._wall_ns = clock.wall_ns
+        self._monotonic = clock.monotonic
+        self._ours = instance_test(instance)  # this run instance's messages, read from the bytes
         self._lock = threading.Lock()  # the writer and the counts, shared with the bus's callback thread
         self._closed = False
         self._next_flush = clock.monotonic() + flush_period
@@ -83,38 +95,47 @@ class RecorderAgent:
         the callback thread got it back once per switch interval (5 ms) and
         the transport's queues overflowed.
         """
-        arrival = self.clock.wall_ns()
-        try:
-            topic = self._parse_key(key)
-        except ValueError:
-            with self._lock:
-                self.stats.skipped += 1
-            return
-        try:
-            instance: int | None = header_instance(payload)
-        except ValidationError:
-            instance = None
+        arrival = self._wall_ns()
+        route = self._routes.get(key)
+        if route is None:
+            route = self._route(key)
+            if route is None:
+                with self._lock:
+                    self.stats.skipped += 1
+                return
+        ours = self._ours(payload)
         with self._lock:
-            if instance != self.instance:
+            if not ours:
                 self.stats.foreign += 1
                 return
             if self._closed:
                 return
-            if topic.kind == "heartbeat" and topic.vehicle is not None:
-                self.heard.add(topic.vehicle)
-                if topic.vehicle == keys.WORLD:
+            if route.heartbeat_of is not None:
+                self.heard.add(route.heartbeat_of)
+                if route.heartbeat_of == keys.WORLD:
                     self.watch.on_payload(key, payload)
             self.writer.write_raw(key, payload, arrival)
-            if topic.kind == "pose" and topic.vehicle is not None:
-                self._latest_pose[topic.vehicle] = payload
+            if route.pose_of is not None:
+                self._latest_pose[route.pose_of] = payload
             self.stats.written += 1
             self.heart.rates.rx += 1
             # flushed here, on the thread that writes: from the main thread, the GIL and lock hand-offs
             # around a flush stalled this thread long enough to lose bursts at 100 000 msg/s
-            now = self.clock.monotonic()
+            now = self._monotonic()
             if now >= self._next_flush:
                 self.writer.flush()
                 self._next_flush = now + self.flush_period
+
+    def _route(self, key: str) -> _Route | None:
+        """What filing a message of `key` needs (None: not a fleet key), kept for the next ones."""
+        try:
+            topic = keys.parse(key)
+        except ValueError:
+            return None
+        route = _Route(topic.vehicle if topic.kind == "heartbeat" else None, topic.vehicle if topic.kind == "pose" else None)
+        if len(self._routes) < ROUTES_KEPT:
+            self._routes[key] = route
+        return route
 
     def run(self, stop: Stop) -> RecorderStats:
         """Record until `stop` is set or :data:`LINGER` s after the run ended; then finalize."""

@@ -16,6 +16,7 @@ each message's header.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -25,6 +26,9 @@ from bus.messages import MESSAGE_TYPES, json_schema, schema_name
 from fleet.config import FleetConfig
 from fleet.foxglove_schemas import json_schema_bytes
 from fleet.logfile import CONFIG_METADATA, PROFILE, open_exclusive
+
+if TYPE_CHECKING:
+    from foxglove._foxglove_py import BaseChannel  # what a Channel's `base` is
 
 # Each chunk ends with a message index per channel in it: with the 1 MiB default and a 1000-vehicle log's
 # 3000 channels, nearly one index record per message (4.5 against 1.8 us a message, and twice the file).
@@ -91,6 +95,7 @@ class ChunkedLogWriter:
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}
+        self._bases: dict[str, BaseChannel] = {}  # their Rust channels, for write_raw
         self._closed = False
         self.count = 0
 
@@ -111,7 +116,10 @@ class ChunkedLogWriter:
     def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int = 0, sequence: int = 0) -> None:
         """Write an encoded payload; `publish_time` and `sequence` are in its header (see the module's note)."""
         # the SDK's Rust channel itself (`base`): the Python wrapper's type checks were a quarter of the cost
-        self._channel(topic).base.log(payload, log_time, None)
+        base = self._bases.get(topic)
+        if base is None:
+            base = self._bases[topic] = self._channel(topic).base
+        base.log(payload, log_time, None)
         self.count += 1
 
     def write_foxglove(self, topic: str, payload: bytes, log_time: int) -> None:

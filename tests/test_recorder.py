@@ -6,13 +6,17 @@ import shutil
 import threading
 from pathlib import Path
 
+import pytest
 from conftest import config_dict
 
+import agents.recorder as recorder_module
+from agents.common import FINISHED, heartbeater
 from agents.recorder import RecorderAgent
 from bus import keys
 from bus.clock import ManualClock
+from bus.link import Sender
 from bus.memory import MemoryBus
-from bus.messages import encode_fields
+from bus.messages import WORLD_SYSID, encode_fields
 from fleet.analysis import load_run
 from fleet.config import parse_config
 from fleet.logfile import iter_records, read_config
@@ -96,3 +100,39 @@ def test_only_the_runs_own_instance_is_written_whatever_the_header_layout(tmp_pa
     recorder.close()
     assert (recorder.stats.written, recorder.stats.foreign) == (2, 4)
     assert [r.message.header.seq for r in iter_records(tmp_path / "rec.mcap") if r.kind == "pose"] == [0]  # the other one's body is bad
+
+
+def test_the_keys_it_keeps_are_bounded_and_later_keys_are_still_filed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(recorder_module, "ROUTES_KEPT", 40)  # MCAP itself holds at most 65 535 channels
+    config = parse_config(config_dict("triangle"))
+    network = MemoryBus()
+    recorder = RecorderAgent(config, network.sibling(), ManualClock(), tmp_path / "rec.mcap")
+    sender = network.sibling()
+    payload = encode_fields("pose", 4, 1, 0, 10**9, 0.0, [0.0, -6.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0])
+    names = [f"x{index}" for index in range(45)]  # fleet keys of vehicles no config names
+    for name in names:
+        sender.publish(keys.pose("triangle", name), payload)
+    for _ in range(3):
+        sender.publish("fleet/triangle/junk", payload)  # not fleet keys: never kept
+    recorder.close()
+    assert len(recorder._routes) == 40
+    assert (recorder.stats.written, recorder.stats.skipped) == (len(names), 3)
+    # the ones past the bound are still filed as poses (the latest of each vehicle, for the scene)
+    assert set(recorder._latest_pose) == set(names)
+    assert sum(1 for r in iter_records(tmp_path / "rec.mcap") if r.kind == "pose") == len(names)
+
+
+def test_heartbeats_name_who_was_heard_and_the_worlds_last_ends_the_recording(tmp_path: Path) -> None:
+    config = parse_config(config_dict("triangle"))
+    network = MemoryBus()
+    clock = ManualClock()
+    recorder = RecorderAgent(config, network.sibling(), clock, tmp_path / "rec.mcap")
+    sender = network.sibling()
+    world = heartbeater(sender, "triangle", keys.WORLD, "world", Sender(WORLD_SYSID, 1, 1), clock)
+    heartbeater(sender, "triangle", "v1", "vehicle", Sender(1, 1, 1), clock).beat(0.0, "running", ())
+    world.beat(0.0, "running", ())
+    assert recorder.heard == {"v1", keys.WORLD} and recorder.watch.ended() == ""
+    world.beat(1.0, FINISHED, ())
+    assert recorder.watch.ended() != ""
+    recorder.close()
+    assert sum(1 for r in iter_records(tmp_path / "rec.mcap") if r.kind == "heartbeat") == 3
