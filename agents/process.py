@@ -94,7 +94,7 @@ def lower_priority(increment: int) -> None:
 # where each role's bus callbacks run (see ZenohBus): a vehicle on Zenoh's own thread (no hand-off); the
 # recorder from a queue that Zenoh fills without the GIL (a stalled write loses nothing); the others on a
 # Python thread per subscription
-CALLBACKS = {"vehicle": "transport", "recorder": "queue"}
+ROLE_CALLBACKS = {"vehicle": "transport", "recorder": "queue"}
 
 
 def run_role(
@@ -136,7 +136,7 @@ def run_role(
 
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree
     run = config.run.name
-    with ZenohBus(settings, callbacks=CALLBACKS.get(role, "thread")) as bus:
+    with ZenohBus(settings, callbacks=ROLE_CALLBACKS.get(role, "thread")) as bus:
         if role == "world":
             stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)

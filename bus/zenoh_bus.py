@@ -6,6 +6,7 @@ import json
 import os
 import re
 import threading
+from collections.abc import Callable
 
 import zenoh
 
@@ -77,14 +78,14 @@ CALLBACKS = ("thread", "transport", "queue")
 QUEUE_CAPACITY = 16384
 
 
-def _drain(handler: zenoh.Handler, callback: Callback) -> None:
+def _drain(handler: zenoh.Handler, on_sample: Callable[[zenoh.Sample], None]) -> None:
     """A "queue" subscription's thread: the samples Zenoh queued, in order, until the subscription ends."""
     while True:
         try:
             sample = handler.recv()  # waits without the GIL
         except zenoh.ZError:  # undeclared: the channel is closed, and empty
             return
-        callback(str(sample.key_expr), sample.payload.to_bytes())
+        on_sample(sample)
 
 
 class ZenohBus:
@@ -163,7 +164,7 @@ class ZenohBus:
                 self._subscribers.append((key, subscriber))
                 # from the handler, not the subscriber: a thread waiting in the subscriber's recv() borrows it,
                 # and its undeclare would then fail ("Already borrowed")
-                drain = threading.Thread(target=_drain, args=(subscriber.handler, callback), name=f"fleet queue {key}", daemon=True)
+                drain = threading.Thread(target=_drain, args=(subscriber.handler, on_sample), name=f"fleet queue {key}", daemon=True)
                 self._drains = [*(thread for thread in self._drains if thread.is_alive()), drain]
             drain.start()
             return

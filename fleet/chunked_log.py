@@ -94,8 +94,8 @@ class ChunkedLogWriter:
                                    chunk_size=chunk_size, compression_level=compression_level)
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
-        self._channels: dict[str, foxglove.Channel] = {}
-        self._bases: dict[str, BaseChannel] = {}  # their Rust channels, for write_raw
+        self._channels: dict[str, foxglove.Channel] = {}  # Foxglove-schema topics
+        self._raw_channels: dict[str, BaseChannel] = {}  # fleet topics: the SDK's Rust channel of each
         self._closed = False
         self.count = 0
 
@@ -107,19 +107,18 @@ class ChunkedLogWriter:
         """Store an already serialised config as metadata."""
         self._writer.write_metadata(CONFIG_METADATA, {"json": config_json})
 
-    def _channel(self, topic: str) -> foxglove.Channel:
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._channels[topic] = json_channel(self._context, topic, keys.parse(topic).kind, self._schemas)
+    def _new_raw_channel(self, topic: str) -> BaseChannel:
+        """A fleet topic's channel, made at its first message and kept."""
+        channel = self._raw_channels[topic] = json_channel(self._context, topic, keys.parse(topic).kind, self._schemas).base
         return channel
 
     def write_raw(self, topic: str, payload: bytes, log_time: int, publish_time: int = 0, sequence: int = 0) -> None:
         """Write an encoded payload; `publish_time` and `sequence` are in its header (see the module's note)."""
         # the SDK's Rust channel itself (`base`): the Python wrapper's type checks were a quarter of the cost
-        base = self._bases.get(topic)
-        if base is None:
-            base = self._bases[topic] = self._channel(topic).base
-        base.log(payload, log_time, None)
+        channel = self._raw_channels.get(topic)
+        if channel is None:
+            channel = self._new_raw_channel(topic)
+        channel.log(payload, log_time, None)
         self.count += 1
 
     def write_foxglove(self, topic: str, payload: bytes, log_time: int) -> None:
