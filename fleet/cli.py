@@ -150,6 +150,7 @@ def sim(
 ) -> None:
     """Run the closed loop in-process (deterministic) and write an MCAP log."""
     from fleet.checking import check_config
+    from fleet.log_writer_process import LogWriterDied
     from fleet.sim_log import simulate_to_log
     from fleet.simulator import SimulationDiverged
 
@@ -179,6 +180,9 @@ def sim(
         raise typer.Exit(NEGATIVE) from None
     except LogError as error:  # the file is being written by a run
         raise _fail(str(error)) from None
+    except (LogWriterDied, OSError) as error:  # the log's writing process killed, the disk full
+        errors.print(f"[bold red]the log {out} could not be written:[/] {error}", highlight=False, soft_wrap=True)
+        raise typer.Exit(NEGATIVE) from None
     console.print(f"wrote {out} ({sim_run.simulation.steps} steps of {config.run.dt:g} s, {sim_run.simulation.n} vehicles)")
     _print_report(sim_run.run, str(out), show_all)  # the log's contents, kept while writing it: not read back
 

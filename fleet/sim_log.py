@@ -24,6 +24,7 @@ from fleet.core.decision import MODE_NAMES, TRACK
 from fleet.chunked_log import ChunkedLogWriter
 from fleet.foxglove_scene import SceneBuilder
 from fleet.log_series import ATTACHMENT, MEDIA_TYPE, StoredSeries
+from fleet.log_writer_process import LogWriterProcess
 from fleet.logfile import LogWriter
 from fleet.simulator import Simulation, Snapshot
 
@@ -139,24 +140,60 @@ class LoggedSimulation:
     run: RunLog
 
 
+# Messages a run logs above which a second process writes them (:mod:`fleet.log_writer_process`). Measured, 100 s
+# of a tree at dt = 0.01 and 1 Hz, two runs each: N = 30 (9 100 messages) 2.68 and 2.71 s inline against 2.61 and
+# 2.79 s; N = 100 (30 300) 3.70 and 3.65 against 2.99 and 2.83; N = 1000 (303 200) 6.96 and 7.27 against 5.60 and 5.71
+WRITER_PROCESS_ABOVE = 15_000
+
+
+def logged_messages(config: FleetConfig) -> int:
+    """The messages a simulation of `config` logs without faults: 3 per vehicle and 2 for the reference an instant."""
+    steps = int(round(config.run.duration / config.run.dt))
+    log_every = max(1, int(round(1.0 / (config.run.log_rate * config.run.dt))))
+    return (steps // log_every + 1) * (3 * len(config.graph.vehicles) + 2)
+
+
 def simulate_to_log(
     config: FleetConfig,
     out: str | Path,
     progress: Callable[[int, int], None] | None = None,
+    writer_process: bool | None = None,
 ) -> LoggedSimulation:
     """Run `config` in-process and write its log to `out`.
 
     The MCAP goes through foxglove-sdk's Rust writer
-    (:class:`~fleet.chunked_log.ChunkedLogWriter`): about 1 us a message, in
-    this process (it replaced a writer process fed over a pipe, which cost
-    more in pickling than it saved). The log is finalized also when the run
-    diverges (then :class:`~fleet.simulator.SimulationDiverged` propagates
-    after closing).
+    (:class:`~fleet.chunked_log.ChunkedLogWriter`). The log is finalized
+    also when the run diverges (then
+    :class:`~fleet.simulator.SimulationDiverged` propagates after closing).
+
+    Parameters
+    ----------
+    writer_process : bool, optional
+        Encode and write the messages in a second process, beside the
+        stepping (:class:`~fleet.log_writer_process.LogWriterProcess`; the
+        same file). Default: when the run logs more than
+        :data:`WRITER_PROCESS_ABOVE` messages.
     """
+    if writer_process is None:
+        writer_process = logged_messages(config) > WRITER_PROCESS_ABOVE
+    if writer_process:
+        return _simulate_beside_writer(config, out, progress)
     sim = Simulation(config)
     with ChunkedLogWriter(out) as writer:
         writer.add_config(config)
         logger = SnapshotLogger(writer, config)
         sim.run(logger, progress)
         stored = logger.attach_series()  # not when the run diverged: then the messages are all there is
+    return LoggedSimulation(sim, run_from_series(config, stored))
+
+
+def _simulate_beside_writer(config: FleetConfig, out: str | Path, progress: Callable[[int, int], None] | None) -> LoggedSimulation:
+    writer = LogWriterProcess(config, out)  # first: it imports while the simulation is built
+    try:
+        sim = Simulation(config)
+        sim.run(writer, progress)
+        stored = writer.finish()
+    except BaseException:
+        writer.close()  # the file closed with what it has; a failure of the writer's own is raised from here
+        raise
     return LoggedSimulation(sim, run_from_series(config, stored))

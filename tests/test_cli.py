@@ -113,6 +113,13 @@ def test_sim_diverging_to_overflow_exits_1_and_keeps_the_log(tmp_path: Path) -> 
     assert runner.invoke(app, ["report", str(log), "--json"]).exit_code == 0
 
 
+def test_sim_into_a_missing_directory_exits_1_naming_the_log(tmp_path: Path) -> None:
+    out = tmp_path / "no" / "such" / "run.mcap"
+    result = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(out), "-q", "--duration", "2"])
+    assert result.exit_code == 1
+    assert f"the log {out} could not be written" in _flat(result.output) and "No such file" in result.output
+
+
 def test_bad_duration_and_bad_log_exit_2(tmp_path: Path) -> None:
     result = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--duration", "-1", "--out", str(tmp_path / "x.mcap")])
     assert result.exit_code == 2 and "--duration" in result.output and "run.duration" in result.output
