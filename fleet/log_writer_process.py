@@ -15,8 +15,8 @@ one end of a socket pair. It imports while the parent builds its simulation;
 snapshots wait in the parent until it is ready. It ends when told,
 and also when the pipe closes (the parent died, even by SIGKILL): then it
 finishes the file with what it has, as the inline writer does when a run
-diverges. It ignores SIGINT: Ctrl-C reaches the parent, which tells it to
-finish.
+diverges. It runs in its own process group and ignores SIGINT: a terminal's
+Ctrl-C reaches the parent, which then closes the pipe.
 """
 
 from __future__ import annotations
@@ -57,7 +57,11 @@ def serve(connection: Connection) -> None:
     except Exception as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
         _send_failure(connection, error)
         return
-    connection.send((READY, None))
+    try:
+        connection.send((READY, None))
+    except OSError:  # the parent is gone already
+        writer.close()
+        return
     stored: StoredSeries | None = None
     try:
         with writer:
@@ -66,8 +70,8 @@ def serve(connection: Connection) -> None:
             while True:
                 try:
                     kind, body = connection.recv()
-                except EOFError:  # a diverged or interrupted run, or the parent is gone: closed with what it has
-                    return
+                except (EOFError, OSError):  # a diverged or interrupted run, or the parent gone (even mid-message):
+                    return  # the file is closed with what it has
                 if kind == SNAPSHOT:
                     logger(body)
                 elif kind == FINISH:
@@ -81,9 +85,14 @@ def serve(connection: Connection) -> None:
 
 def _send_failure(connection: Connection, error: Exception) -> None:
     try:
-        connection.send((FAILED, error))
-    except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-        connection.send((FAILED, RuntimeError(f"{type(error).__name__}: {error}")))
+        try:
+            connection.send((FAILED, error))
+        except OSError:
+            raise
+        except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
+            connection.send((FAILED, RuntimeError(f"{type(error).__name__}: {error}")))
+    except OSError:
+        pass  # the parent is gone: no one to tell
 
 
 def _send_quietly(connection: Connection, message: object) -> None:
@@ -108,7 +117,18 @@ class LogWriterProcess:
         check_not_locked(out)  # the clear error before any work; the child's own lock is the guarantee
         self._connection, child_end = Pipe()
         fd = child_end.fileno()
-        self._process = subprocess.Popen([sys.executable, "-m", __name__, str(fd)], pass_fds=(fd,), stdin=subprocess.DEVNULL)
+        # its own process group: a terminal's Ctrl-C reaches the parent only (which then tells the child),
+        # not a child still importing; the child ends on EOF however the parent ends
+        self._process = subprocess.Popen([sys.executable, "-m", __name__, str(fd)], pass_fds=(fd,), stdin=subprocess.DEVNULL,
+                                         process_group=0)
+        try:
+            self._start(config, out, child_end)
+        except BaseException:  # interrupted while starting: no child left behind
+            self._process.kill()
+            self._process.wait()
+            raise
+
+    def _start(self, config: FleetConfig, out: str | Path, child_end: Connection) -> None:
         child_end.close()  # so that the child's end closing reads as EOF here
         # the config (380 kB pickled at N = 1000) fills the socket's buffer: sent from a thread, so that the
         # simulation is built while the child imports; the child has read it all before it says READY
@@ -148,6 +168,9 @@ class LogWriterProcess:
         except (BrokenPipeError, ConnectionResetError):
             self._receive(DONE)  # its reason, if it gave one
             raise self._died() from None
+        except BaseException:
+            self._broken = True  # interrupted (Ctrl-C) within a message: nothing more can follow it
+            raise
 
     def _receive(self, expected: str, timeout: float | None = None) -> object:
         if timeout is not None and not self._connection.poll(timeout):
@@ -157,6 +180,9 @@ class LogWriterProcess:
         except (EOFError, ConnectionResetError):
             self._broken = True
             raise self._died() from None
+        except BaseException:
+            self._broken = True  # interrupted within a message: the rest of the stream is not aligned
+            raise
         if kind == FAILED:
             self._broken = True
             raise body  # type: ignore[misc]

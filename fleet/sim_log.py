@@ -188,12 +188,14 @@ def simulate_to_log(
 
 
 def _simulate_beside_writer(config: FleetConfig, out: str | Path, progress: Callable[[int, int], None] | None) -> LoggedSimulation:
-    writer = LogWriterProcess(config, out)  # first: it imports while the simulation is built
+    writer: LogWriterProcess | None = None
     try:
+        writer = LogWriterProcess(config, out)  # first: it imports while the simulation is built
         sim = Simulation(config)
         sim.run(writer, progress)
         stored = writer.finish()
     except BaseException:
-        writer.close()  # the file closed with what it has; a failure of the writer's own is raised from here
+        if writer is not None:
+            writer.close()  # the file closed with what it has; a failure of the writer's own is raised from here
         raise
     return LoggedSimulation(sim, run_from_series(config, stored))

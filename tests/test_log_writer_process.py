@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -186,3 +187,45 @@ def test_long_runs_take_the_writer_process_by_default() -> None:
     big = _config("triangle", duration=1000.0, log_rate=10.0)
     assert logged_messages(big) == 10_001 * (3 * 3 + 2)
     assert logged_messages(big) > WRITER_PROCESS_ABOVE
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["child started", "chunks written"])
+def test_ctrl_c_in_fleet_sim_finishes_the_log_and_leaves_no_child(tmp_path: Path, when: str) -> None:
+    from fleet.generate import dump_toml, tree_config_data
+
+    config_path, path = tmp_path / "tree.toml", tmp_path / "run.mcap"
+    config_path.write_text(dump_toml(tree_config_data(300, duration=1000.0, dt=0.01, log_rate=10.0)))
+    # its own session, SIGINT at its default (as a terminal's Ctrl-C reaches the whole foreground group)
+    sim = subprocess.Popen([sys.executable, "-m", "fleet", "sim", str(config_path), "--out", str(path), "-q"], cwd=ROOT,
+                           start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 120.0
+        def due() -> bool:
+            return bool(_children(sim.pid)) and (when == "child started" or (path.exists() and path.stat().st_size > 1_000_000))
+
+        while not due() and time.monotonic() < deadline:
+            assert sim.poll() is None, sim.stderr.read() if sim.stderr else ""
+            time.sleep(0.01)
+        children = _children(sim.pid)
+        assert len(children) == 1
+        os.killpg(sim.pid, signal.SIGINT)
+        assert sim.wait(60) == 130, sim.stderr.read() if sim.stderr else ""
+        deadline = time.monotonic() + 30.0  # the parent waits for it, or (interrupted while starting it) it ends on EOF
+        while not _gone(children[0]) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert _gone(children[0])
+        assert b"Traceback" not in (sim.stderr.read() if sim.stderr else b"")  # neither process's
+    finally:
+        if sim.poll() is None:
+            os.killpg(sim.pid, signal.SIGKILL)
+            sim.wait()
+    if when == "child started" and not path.exists():
+        return  # interrupted before the child opened it: nothing was written, nothing is left
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_summary() is not None  # finished, not cut
+        poses = Counter(channel.topic for _schema, channel, _message in reader.iter_messages() if channel.topic.endswith("/pose"))
+    # whole instants only (none, if interrupted before the first was sent): every vertex's pose as often
+    assert len(poses) in ((0, 301) if when == "child started" else (301,)) and len(set(poses.values())) <= 1
