@@ -84,15 +84,15 @@ def serve(connection: Connection) -> None:
 
 
 def _send_failure(connection: Connection, error: Exception) -> None:
-    try:
+    """Tell the parent `error` (or, if it does not pickle, its text); nothing if the parent is gone."""
+    for told in (error, RuntimeError(f"{type(error).__name__}: {error}")):
         try:
-            connection.send((FAILED, error))
+            connection.send((FAILED, told))
+            return
         except OSError:
-            raise
-        except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-            connection.send((FAILED, RuntimeError(f"{type(error).__name__}: {error}")))
-    except OSError:
-        pass  # the parent is gone: no one to tell
+            return  # the parent is gone: no one to tell
+        except Exception:  # noqa: BLE001 - it did not pickle (nothing was sent): its text then
+            continue
 
 
 def _send_quietly(connection: Connection, message: object) -> None:
@@ -115,6 +115,10 @@ class LogWriterProcess:
 
     def __init__(self, config: FleetConfig, out: str | Path) -> None:
         check_not_locked(out)  # the clear error before any work; the child's own lock is the guarantee
+        self._ready = False  # the child has said READY
+        self._finished = False
+        self._broken = False  # it failed or ended, or an interrupted I/O cut a message: nothing more is sent
+        self._pending: list[Snapshot] = []
         self._connection, child_end = Pipe()
         fd = child_end.fileno()
         # its own process group: a terminal's Ctrl-C reaches the parent only (which then tells the child),
@@ -135,10 +139,6 @@ class LogWriterProcess:
         self._config_sent = threading.Thread(target=_send_quietly, args=(self._connection, (config, str(out))),
                                              name="fleet-sim-log-config", daemon=True)
         self._config_sent.start()
-        self._ready = False
-        self._finished = False
-        self._broken = False  # it failed or ended: nothing more is sent
-        self._pending: list[Snapshot] = []
 
     @property
     def started(self) -> bool:
@@ -228,7 +228,7 @@ class LogWriterProcess:
 
 def main(argv: list[str]) -> int:
     """``python -m fleet.log_writer_process FD``: serve the connection on inherited descriptor FD."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # an interrupt is the parent's to handle: it closes the pipe
     serve(Connection(int(argv[1])))
     return 0
 
