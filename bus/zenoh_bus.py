@@ -74,8 +74,10 @@ def use_fleet_runtime() -> str:
 
 
 CALLBACKS = ("thread", "transport", "queue")
-# samples a "queue" subscription holds while its thread is busy: at 100 000 msg/s, 160 ms of them
-QUEUE_CAPACITY = 16384
+# samples a "queue" subscription holds while its thread is busy: at 100 000 msg/s, 650 ms of them (the recorder's
+# bench at that rate, in turns: lossless in 6 runs of 6 against 5 of 6 with 16 384). What it holds when killed
+# would have been dropped at the sender without it
+QUEUE_CAPACITY = 65536
 
 
 def _drain(handler: zenoh.Handler, on_sample: Callable[[zenoh.Sample], None]) -> None:
