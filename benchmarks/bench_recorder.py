@@ -5,7 +5,12 @@ pre-encoded pose messages over Zenoh at fixed rates; the log is then read
 back and every sequence number accounted for. Prints a table, then one JSON
 line.
 
-    python benchmarks/bench_recorder.py [--rates 20000,50000,80000] [--seconds 5]
+With ``--kill-after S`` the recorder is SIGKILLed S seconds into each rate's
+publishing instead (the publishing stops there): what its cut log lacks of
+what was sent by then, in messages and in seconds at that rate, is what a
+crash loses (the target: about half a second, its chunk flush period).
+
+    python benchmarks/bench_recorder.py [--rates 20000,50000,80000] [--seconds 5] [--kill-after 3]
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
+def one_rate(rate: int, seconds: float, tmp: Path, kill_after: float | None = None) -> dict[str, float]:
     data = tree_config_data(TOPICS, name="bench")
     config_path = tmp / "bench.toml"
     config_path.write_text(dump_toml(data))
@@ -70,10 +75,19 @@ def one_rate(rate: int, seconds: float, tmp: Path) -> dict[str, float]:
             for first in range(0, count, batch):
                 for key, payload in payloads[first:first + batch]:
                     bus.publish(key, payload)
+                if kill_after is not None and time.perf_counter() - start >= kill_after:
+                    recorder.kill()  # a crash: what was sent so far is what the log should hold
+                    count = min(count, first + batch)
+                    break
                 ahead = start + (first + batch) / rate - time.perf_counter()
                 if ahead > 0:
                     time.sleep(ahead)
             publish_s = time.perf_counter() - start
+            if kill_after is not None:
+                recorder.wait(timeout=30)
+                written = sum(1 for r in iter_records(out) if r.kind == "pose")  # the cut file, up to its last chunk
+                return {"rate_target": rate, "published_per_s": count / publish_s, "written": written, "sent": count,
+                        "lost": count - written, "lost_s": (count - written) / rate, "killed_after_s": publish_s}
             time.sleep(1.0)
             cpu = cpu_seconds(recorder.pid) - cpu_before  # the messages' share, and 1 s of idling
             drain_start = time.perf_counter()
@@ -99,16 +113,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rates", default="20000,50000,65000,80000")
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--kill-after", type=float, default=None, help="SIGKILL the recorder this many seconds in: what a crash loses")
     args = parser.parse_args()
     runtime = use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rate in (int(x) for x in args.rates.split(",")):
-            row = one_rate(rate, args.seconds, Path(tmp))
+            row = one_rate(rate, args.seconds, Path(tmp), args.kill_after)
             rows.append(row)
+            if args.kill_after is not None:
+                print(f"target {rate:6d} msg/s: SIGKILL after {row['killed_after_s']:.2f} s; the cut log holds {row['written']} of the "
+                      f"{row['sent']} sent (lost {row['lost']}: {row['lost_s']:.2f} s of messages)", flush=True)
+                continue
             print(f"target {rate:6d} msg/s: published {row['published_per_s']:8.0f}/s, written {row['written']} of {row['sent']} "
                   f"(lost {row['lost']}), recorder CPU {row['recorder_cpu_us_per_message']:.2f} us a message, drained {row['drain_after_stop_s']:.1f} s after stop", flush=True)
-    lossless = [r["published_per_s"] for r in rows if r["lost"] == 0]
+    lossless = [r["published_per_s"] for r in rows if r["lost"] == 0 and args.kill_after is None]
     figures = {f"rate{r['rate_target']}_{k}": v for r in rows for k, v in r.items() if k != "rate_target"}
     figures["max_lossless_msgs_per_s"] = max(lossless) if lossless else 0.0
     figures["cpu_count"] = os.cpu_count()
