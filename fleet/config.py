@@ -72,6 +72,16 @@ class RunConfig(_Strict):
         return self
 
     @property
+    def steps(self) -> int:
+        """World steps of the whole run."""
+        return int(round(self.duration / self.dt))
+
+    @property
+    def log_every(self) -> int:
+        """World steps per logged instant (the simulator's log)."""
+        return max(1, int(round(1.0 / (self.log_rate * self.dt))))
+
+    @property
     def control_every(self) -> int:
         """World steps per control tick."""
         return 1 if self.control_rate is None else int(round(1.0 / (self.control_rate * self.dt)))

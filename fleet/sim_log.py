@@ -148,9 +148,7 @@ WRITER_PROCESS_ABOVE = 15_000
 
 def logged_messages(config: FleetConfig) -> int:
     """The messages a simulation of `config` logs without faults: 3 per vehicle and 2 for the reference an instant."""
-    steps = int(round(config.run.duration / config.run.dt))
-    log_every = max(1, int(round(1.0 / (config.run.log_rate * config.run.dt))))
-    return (steps // log_every + 1) * (3 * len(config.graph.vehicles) + 2)
+    return (config.run.steps // config.run.log_every + 1) * (3 * len(config.graph.vehicles) + 2)
 
 
 def simulate_to_log(

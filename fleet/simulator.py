@@ -109,8 +109,8 @@ class Simulation:
         graph = config.graph
         self.n = graph.n_vehicles
         self.dt = config.run.dt
-        self.steps = int(round(config.run.duration / self.dt))
-        self.log_every = max(1, int(round(1.0 / (config.run.log_rate * self.dt))))
+        self.steps = config.run.steps
+        self.log_every = config.run.log_every
         self.control_every = config.run.control_every
         self.period = config.run.control_period
         self._law = config.law
