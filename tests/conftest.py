@@ -19,6 +19,16 @@ def config_dict(name: str) -> dict[str, Any]:
         return copy.deepcopy(tomllib.load(stream))
 
 
+def diverging_config_dict() -> dict[str, Any]:
+    """Example 2 as printed with every edge weight 12: c - d = -11.7, so the state overflows within a minute of
+    its 120 s (a fresh copy)."""
+    data = config_dict("paper_example2")
+    data["run"]["duration"] = 120.0
+    for edge in data["edges"]:
+        edge["weight"] = 12.0
+    return data
+
+
 @pytest.fixture
 def example2() -> dict[str, Any]:
     return config_dict("paper_example2")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CONFIGS, config_dict
+from conftest import CONFIGS, config_dict, diverging_config_dict
 from test_config_validation import write_toml
 from typer.testing import CliRunner
 
@@ -102,10 +102,7 @@ def test_sim_is_deterministic_to_the_byte(tmp_path: Path) -> None:
 
 
 def test_sim_diverging_to_overflow_exits_1_and_keeps_the_log(tmp_path: Path) -> None:
-    data = config_dict("paper_example2")
-    data["run"]["duration"] = 120.0
-    for edge in data["edges"]:
-        edge["weight"] = 12.0
+    data = diverging_config_dict()
     log = tmp_path / "boom.mcap"
     result = runner.invoke(app, ["sim", str(write_toml(data, tmp_path / "boom.toml")), "--out", str(log), "-q"])
     assert result.exit_code == 1

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import config_dict
+from conftest import config_dict, diverging_config_dict
 from mcap.reader import make_reader
 
 from fleet.config import parse_config
@@ -27,14 +27,6 @@ ROOT = Path(__file__).resolve().parent.parent
 def _config(name: str, **run: float):
     data = config_dict(name)
     data["run"].update(run)
-    return parse_config(data)
-
-
-def _diverging():
-    data = config_dict("paper_example2")
-    data["run"]["duration"] = 120.0
-    for edge in data["edges"]:
-        edge["weight"] = 12.0  # c - d = -11.7: overflows within a minute
     return parse_config(data)
 
 
@@ -84,7 +76,7 @@ def test_a_run_with_link_events_is_the_same_file_too(tmp_path: Path) -> None:
 
 def test_a_diverged_run_is_closed_with_what_it_had_as_inline(tmp_path: Path) -> None:
     before = set(_children(os.getpid()))
-    config = _diverging()
+    config = parse_config(diverging_config_dict())
     inline, beside = tmp_path / "inline.mcap", tmp_path / "beside.mcap"
     with np.errstate(all="ignore"):
         for path, process in ((inline, False), (beside, True)):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import config_dict
+from conftest import config_dict, diverging_config_dict
 from continuous_reference import simulate as continuous
 from simhelp import run
 
@@ -92,10 +92,7 @@ def test_triangle_demo_converges_well_inside_its_duration() -> None:
 
 
 def test_non_finite_state_stops_the_run_with_the_time() -> None:
-    data = config_dict("paper_example2")
-    data["run"]["duration"] = 120.0
-    for edge in data["edges"]:
-        edge["weight"] = 12.0  # c - d = -11.7: overflows within a minute
+    data = diverging_config_dict()
     with np.errstate(all="ignore"), pytest.raises(SimulationDiverged) as caught:
         Simulation(parse_config(data)).run()
     assert 10.0 < caught.value.t < 120.0
