@@ -94,7 +94,9 @@ class Heartbeater:
         leader_age: dict[str, float] | None = None,
         dropped: Counter[str] | None = None,
         heard: list[str] | None = None,
+        state: tuple[float, tuple[float, float, float], tuple[float, float]] | None = None,
     ) -> None:
+        """Publish one heartbeat at simulated time `t`; `state` (a vehicle's): ``(t, pose, command)`` of its latest command."""
         now = self.clock.monotonic()
         rx, tx = self.rates.per_second(now)
         self.publisher.send_message(
@@ -110,6 +112,7 @@ class Heartbeater:
                 "host": socket.gethostname(),
                 "secured": self.secured,
                 "heard": heard or [],
+                **({"pose_t": state[0], "pose": state[1], "command": state[2]} if state is not None else {}),
             },
             t,
         )

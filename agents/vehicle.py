@@ -117,6 +117,8 @@ class VehicleAgent:
         self._mode = "track"
         self._world_seq = -1
         self._measured_at: float | None = None  # monotonic s of the latest own measurement
+        # (t, pose, command) of the latest command sent: the heartbeat carries it to the live table
+        self._commanded: tuple[float, tuple[float, float, float], tuple[float, float]] | None = None
         self._delayed: list[tuple[float, int, str, bytes, int]] = []  # (release, order, key, payload, arrival)
         self._order = itertools.count()
         # handled on the transport's thread, under a lock: a hand-off to another thread
@@ -235,6 +237,8 @@ class VehicleAgent:
         silent = self.clock.monotonic() - self._measured_at
         if silent > self.config.links.link_timeout / self.speed:
             self.cmd.send(self._last_t, (0.0, 0.0))
+            if self._commanded is not None:
+                self._commanded = (self._last_t, self._commanded[1], (0.0, 0.0))
             self._event("mode_stop", "", f"no measurement of its own pose for {silent * self.speed:.2f} s: stopping")
             self._mode = "stop"
 
@@ -286,10 +290,12 @@ class VehicleAgent:
         # the record in DecisionRecord's field order, encoded without building the model (a third of the cost, every tick)
         if decision is None:
             self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
+            self._commanded = (message.header.t, (message.x, message.y, message.theta), (0.0, 0.0))
             self.decision_out.send(message.header.t, (message.header.seq, "wait", [], 0.0, 0.0, estimate, estimate_rate, estimate_t))
             self.heart.rates.tx += 2
             return None
         t = decision.t
+        self._commanded = (t, decision.pose, decision.command)
         self.pose.send(t, decision.pose + decision.error + decision.command + decision.command_rate)
         self.refvel.send(t, decision.refvel_hat + decision.refvel_rate)
         used = [{"leader": lead, "pose_seq": p, "refvel_seq": r, "boot": b} for lead, p, r, b in decision.used]
@@ -313,6 +319,7 @@ class VehicleAgent:
             self.bus.subscriptions,
             self.controller.leader_age(self._last_t),
             total_dropped([r for r, _ in self.receivers.values()]),
+            state=self._commanded,
         )
         self.report_links()
         self.sync_clocks()

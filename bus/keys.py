@@ -113,6 +113,13 @@ def of_kind(run: str, kind: str) -> str:
     return f"fleet/{run}/*/{kind}"
 
 
+def live_table(run: str) -> tuple[str, ...]:
+    """What the launcher's live table hears: every heartbeat (a vehicle's carries its latest pose and
+    command) and the world's clock; at N = 100 and 20 Hz, hearing every pose and command instead took
+    the launcher 5 % of a core."""
+    return (heartbeats(run), world_clock(run))
+
+
 def everything(run: str) -> str:
     """Wildcard over a whole run (the recorder's subscription)."""
     return f"fleet/{run}/**"

@@ -141,6 +141,12 @@ class Heartbeat(Message):
         Whether the sender's session authenticated (``fleet secrets``).
     heard : list of str
         The recorder: the processes whose heartbeats it has recorded.
+    pose_t, pose, command : float, tuple of float, tuple of float, optional
+        A vehicle: its latest measured posture ``(x, y, theta)`` (m, m, rad)
+        and the command ``(v, omega)`` it sent for it (m/s, rad/s), at
+        simulated time `pose_t` (s). What the launcher's live table shows,
+        so that it need not hear every pose and command. None: none yet, or
+        not a vehicle.
     """
 
     kind: ClassVar[str] = "heartbeat"
@@ -155,6 +161,9 @@ class Heartbeat(Message):
     host: str = ""
     secured: bool = False
     heard: list[str] = []
+    pose_t: Optional[Finite] = None
+    pose: Optional[tuple[Finite, Finite, Finite]] = None
+    command: Optional[tuple[Finite, Finite]] = None
 
 
 class WorldPose(Message):

@@ -81,7 +81,7 @@ def rights(config: FleetConfig) -> dict[str, Rights]:
         keys.RECORDER: Rights(put=(keys.heartbeat(run, keys.RECORDER),), hear=(keys.everything(run),)),
         config.reference.name: Rights(put=(own(config.reference.name),), hear=(keys.world_clock(run), world_beat),
                                       serve=(keys.time(run, config.reference.name),)),
-        keys.LAUNCHER: Rights(hear=(keys.of_kind(run, "pose"), keys.of_kind(run, "cmd"), keys.heartbeats(run), keys.world_clock(run))),
+        keys.LAUNCHER: Rights(hear=keys.live_table(run)),
         keys.FOXGLOVE: Rights(hear=(keys.everything(run),)),  # a viewer: it subscribes to what its clients take
     }
     for vehicle in graph.vehicles:

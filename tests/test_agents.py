@@ -163,6 +163,30 @@ def test_vehicle_waits_for_leaders_then_decides_on_fresh_samples() -> None:
     assert track.estimate == tuple(config.controller.refvel0) and track.estimate_rate == (0.0, 0.0)
 
 
+def test_a_vehicles_heartbeat_carries_its_latest_pose_and_command_for_the_live_table() -> None:
+    config = _triangle()
+    network = MemoryBus()
+    agent = VehicleAgent(config, "v1", network.sibling(), ManualClock())
+    feeder = network.sibling()
+
+    def last_beat():
+        return decode("heartbeat", [p for k, p in agent.bus.published if k == keys.heartbeat("triangle", "v1")][-1])
+
+    agent.beat()
+    assert (last_beat().pose_t, last_beat().pose, last_beat().command) == (None, None, None)  # nothing measured yet
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1, []]))
+    agent.decide()  # no leader heard: stands still
+    agent.beat()
+    assert (last_beat().pose_t, last_beat().pose, last_beat().command) == (0.0, (-2.0, -4.0, 0.1), (0.0, 0.0))
+    _feed_leaders(feeder, config, {"r": (0.12, -6.0, 0.02)}, 1, 0.05)
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 1, 0, 0.05, [-2.1, -4.0, 0.1, []]))
+    made = agent.stats.last
+    assert made is not None and made.t == 0.05 and made.command != (0.0, 0.0)
+    agent.beat()
+    beat = last_beat()
+    assert (beat.header.t, beat.pose_t, beat.pose, beat.command) == (0.05, 0.05, (-2.1, -4.0, 0.1), made.command)
+
+
 def test_world_stops_a_vehicle_whose_commands_answer_old_measurements_and_resumes_it() -> None:
     """A vehicle fallen behind (deciding on poses long queued) keeps sending, but each command is as old as the
     measurement it answers: the world stops it once, as it would a silent one, and lets it go when it catches up."""

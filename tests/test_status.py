@@ -19,39 +19,51 @@ def _board() -> tuple[StatusBoard, object]:
     return StatusBoard(config, instance=RUN_INSTANCE), config
 
 
-def _pose(config, name: str, t: float, dx: float, dy: float, seq: int, instance: int = RUN_INSTANCE) -> bytes:
-    """`name`'s pose at `t`, (dx, dy) m off its place in the formation."""
+def _beat(config, name: str, t: float, dx: float, dy: float, seq: int, command: tuple[float, float] = (1.0, 0.0),
+          instance: int = RUN_INSTANCE) -> bytes:
+    """`name`'s heartbeat carrying its pose at `t`, (dx, dy) m off its place in the formation, and `command`."""
     ref = config.reference_model.state(t)
     offset = dict(zip(config.graph.vehicles, config.graph.formation_offsets().tolist()))[name]
     x, y = ref.x[0] + offset[0] + dx, ref.y[0] + offset[1] + dy
-    return encode_fields("pose", config.sysids[name], 1, seq, 0, t, [x, y, 0.0, 0, 0, 0, 1.0, 0.0, 0.0, 0.0], instance=instance)
+    header = Header(sysid=config.sysids[name], compid=1, seq=seq, stamp=0, t=t, instance=instance)
+    return encode(Heartbeat(header=header, role="vehicle", status="running", pose_t=t, pose=(x, y, 0.0), command=command))
 
 
-def test_the_table_shows_each_vehicles_latest_pose_and_command() -> None:
+def test_the_launcher_hears_heartbeats_and_the_clock_only() -> None:
     board, config = _board()
     run = config.run.name
-    board.on_message(keys.pose(run, "v1"), _pose(config, "v1", 1.0, 30.0, 40.0, 0))
-    board.on_message(keys.pose(run, "v1"), _pose(config, "v1", 1.05, 3.0, 4.0, 1))  # the latest: 5 m off
-    board.on_message(keys.pose(run, "v2"), _pose(config, "v2", 1.05, 0.0, 0.0, 1))
-    board.on_message(keys.cmd(run, "v1"), encode_fields("cmd", config.sysids["v1"], 1, 1, 0, 1.05, [1.5, -0.25], instance=RUN_INSTANCE))
+    assert board.subscriptions() == (keys.heartbeats(run), keys.world_clock(run)) == keys.live_table(run)
+
+
+def test_the_table_shows_the_latest_pose_and_command_each_heartbeat_carries() -> None:
+    board, config = _board()
+    run = config.run.name
+    board.on_message(keys.heartbeat(run, "v1"), _beat(config, "v1", 1.0, 30.0, 40.0, 0))
+    board.on_message(keys.heartbeat(run, "v1"), _beat(config, "v1", 2.0, 3.0, 4.0, 1, command=(1.5, -0.25)))  # the latest: 5 m off
+    board.on_message(keys.heartbeat(run, "v2"), _beat(config, "v2", 2.0, 0.0, 0.0, 1))
     board.table()
     assert board.vehicles["v1"].formation_error == pytest.approx(5.0)
-    assert board.vehicles["v1"].t == 1.05 and board.vehicles["v1"].command == (1.5, -0.25)
+    assert board.vehicles["v1"].t == 2.0 and board.vehicles["v1"].command == (1.5, -0.25)
     assert board.vehicles["v2"].formation_error == pytest.approx(0.0, abs=1e-9)
     assert np.isnan(board.vehicles["v3"].formation_error)  # not heard
 
 
-def test_other_runs_junk_and_strangers_change_nothing() -> None:
+def test_other_runs_junk_strangers_and_poses_change_nothing() -> None:
     board, config = _board()
     run = config.run.name
-    board.on_message(keys.pose(run, "v1"), _pose(config, "v1", 1.0, 3.0, 4.0, 0))
-    board.on_message(keys.pose(run, "v1"), _pose(config, "v1", 1.05, 300.0, 0.0, 1, instance=RUN_INSTANCE + 1))  # another run
-    board.on_message(keys.pose(run, "v2"), b"garbage")
-    board.on_message(keys.pose(run, "v3"), encode_fields("pose", 3, 1, 0, 0, 1.0, [0.0] * 10, instance=RUN_INSTANCE)[:-9])  # cut short
-    board.on_message(keys.pose(run, "ghost"), _pose(config, "v1", 1.0, 0.0, 0.0, 0))
+    board.on_message(keys.heartbeat(run, "v1"), _beat(config, "v1", 1.0, 3.0, 4.0, 0))
+    board.on_message(keys.heartbeat(run, "v1"), _beat(config, "v1", 2.0, 300.0, 0.0, 1, instance=RUN_INSTANCE + 1))  # another run
+    board.on_message(keys.heartbeat(run, "v2"), b"garbage")
+    board.on_message(keys.heartbeat(run, "v3"), _beat(config, "v3", 1.0, 0.0, 0.0, 0)[:-9])  # cut short
+    board.on_message(keys.heartbeat(run, "ghost"), _beat(config, "v1", 1.0, 0.0, 0.0, 0))
     board.on_message("not/a/fleet/key", b"{}")
+    # a pose or command, were a transport to deliver one, is not what the table shows
+    pose = encode_fields("pose", config.sysids["v2"], 1, 0, 0, 1.0, [0.0] * 10, instance=RUN_INSTANCE)
+    board.on_message(keys.pose(run, "v2"), pose)
+    board.on_message(keys.cmd(run, "v1"), encode_fields("cmd", config.sysids["v1"], 1, 1, 0, 3.0, [9.0, 9.0], instance=RUN_INSTANCE))
     board.table()
     assert board.vehicles["v1"].formation_error == pytest.approx(5.0) and board.vehicles["v1"].t == 1.0
+    assert board.vehicles["v1"].command == (1.0, 0.0)
     assert np.isnan(board.vehicles["v2"].formation_error) and np.isnan(board.vehicles["v3"].formation_error)
     assert "ghost" not in board.vehicles
 
