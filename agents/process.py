@@ -184,7 +184,7 @@ def run_role(
             if car.receivers[keys.world_pose(run, str(vehicle_name))][0].accepted == 0:
                 why = "never heard the world"
             return RoleResult(1, f"vehicle {vehicle_name}: {why} ({ended})")
-        return RoleResult(0, f"vehicle {vehicle_name}: {result.decisions} decisions ({ended})")
+        return RoleResult(0, f"vehicle {vehicle_name}: {result.decisions} decisions, {result.waits} waits for leaders ({ended})")
 
 
 def _failed(watch: RunWatch) -> bool:

@@ -43,7 +43,11 @@ from fleet.config import FleetConfig
 
 @dataclass
 class VehicleStats:
+    """What a vehicle did: tracking decisions, and measurements answered by standing still while a leader was
+    never heard (``waits``; at the start, until each leader's first decision has arrived)."""
+
     decisions: int = 0
+    waits: int = 0
     last: Decision | None = None
     modes: dict[str, int] = field(default_factory=dict)
 
@@ -293,6 +297,7 @@ class VehicleAgent:
             self._commanded = (message.header.t, (message.x, message.y, message.theta), (0.0, 0.0))
             self.decision_out.send(message.header.t, (message.header.seq, "wait", [], 0.0, 0.0, estimate, estimate_rate, estimate_t))
             self.heart.rates.tx += 2
+            self.stats.waits += 1
             return None
         t = decision.t
         self._commanded = (t, decision.pose, decision.command)

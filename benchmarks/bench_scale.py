@@ -1,7 +1,9 @@
 """Scale: `fleet up` of generated tree fleets at 20 Hz control.
 
-For each N: missed control ticks (world ticks a vehicle made no decision
-for), late world ticks, CPU (over the run itself: the world's last
+For each N: missed control ticks (world ticks a vehicle made no tracking
+decision for; also those it did not answer with any command: a vehicle
+whose leader was never heard answers by standing still, a wait, which at
+the start cascades down the tree one tick a level), late world ticks, CPU (over the run itself: the world's last
 ``duration`` seconds, start-up excluded) and RSS per agent, formation
 error, and how much of what was sent the log holds. Prints a table, then
 one JSON line.
@@ -147,14 +149,18 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     logs = out.with_name(out.stem + ".logs")
     world_line = (logs / "world.log").read_text().strip().splitlines()[-1]
     ticks, late = (int(x) for x in re.search(r"world: (\d+) ticks, (\d+) late", world_line).groups())
-    decisions = []
+    decisions, waits = [], []
     vehicle_logs = [log for _child, log in nulls.values()] if null else [logs / f"{v['name']}.log" for v in data["vehicles"]]
     for log in vehicle_logs:
         text = log.read_text().strip()
         found = re.search(r"(\d+) decisions", text.splitlines()[-1]) if text else None
         decisions.append(int(found.group(1)) if found else 0)
+        found = re.search(r"(\d+) waits", text.splitlines()[-1]) if text else None
+        waits.append(int(found.group(1)) if found else 0)
     missed = sum(max(0, ticks - d) for d in decisions)
     worst_answered = 100.0 * min(min(d, ticks) for d in decisions) / ticks
+    # any command: a tracking decision or a wait (standing still, a leader never heard)
+    worst_commanded = 100.0 * min(min(d + w, ticks) for d, w in zip(decisions, waits)) / ticks
     if null:  # null vehicles stand still: no formation to compare
         errors, sim_errors = [float("nan")], np.array([float("nan")])
     else:
@@ -187,6 +193,9 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
         "late_world_ticks": late,
         "missed_ticks_pct": 100.0 * missed / (ticks * n),
         "worst_vehicle_answered_pct": worst_answered,
+        "worst_vehicle_commanded_pct": worst_commanded,
+        "waits": sum(waits),
+        "unanswered_ticks": sum(max(0, ticks - d - w) for d, w in zip(decisions, waits)),
         "vehicle_cpu_pct_mean": float(np.nanmean(cpu_per_vehicle)) if cpu_per_vehicle else float("nan"),
         "vehicle_cpu_pct_sum": float(np.nansum(cpu_per_vehicle)),
         "vehicle_rss_mb_mean": sum(rss_peak[p] for p in vehicle_pids) / max(1, len(vehicle_pids)),
@@ -218,7 +227,7 @@ def main() -> None:
         for n in (int(x) for x in args.sizes.split(",")):
             row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles)
             results.append(row)
-            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
+            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} % by tracking; {row['waits']} waits for leaders, {row['unanswered_ticks']} ticks unanswered, the worst vehicle commanded {row['worst_vehicle_commanded_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
                   f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, router {row['router_cpu_pct']:.0f} %, "
                   f"launcher {row['launcher_cpu_pct']:.0f} %, all of them {row['all_agents_cpu_pct']:.0f} % of {100 * (os.cpu_count() or 1)} %, "

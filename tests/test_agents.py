@@ -141,13 +141,14 @@ def test_vehicle_waits_for_leaders_then_decides_on_fresh_samples() -> None:
     feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1, []]))
     assert agent.pending is not None  # waits for its leader
     assert agent.decide() is None  # the wait ran out with no leader heard: stand still
+    assert (agent.stats.decisions, agent.stats.waits) == (0, 1)
     assert decode("cmd", [p for k, p in agent.bus.published if k.endswith("/cmd")][-1]).v == 0.0
     # a measurement at t = 0.05 with the leader's sample still at t = 0: wait, then decide when it arrives
     _feed_leaders(feeder, config, {"r": (0.0, -6.0, 0.0)}, 0, 0.0)
     feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 1, 0, 0.05, [-2.0, -4.0, 0.1, []]))
     assert agent.pending is not None and agent.stats.decisions == 0  # its leader's sample is from t = 0: wait
     _feed_leaders(feeder, config, {"r": (0.12, -6.0, 0.02)}, 1, 0.05)
-    assert agent.pending is None and agent.stats.decisions == 1
+    assert agent.pending is None and (agent.stats.decisions, agent.stats.waits) == (1, 1)
     made = agent.stats.last
     assert made is not None and made.t == 0.05 and made.leader_age == (0.0,)
     assert made.used == (("r", 1, 1, 0),)
