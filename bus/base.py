@@ -26,6 +26,11 @@ class Bus(Protocol):
         """Send `payload` on `key` (a concrete key, no wildcards)."""
         ...
 
+    def advertise(self, key: str) -> None:
+        """Get ready to publish on `key` (a concrete key), so that the first :meth:`publish` costs no more than
+        the others: a process does it for each of its keys as it starts, before its first message is due."""
+        ...
+
     def subscribe(self, key: str, callback: Callback) -> None:
         """Call ``callback(key, payload)`` for every sample matching `key`.
 

@@ -61,6 +61,7 @@ class LinkPublisher:
         self.sender = sender
         self._clock = clock
         self.seq = 0
+        bus.advertise(key)
 
     def send(self, t: float, values: Sequence[object]) -> bytes:
         """Publish the body `values` (model field order) at simulated time `t`."""

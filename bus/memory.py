@@ -17,6 +17,7 @@ class MemoryBus:
         self._servers: dict[str, Server] = servers if servers is not None else {}
         self._mine: list[tuple[str, Callback]] = []
         self.published: list[tuple[str, bytes]] = []
+        self.advertised: list[str] = []
         self.closed = False
 
     def sibling(self) -> MemoryBus:
@@ -29,6 +30,10 @@ class MemoryBus:
         for pattern, callback in list(self._hub):
             if key_matches(pattern, key):
                 callback(key, payload)
+
+    def advertise(self, key: str) -> None:
+        self._check_open()
+        self.advertised.append(key)
 
     def subscribe(self, key: str, callback: Callback) -> None:
         self._check_open()

@@ -141,6 +141,21 @@ class ZenohBus:
         self._publish_lock = threading.Lock()
         self._closed = False
 
+    def advertise(self, key: str) -> None:
+        """Declare the publisher of `key` now: its declaration took 10-200 us at the first put (the world's
+        first tick at N = 100 sent its poses in 12 ms, the later ones in 0.7 ms)."""
+        with self._publish_lock:
+            if not self._closed and not self.settings.secured:
+                self._publisher(key)
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        """The declared publisher of `key` (under the publish lock)."""
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._session.declare_publisher(key)
+            self._publishers[key] = publisher
+        return publisher
+
     def publish(self, key: str, payload: bytes) -> None:
         with self._publish_lock:
             if self._closed:
@@ -150,11 +165,7 @@ class ZenohBus:
                 # are denied (its later messages no longer match the rules); the session's own put passes
                 self._session.put(key, payload)
                 return
-            publisher = self._publishers.get(key)
-            if publisher is None:
-                publisher = self._session.declare_publisher(key)
-                self._publishers[key] = publisher
-            publisher.put(payload)
+            self._publisher(key).put(payload)
 
     def subscribe(self, key: str, callback: Callback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

@@ -49,6 +49,30 @@ def test_close_while_other_threads_publish_raises_nowhere() -> None:
         assert errors == []
 
 
+def test_a_process_declares_its_publishers_as_it_starts_not_at_its_first_message() -> None:
+    """LinkPublisher advertises its key: the declaration is not paid by the first message (the world's first tick)."""
+    from bus.clock import SystemClock
+    from bus.link import LinkPublisher, Sender
+
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    heard: list[bytes] = []
+    with ZenohBus(BusSettings("peer", (hub,), ())) as sender, ZenohBus(BusSettings("peer", (), (hub,))) as receiver:
+        receiver.subscribe("test/advertise/cmd", lambda key, payload: heard.append(payload))
+        publisher = LinkPublisher(sender, "test/advertise/cmd", "cmd", Sender(1, 1), SystemClock())
+        assert list(sender._publishers) == ["test/advertise/cmd"]  # declared before anything was sent
+        sender.advertise("test/advertise/cmd")  # again: the same publisher
+        assert len(sender._publishers) == 1
+
+        def arrived() -> bool:
+            publisher.send(0.0, (1.0, 0.0))
+            return bool(heard)
+
+        assert wait_for(arrived, timeout=20, poll=0.05)
+        assert len(sender._publishers) == 1
+    sender.advertise("test/advertise/other")  # closed: nothing, and no error
+    assert list(sender._publishers) == ["test/advertise/cmd"]
+
+
 
 @pytest.mark.parametrize("callbacks", ["thread", "transport", "queue"])
 def test_callbacks_run_on_a_thread_per_subscription_or_on_the_transports(callbacks: str) -> None:
