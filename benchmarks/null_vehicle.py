@@ -167,7 +167,7 @@ class NullVehicle:
             return
         payload = encode_fields("heartbeat", self.sysid, COMPID_CONTROLLER, self.heartbeat_seq, time.time_ns(), 0.0,
                                 ["vehicle", "running", self.subscriptions, {}, 0.0, 0.0, {}, os.getpid(), socket.gethostname(),
-                                 False, []], self.boot, self.instance)
+                                 False, [], None, None, None], self.boot, self.instance)
         self.heartbeat.put(payload)
         self.heartbeat_seq += 1
 

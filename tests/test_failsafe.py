@@ -98,7 +98,7 @@ def test_vehicle_delays_injected_messages_and_declares_lost_links() -> None:
     clock.advance(1.2)
     agent.check_links()
     assert [e["what"] for e in events] == ["link_lost"] and events[0]["leader"] == "r"
-    feeder.publish(keys.heartbeat("triangle", "r"), encode_fields("heartbeat", 4, 1, 0, clock.wall_ns(), 0.0, ["reference", "ok", [], {}, 0.0, 0.0, {}, 0, "", False, []]))
+    feeder.publish(keys.heartbeat("triangle", "r"), encode_fields("heartbeat", 4, 1, 0, clock.wall_ns(), 0.0, ["reference", "ok", [], {}, 0.0, 0.0, {}, 0, "", False, [], None, None, None]))
     assert [e["what"] for e in events] == ["link_lost"]  # its heartbeat is delayed too
     clock.advance(0.31)
     agent.release_delayed()
