@@ -207,6 +207,10 @@ class StopFlag:
     def is_set(self) -> bool:
         return self._set
 
+    def fileno(self) -> int:
+        """Readable once set: for a select that also waits on something else (a vehicle's :class:`agents.alarm.Alarm`)."""
+        return self._read
+
     def wait(self, timeout: float | None = None) -> bool:
         if not self._set:
             try:

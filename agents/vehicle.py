@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import select
 import threading
 from dataclasses import dataclass, field
 
 
+from agents.alarm import Alarm
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
 from agents.controller import Decision, VehicleController
 from bus import clock_sync, keys
@@ -125,6 +127,9 @@ class VehicleAgent:
         self._commanded: tuple[float, tuple[float, float, float], tuple[float, float]] | None = None
         self._delayed: list[tuple[float, int, str, bytes, int]] = []  # (release, order, key, payload, arrival)
         self._order = itertools.count()
+        # wakes the main thread at the next deadline set on a transport thread (while run() sleeps)
+        self._alarm: Alarm | None = None
+        self._alarm_at: float | None = None  # monotonic s it is set for
         # handled on the transport's thread, under a lock: a hand-off to another thread
         # would add a context switch to every decision's latency
         # re-entrant: a bus may answer a clock exchange at once, on the thread that asked under it
@@ -152,8 +157,22 @@ class VehicleAgent:
                 if fate.delay > 0:
                     release = self.clock.monotonic() + fate.delay / self.speed
                     heapq.heappush(self._delayed, (release, next(self._order), key, payload, arrival))
+                    self._rearm()
                     return
             self.handle(key, payload, arrival)
+            self._rearm()
+
+    def _rearm(self) -> None:
+        """Set the alarm for the earliest deadline: the pending measurement's, or the next delayed
+        message's (under the lock). One system call when it changes, none otherwise."""
+        if self._alarm is None:
+            return
+        due = self.pending_deadline if self.pending is not None else None
+        if self._delayed and (due is None or self._delayed[0][0] < due):
+            due = self._delayed[0][0]
+        if due != self._alarm_at:
+            self._alarm_at = due
+            self._alarm.set(None if due is None else due - self.clock.monotonic())
 
     def release_delayed(self) -> None:
         """Handle the delayed messages whose time has come (call under the lock)."""
@@ -344,8 +363,20 @@ class VehicleAgent:
         world was heard within `start_timeout` s; :attr:`ended` says why.
         """
         started = self.clock.monotonic()
+        alarm = Alarm()
         with self._lock:
+            self._alarm, self._alarm_at = alarm, None
+            self._rearm()
             self.beat()
+        try:
+            self._loop(stop, alarm, started, start_timeout)
+        finally:
+            with self._lock:
+                self._alarm = None
+            alarm.close()
+        return self.stats
+
+    def _loop(self, stop: Stop, alarm: Alarm, started: float, start_timeout: float | None) -> None:
         while not stop.is_set():
             self.ended = self.watch.ended()
             if not self.ended and start_timeout is not None and self.watch.heard_at is None and self._world_silent(started, start_timeout):
@@ -354,7 +385,7 @@ class VehicleAgent:
                 break
             with self._lock:
                 wake = self.next_wake()
-            stop.wait(timeout=min(0.2, max(0.0005, wake - self.clock.monotonic())))
+            _sleep(stop, alarm, min(0.2, max(0.0005, wake - self.clock.monotonic())))
             with self._lock:
                 self.release_delayed()
                 if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
@@ -363,11 +394,24 @@ class VehicleAgent:
                 self.check_measurements()
                 if self.heart.due():
                     self.beat()
-        return self.stats
+                self._alarm_at = None  # it fired or not: set it anew for what is left
+                self._rearm()
 
     def _world_silent(self, started: float, timeout: float) -> bool:
         own = self.receivers[keys.world_pose(self.config.run.name, self.name)][0]
         return own.accepted == 0 and self.clock.monotonic() - started > timeout
+
+
+def _sleep(stop: Stop, alarm: Alarm, timeout: float) -> None:
+    """Up to `timeout` s, until `alarm` fires or `stop` is set (at once if it has a file descriptor,
+    as :class:`agents.common.StopFlag` has; a ``threading.Event`` is seen at the latest after `timeout`)."""
+    fileno = getattr(stop, "fileno", None)
+    descriptors = [alarm.fileno()] + ([fileno()] if callable(fileno) else [])
+    try:
+        select.select(descriptors, [], [], timeout)
+    except (OSError, ValueError):  # a descriptor closed under us: the run is ending
+        stop.wait(timeout)
+    alarm.acknowledge()
 
 
 def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: Stop, speed: float = 1.0, instance: int = 0,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -186,6 +187,73 @@ def test_a_vehicles_heartbeat_carries_its_latest_pose_and_command_for_the_live_t
     agent.beat()
     beat = last_beat()
     assert (beat.header.t, beat.pose_t, beat.pose, beat.command) == (0.05, 0.05, (-2.1, -4.0, 0.1), made.command)
+
+
+def _running_vehicle(config, name: str):
+    """A vehicle on the in-memory bus and the wall clock, its main loop on a thread (stopped by the caller)."""
+    from agents.common import StopFlag
+    from bus.clock import SystemClock
+
+    network = MemoryBus()
+    agent = VehicleAgent(config, name, network.sibling(), SystemClock())
+    stop = StopFlag()
+    thread = threading.Thread(target=agent.run, args=(stop,), daemon=True)
+    thread.start()
+    return agent, network.sibling(), stop, thread
+
+
+def _seconds_until(condition, limit: float = 2.0) -> float:
+    started = time.monotonic()
+    while not condition() and time.monotonic() - started < limit:
+        time.sleep(0.0005)
+    return time.monotonic() - started
+
+
+def test_a_vehicle_whose_leaders_are_late_decides_at_its_leader_wait_while_its_main_thread_sleeps() -> None:
+    """The deadline is set on the transport's thread after the main thread went to sleep: its alarm wakes it
+    (before, it slept on for up to 0.2 s, or until the next measurement: 26-193 ms for a 25 ms wait)."""
+    config = _triangle()
+    wait = config.run.leader_wait_s
+    agent, feeder, stop, thread = _running_vehicle(config, "v1")
+    try:
+        _feed_leaders(feeder, config, {"r": (0.0, -6.0, 0.0)}, 0, 0.0)
+        feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1, []]))
+        assert agent.stats.decisions == 1
+        delays = []
+        for k in range(1, 6):
+            time.sleep(0.05 + 0.037 * k)  # at another phase of the main loop's sleep each time
+            feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, k, 0, 0.05 * k, [-2.0, -4.0, 0.1, []]))
+            delays.append(_seconds_until(lambda k=k: agent.stats.decisions == k + 1))  # no sample of r at 0.05 k
+            _feed_leaders(feeder, config, {"r": (0.1 * k, -6.0, 0.0)}, k, 0.05 * k)
+        assert agent.stats.decisions == 6
+        assert min(delays) >= 0.9 * wait  # it waited for its leader
+        assert max(delays) < wait + 0.095, delays
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert not thread.is_alive()
+
+
+def test_a_delayed_message_is_released_on_time_while_the_main_thread_sleeps() -> None:
+    data = config_dict("triangle")
+    data["faults"] = [{"link": "r->v1", "delay_ms": 30}]
+    config = parse_config(data)
+    agent, feeder, stop, thread = _running_vehicle(config, "v1")
+    try:
+        delays = []
+        for k in range(5):
+            time.sleep(0.05 + 0.037 * k)
+            before = agent.links["r"].receivers["pose"].accepted
+            feeder.publish(keys.pose("triangle", "r"), encode_fields("pose", config.sysids["r"], 1, k, 0, 0.05 * k,
+                                                                    [0, -6, 0, 0, 0, 0, 2.4, 0.4, 0.0, 0.0]))
+            assert agent.links["r"].receivers["pose"].accepted == before  # held back
+            delays.append(_seconds_until(lambda before=before: agent.links["r"].receivers["pose"].accepted == before + 1))
+        assert min(delays) >= 0.027
+        assert max(delays) < 0.03 + 0.06, delays
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert not thread.is_alive()
 
 
 def test_world_stops_a_vehicle_whose_commands_answer_old_measurements_and_resumes_it() -> None:
