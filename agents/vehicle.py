@@ -28,6 +28,7 @@ import heapq
 import itertools
 import select
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 
@@ -369,14 +370,14 @@ class VehicleAgent:
             self._rearm()
             self.beat()
         try:
-            self._loop(stop, alarm, started, start_timeout)
+            self._loop(stop, alarm, _sleeper(stop, alarm), started, start_timeout)
         finally:
             with self._lock:
                 self._alarm = None
             alarm.close()
         return self.stats
 
-    def _loop(self, stop: Stop, alarm: Alarm, started: float, start_timeout: float | None) -> None:
+    def _loop(self, stop: Stop, alarm: Alarm, sleep: Callable[[float], None], started: float, start_timeout: float | None) -> None:
         while not stop.is_set():
             self.ended = self.watch.ended()
             if not self.ended and start_timeout is not None and self.watch.heard_at is None and self._world_silent(started, start_timeout):
@@ -385,7 +386,7 @@ class VehicleAgent:
                 break
             with self._lock:
                 wake = self.next_wake()
-            _sleep(stop, alarm, min(0.2, max(0.0005, wake - self.clock.monotonic())))
+            sleep(min(0.2, max(0.0005, wake - self.clock.monotonic())))
             with self._lock:
                 self.release_delayed()
                 if self.pending is not None and self.clock.monotonic() >= self.pending_deadline:
@@ -402,16 +403,24 @@ class VehicleAgent:
         return own.accepted == 0 and self.clock.monotonic() - started > timeout
 
 
-def _sleep(stop: Stop, alarm: Alarm, timeout: float) -> None:
-    """Up to `timeout` s, until `alarm` fires or `stop` is set (at once if it has a file descriptor,
-    as :class:`agents.common.StopFlag` has; a ``threading.Event`` is seen at the latest after `timeout`)."""
+def _sleeper(stop: Stop, alarm: Alarm) -> Callable[[float], None]:
+    """``sleep(timeout)``: up to `timeout` s, until `alarm` fires or `stop` is set (at once if it has a file
+    descriptor, as :class:`agents.common.StopFlag` has; a ``threading.Event`` is seen after `timeout`).
+    ``poll``, not ``select``: a test process may hold descriptors beyond select's 1024."""
+    poller = select.poll()
+    poller.register(alarm.fileno(), select.POLLIN)
     fileno = getattr(stop, "fileno", None)
-    descriptors = [alarm.fileno()] + ([fileno()] if callable(fileno) else [])
-    try:
-        select.select(descriptors, [], [], timeout)
-    except (OSError, ValueError):  # a descriptor closed under us: the run is ending
-        stop.wait(timeout)
-    alarm.acknowledge()
+    if callable(fileno):
+        poller.register(fileno(), select.POLLIN)
+
+    def sleep(timeout: float) -> None:
+        try:
+            poller.poll(timeout * 1000.0)
+        except (OSError, ValueError):  # a descriptor closed under us: the run is ending
+            stop.wait(timeout)
+        alarm.acknowledge()
+
+    return sleep
 
 
 def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: Stop, speed: float = 1.0, instance: int = 0,
