@@ -8,7 +8,7 @@ the start cascades down the tree one tick a level), late world ticks, CPU (over 
 error, and how much of what was sent the log holds. Prints a table, then
 one JSON line.
 
-    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--null-vehicles]
+    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--leader-wait S] [--null-vehicles]
 
 With ``--null-vehicles`` the vehicles are `null_vehicle.py` processes (a vehicle's traffic on raw
 zenoh-python, no control) and the rest of the fleet is its own: the floor a vehicle process pays.
@@ -96,11 +96,15 @@ def logged_pct(out: Path) -> float:
     return 100.0 * held / sent if sent else float("nan")
 
 
-def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0, null: bool = False) -> dict[str, float]:
+def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0, null: bool = False,
+             leader_wait: float | None = None) -> dict[str, float]:
     """One `fleet up` of an N-vehicle tree; with `null`, its vehicles are :mod:`null_vehicle` processes
-    (a vehicle's traffic on raw zenoh-python) and the rest is fleet's own."""
+    (a vehicle's traffic on raw zenoh-python) and the rest is fleet's own. `leader_wait`: ``run.leader_wait``
+    (None: the default, half a control period)."""
     data = tree_config_data(n, duration=duration, dt=0.01, log_rate=2.0, name=f"scale{n}")
     data["run"]["control_rate"] = 20.0
+    if leader_wait is not None:
+        data["run"]["leader_wait"] = leader_wait
     data["bus"] = {"mode": mode}
     config_path = tmp / f"scale{n}.toml"
     config_path.write_text(dump_toml(data))
@@ -218,6 +222,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode of the agents (client: via a router)")
     parser.add_argument("--vehicle-nice", type=int, default=0, help="fleet up --vehicle-nice: the vehicles' nice increment")
+    parser.add_argument("--leader-wait", type=float, default=None,
+                        help="run.leader_wait, s (default: half a control period): how long a vehicle waits for its leaders' samples")
     parser.add_argument("--null-vehicles", action="store_true",
                         help="the floor: each vehicle a null_vehicle.py process (its traffic on raw zenoh-python, no control)")
     args = parser.parse_args()
@@ -225,7 +231,7 @@ def main() -> None:
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
-            row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles)
+            row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles, args.leader_wait)
             results.append(row)
             print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} % by tracking; {row['waits']} waits for leaders, {row['unanswered_ticks']} ticks unanswered, the worst vehicle commanded {row['worst_vehicle_commanded_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
@@ -237,6 +243,7 @@ def main() -> None:
     figures["zenoh_runtime"] = runtime
     figures["mode"] = args.mode
     figures["vehicle_nice"] = args.vehicle_nice
+    figures["leader_wait_s"] = args.leader_wait if args.leader_wait is not None else "default"
     figures["null_vehicles"] = args.null_vehicles
     print(json.dumps(figures))
 
