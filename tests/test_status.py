@@ -78,3 +78,19 @@ def test_heartbeats_and_the_world_clock_count_at_once() -> None:
     status = board.vehicles["v2"]  # without drawing the table
     assert (status.status, status.leader_age, status.rx_rate, status.host) == ("running", {"v1": 0.05}, 61.0, "h1 (4242)")
     assert board.world_t == 12.5 and board.world_finished
+
+
+def test_a_body_frame_formation_is_composed_at_the_time_each_heartbeat_carries() -> None:
+    config = parse_config(config_dict("wedge_body"))
+    board = StatusBoard(config, instance=RUN_INSTANCE)
+    assert config.graph.has_body_frame
+    run = config.run.name
+    for name, t, (dx, dy) in (("v1", 3.0, (3.0, 4.0)), ("v2", 3.0, (0.0, 0.0)), ("v2", 7.5, (6.0, 8.0))):
+        ref = config.reference_model.state(t)
+        place = config.graph.formation_positions(ref.pose, ref.refvel)[0][config.graph.index(name)]
+        header = Header(sysid=config.sysids[name], compid=1, seq=int(t * 10), stamp=0, t=t, instance=RUN_INSTANCE)
+        beat = Heartbeat(header=header, role="vehicle", pose_t=t, pose=(place[0] + dx, place[1] + dy, 0.0), command=(1.0, 0.0))
+        board.on_message(keys.heartbeat(run, name), encode(beat))
+    board.table()
+    assert board.vehicles["v1"].formation_error == pytest.approx(5.0)
+    assert board.vehicles["v2"].formation_error == pytest.approx(10.0) and board.vehicles["v2"].t == 7.5
