@@ -370,14 +370,14 @@ class VehicleAgent:
             self._rearm()
             self.beat()
         try:
-            self._loop(stop, alarm, _sleeper(stop, alarm), started, start_timeout)
+            self._loop(stop, _sleeper(stop, alarm), started, start_timeout)
         finally:
             with self._lock:
                 self._alarm = None
             alarm.close()
         return self.stats
 
-    def _loop(self, stop: Stop, alarm: Alarm, sleep: Callable[[float], None], started: float, start_timeout: float | None) -> None:
+    def _loop(self, stop: Stop, sleep: Callable[[float], None], started: float, start_timeout: float | None) -> None:
         while not stop.is_set():
             self.ended = self.watch.ended()
             if not self.ended and start_timeout is not None and self.watch.heard_at is None and self._world_silent(started, start_timeout):
@@ -395,7 +395,9 @@ class VehicleAgent:
                 self.check_measurements()
                 if self.heart.due():
                     self.beat()
-                self._alarm_at = None  # it fired or not: set it anew for what is left
+                # set anew even for an unchanged deadline: the alarm may have fired (and been acknowledged)
+                # a hair before the clock read it due, and nothing would set it again
+                self._alarm_at = None
                 self._rearm()
 
     def _world_silent(self, started: float, timeout: float) -> bool:

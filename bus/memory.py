@@ -17,7 +17,6 @@ class MemoryBus:
         self._servers: dict[str, Server] = servers if servers is not None else {}
         self._mine: list[tuple[str, Callback]] = []
         self.published: list[tuple[str, bytes]] = []
-        self.advertised: list[str] = []
         self.closed = False
 
     def sibling(self) -> MemoryBus:
@@ -32,8 +31,7 @@ class MemoryBus:
                 callback(key, payload)
 
     def advertise(self, key: str) -> None:
-        self._check_open()
-        self.advertised.append(key)
+        self._check_open()  # nothing to declare in memory
 
     def subscribe(self, key: str, callback: Callback) -> None:
         self._check_open()
