@@ -156,8 +156,8 @@ class LogWriterProcess:
             self._receive(READY)
             self._config_sent.join()
             self._ready = True
-        elif self._connection.poll():  # after READY the child speaks only to fail
-            self._receive(READY)
+        elif self._connection.poll():  # after READY the child speaks only to fail: raised here
+            self._receive(FAILED)
         for snap in self._pending:
             self._send((SNAPSHOT, snap))
         self._pending.clear()
