@@ -21,6 +21,7 @@ Ctrl-C reaches the parent, which then closes the pipe.
 
 from __future__ import annotations
 
+import pickle
 import signal
 import subprocess
 import sys
@@ -95,10 +96,10 @@ def _send_failure(connection: Connection, error: Exception) -> None:
             continue
 
 
-def _send_quietly(connection: Connection, message: object) -> None:
-    """Send `message`; a child that died first is reported by the next receive, not here."""
+def _send_quietly(connection: Connection, payload: bytes) -> None:
+    """Send a pickled message; a child that died first is reported by the next receive, not here."""
     try:
-        connection.send(message)
+        connection.send_bytes(payload)  # framed as Connection.send frames a message: the child's recv() unpickles it
     except OSError:
         pass
 
@@ -135,8 +136,11 @@ class LogWriterProcess:
     def _start(self, config: FleetConfig, out: str | Path, child_end: Connection) -> None:
         child_end.close()  # so that the child's end closing reads as EOF here
         # the config (380 kB pickled at N = 1000) fills the socket's buffer: sent from a thread, so that the
-        # simulation is built while the child imports; the child has read it all before it says READY
-        self._config_sent = threading.Thread(target=_send_quietly, args=(self._connection, (config, str(out))),
+        # simulation is built while the child imports; the child has read it all before it says READY.
+        # Pickled here, not in that thread: building the simulation fills the config's cached properties,
+        # and a dict that grows while it is pickled fails the pickling (the child then waited for ever)
+        payload = pickle.dumps((config, str(out)), protocol=pickle.HIGHEST_PROTOCOL)
+        self._config_sent = threading.Thread(target=_send_quietly, args=(self._connection, payload),
                                              name="fleet-sim-log-config", daemon=True)
         self._config_sent.start()
 

@@ -174,6 +174,31 @@ def test_a_killed_parent_leaves_a_finished_file_and_no_child(tmp_path: Path) -> 
     assert len(topics) >= 101 * (3 * 200 + 2)  # at least what was sent: the first 5 s at 20 Hz
 
 
+FRESH_CONFIG = """
+import sys
+from fleet.config import parse_config
+from fleet.generate import tree_config_data
+from fleet.sim_log import simulate_to_log
+kept = simulate_to_log(parse_config(tree_config_data(1000, duration=0.05, log_rate=20.0)), sys.argv[1], writer_process=True)
+print(len(kept.run.series))
+"""
+
+
+def test_a_config_fresh_from_parsing_is_sent_whole_while_the_simulation_is_built(tmp_path: Path) -> None:
+    """Building the simulation fills the config's cached properties: the config was pickled beside it, in
+    a thread, which then failed (a dict changed size) and left the child waiting for ever (2 of 2 runs)."""
+    path = tmp_path / "fresh.mcap"
+    done = subprocess.run([sys.executable, "-c", FRESH_CONFIG, str(path)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "dictionary changed size" not in done.stderr
+    assert done.stdout.split() == ["1001"]  # the vehicles and the reference
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_summary() is not None
+        kinds = Counter(channel.topic.rsplit("/", 1)[-1] for _schema, channel, _message in reader.iter_messages())
+    assert kinds["cmd"] == 2 * 1000 and kinds["pose"] == 2 * 1001  # t = 0 and 0.05 at 20 Hz, every vehicle (and the reference's pose)
+
+
 def test_long_runs_take_the_writer_process_by_default() -> None:
     assert logged_messages(_config("triangle", duration=2.0)) < WRITER_PROCESS_ABOVE
     big = _config("triangle", duration=1000.0, log_rate=10.0)
