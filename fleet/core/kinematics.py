@@ -62,11 +62,17 @@ def integrate_unicycle(
     turn = omega * dt
     half = 0.5 * turn
     # chord of the arc: v dt sin(half)/half; sin(h)/h is exact in floating
-    # point for tiny h, so only h == 0 needs guarding
-    safe_half = np.where(half == 0.0, 1.0, half)
-    chord = v * dt * np.where(half == 0.0, 1.0, np.sin(half) / safe_half)
+    # point for tiny h, so only h == 0 needs guarding: there the divisor is 1
+    # (h + True) and sin(0)/1 + True = 1 (elsewhere + False adds an exact 0)
+    straight = half == 0.0
+    sinc = np.sin(half)
+    sinc /= half + straight
+    sinc += straight
+    chord = v * dt * sinc
     mid_heading = pose[..., 2] + half
-    out = np.empty(np.broadcast_shapes(pose.shape, v.shape + (3,)))
+    # the usual shapes, (N, 3) with (N,), without broadcast_shapes (microseconds a call)
+    shape = pose.shape if v.shape == pose.shape[:-1] else np.broadcast_shapes(pose.shape, v.shape + (3,))
+    out = np.empty(shape)
     out[..., 0] = pose[..., 0] + chord * np.cos(mid_heading)
     out[..., 1] = pose[..., 1] + chord * np.sin(mid_heading)
     out[..., 2] = wrap_angle(pose[..., 2] + turn)
