@@ -158,6 +158,7 @@ class Simulation:
         self._edge_zeros = np.zeros(len(edges.leader))
         self._edge_errors = np.zeros((len(edges.leader), 3))  # the pipeline resolves (and copies) the vehicles' rows
         self._edge_heard = np.ones(len(edges.leader), dtype=bool)
+        self._vertex_pose, self._vertex_refvel, self._vertex_rate = np.empty((n + 1, 3)), np.empty((n + 1, 2)), np.empty((n + 1, 2))
         self._safety = config.safety.params if config.safety is not None else None
         self._events_seen = 0
         self._decided_at = -1  # step of the latest decision
@@ -200,9 +201,11 @@ class Simulation:
         """No faults: one pipeline call for the whole fleet."""
         n, leader = self.n, self._leader
         ref_pose, ref_refvel, ref_rate, _speed = self._reference_row()
-        vertex_pose = np.concatenate([self._pose, ref_pose[None, :]])
-        vertex_refvel = np.concatenate([self._refvel, ref_refvel[None, :]])  # vehicle rows are resolved in the call
-        vertex_rate = np.concatenate([self._rate, ref_rate[None, :]])
+        # the vertices' rows (row N the reference) in buffers of the run: only gathered from below
+        vertex_pose, vertex_refvel, vertex_rate = self._vertex_pose, self._vertex_refvel, self._vertex_rate
+        vertex_pose[:n], vertex_pose[n] = self._pose, ref_pose
+        vertex_refvel[:n], vertex_refvel[n] = self._refvel, ref_refvel  # vehicle rows are resolved in the call
+        vertex_rate[:n], vertex_rate[n] = self._rate, ref_rate
         # np.take is several times faster than fancy indexing for row gathers
         vertex_cos = np.cos(vertex_pose[:, 2])
         vertex_sin = np.sin(vertex_pose[:, 2])
