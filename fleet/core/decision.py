@@ -215,15 +215,24 @@ class Commands:
     leader_refvel: Array
 
 
-def _here(samples: EdgeSamples) -> tuple[NDArray[np.intp], NDArray[np.bool_]] | None:
-    """Edges whose leader decides in the same call: (each edge's leader row, 0 where not; the mask of
-    those edges), or None if there are none."""
+def _here(samples: EdgeSamples) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
+    """Edges whose leader decides in the same call: (each edge's leader row, 0 where not; the indices
+    of the other edges), or None if there are none."""
     if samples.chain is not None:
-        return (samples.chain.leader_row, samples.chain.chained) if samples.chain.any_chained else None
+        return (samples.chain.leader_row, samples.chain.unchained) if samples.chain.any_chained else None
     if samples.decided_here is None:
         return None
     mask = samples.decided_here >= 0
-    return (np.where(mask, samples.decided_here, 0), mask) if mask.any() else None
+    return (np.where(mask, samples.decided_here, 0), np.flatnonzero(~mask)) if mask.any() else None
+
+
+def _decided_or_sampled(decided: Array, rows: NDArray[np.intp], unchained: NDArray[np.intp], sampled: Array) -> Array:
+    """Per edge, its leader's row of `decided` (this call's results), but `sampled` on the `unchained`
+    edges: ``np.where(chained, decided[rows], sampled)`` with a gather and a few rows set (a new array)."""
+    out = decided.take(rows, axis=0)
+    if unchained.size:
+        out[unchained] = sampled.take(unchained, axis=0)
+    return out
 
 
 def _per_follower_max(values: Array, follower: NDArray[np.intp], n: int) -> Array:
@@ -319,8 +328,7 @@ def decide_commands(
             estimate[fresh] = mean[fresh] / total[fresh, None]
     here = _here(samples)
     if here is not None:  # leaders deciding in this call: their estimates of this instant
-        rows, mask = here
-        leader_refvel = np.where(mask[:, None], estimate.take(rows, axis=0), leader_refvel)
+        leader_refvel = _decided_or_sampled(estimate, *here, leader_refvel)
     if setpoint_feedforward:
         if here is not None:
             raise ValueError("the setpoint feedforward needs every leader's command of the instant: decide level by level")
@@ -332,9 +340,8 @@ def decide_commands(
         error = tracking_errors(pose, leader_pose, edges.offset, edges.share, follower, pose_trig=pose_trig, leader_trig=leader_trig)
     leader_error = samples.error
     if here is not None:  # and their errors of this instant (zeros from those not acting)
-        rows, mask = here
         passed = error if all_acting else np.where(acting[:, None], error, 0.0)
-        leader_error = np.where(mask[:, None], passed.take(rows, axis=0), leader_error)
+        leader_error = _decided_or_sampled(passed, *here, leader_error)
     if law.law == "basic":
         reference = leader_refvel.take(edges.reference_edge, axis=0)
         feedforward = motion if setpoint_feedforward else reference
@@ -396,11 +403,10 @@ def command_rates(t: float, mode: NDArray[np.int8], command: Array, previous_com
     acted (`last_t` as before this decision); zero for a follower not acting,
     or acting for the first time since it waited or stopped.
     """
-    acting = (mode == TRACK) | (mode == PREDICT)
     span = t - last_t
-    valid = acting & (span > 0.0)  # NaN last_t compares False
-    if valid.all():  # the common case, without the masks (the same values)
+    if (mode == TRACK).all() and (span > 0.0).all():  # the common case, without the masks (the same values)
         return backward_rate(command, previous_command, span[:, None])
+    valid = ((mode == TRACK) | (mode == PREDICT)) & (span > 0.0)  # NaN last_t compares False
     out = np.zeros(command.shape)
     if valid.any():
         out[valid] = backward_rate(command[valid], previous_command[valid], span[valid, None])

@@ -176,6 +176,8 @@ class ChainPlan:
         Empty (K = 0: the sweeps are used) where that would be more work than the sweeps.
     path_coef : ndarray, shape (K, 1)
     path_bins : ndarray of int, shape (2K,)
+    unchained : ndarray of int, shape (E - C,)
+        The other edges, ascending (where the pipeline keeps the samples' own values).
     """
 
     chained: NDArray[np.bool_]
@@ -190,6 +192,7 @@ class ChainPlan:
     path_col: NDArray[np.intp]
     path_coef: NDArray[np.float64]
     path_bins: NDArray[np.intp]
+    unchained: NDArray[np.intp]
 
 
 def chain_plan(weight: ArrayLike, follower: ArrayLike, chained_leader: ArrayLike, n: int, max_terms: int = 1 << 21) -> ChainPlan:
@@ -246,7 +249,7 @@ def _sweep_plan(weight: NDArray[np.float64], follower: NDArray[np.intp], chained
     empty = np.zeros(0, dtype=np.intp)
     return ChainPlan(chained, np.where(chained, chained_leader, 0), bool(chained.any()), fraction, chained_leader[chained],
                      chained_follower, fraction[chained][:, None], _pair_bins(chained_follower), empty, empty,
-                     np.zeros((0, 1)), empty)
+                     np.zeros((0, 1)), empty, np.flatnonzero(~chained))
 
 
 # a numpy call's overhead in array entries (a few microseconds against a few nanoseconds an entry):
@@ -308,7 +311,10 @@ def chained_feedforward_rate(
     any_idle = idle is not None and bool(idle.any())
     if plan is None:
         plan = _sweep_plan(weight, follower, chained_leader, n)
-    base = _feedforward_sum(own, leader, np.where(plan.chained[:, None], 0.0, leader_rate), plan.fraction, follower, gamma)
+    # the rates the samples bring: those of leaders outside the call (zero on chained edges, resolved below)
+    sampled_rate = np.zeros(leader_rate.shape)
+    sampled_rate[plan.unchained] = leader_rate.take(plan.unchained, axis=0)
+    base = _feedforward_sum(own, leader, sampled_rate, plan.fraction, follower, gamma)
     if not any_idle and plan.path_row.size:
         return _weighted_sum(plan.path_coef * base.take(plan.path_col, axis=0), plan.path_row, n, plan.path_bins)
     if any_idle:
