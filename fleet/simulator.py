@@ -189,6 +189,11 @@ class Simulation:
         return self._ref_pose[k], self._ref_refvel[k], self._ref_rate[k], self._ref_refvel[k]  # moves with (v_r, omega_r)
 
     def _store(self, vehicles: NDArray[np.intp] | slice, decided, rate: Array, last_t: Array) -> None:
+        if isinstance(vehicles, slice):  # the whole fleet: the decision's own new arrays become the state
+            self._command_rate = command_rates(self.t, decided.mode, decided.command, self._command, last_t)
+            self._error, self._command, self._refvel, self._rate = decided.error, decided.command, decided.refvel_hat, rate
+            self._last_t, self._mode = next_last_t(self.t, decided.mode, last_t), decided.mode
+            return
         self._error[vehicles] = decided.error
         self._command_rate[vehicles] = command_rates(self.t, decided.mode, decided.command, self._command[vehicles], last_t)
         self._command[vehicles] = decided.command
@@ -221,7 +226,7 @@ class Simulation:
         decided = decide_commands(self.t, self._pose, self._refvel, self._rate, last_t, self._all, samples, self._law,
                                   self._failsafe, pose_trig=(vertex_cos[:n], vertex_sin[:n]), safety=self._safety, neighbours=neighbours)
         rate = estimate_rates(decided, self._all, samples, self._law)
-        self._store(slice(None), decided, rate, last_t.copy())
+        self._store(slice(None), decided, rate, last_t)
 
     def _decide_by_level(self, links: SimulatedLinks) -> None:
         """Faults: level by level, each hearing what the link model delivers."""
