@@ -206,6 +206,8 @@ class Commands:
         The estimates the commands used (advanced to now).
     leader_refvel : ndarray, shape (E, 2)
         Leaders' estimates as used (dead-reckoned where the mode asks).
+    all_tracking : bool
+        True: every mode is ``TRACK``, known without testing them (the common case); False: test the modes.
     """
 
     mode: NDArray[np.int8]
@@ -213,6 +215,7 @@ class Commands:
     command: Array
     refvel_hat: Array
     leader_refvel: Array
+    all_tracking: bool = False
 
 
 def _here(samples: EdgeSamples) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
@@ -363,7 +366,7 @@ def decide_commands(
         estimate[idle] = refvel_hat[idle]
     if safety is not None and neighbours is not None:
         command, _changed = safety_filter(pose, command, neighbours, safety)
-    return Commands(mode, error, command, estimate, leader_refvel)
+    return Commands(mode, error, command, estimate, leader_refvel, all_tracking)  # all TRACK: no mode was set
 
 
 def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law: LawParams) -> Array:
@@ -375,13 +378,13 @@ def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law
     n = edges.n
     if law.law == "basic":
         return np.zeros((n, 2))
-    idle = (commands.mode == WAIT) | (commands.mode == STOP)
+    idle = None if commands.all_tracking else (commands.mode == WAIT) | (commands.mode == STOP)
+    idle_any = idle is not None and bool(idle.any())
     if law.estimator is Estimator.FIRST_ORDER:
         rate = first_order_rate(commands.refvel_hat, commands.leader_refvel, edges.weight, edges.follower)
-        if idle.any():
+        if idle_any:
             rate[idle] = 0.0
         return rate
-    idle_any = bool(idle.any())
     chained = samples.chain.any_chained if samples.chain is not None else (
         samples.decided_here is not None and bool((samples.decided_here >= 0).any()))
     if chained:
