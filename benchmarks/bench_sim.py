@@ -1,7 +1,8 @@
 """Simulator throughput: N vehicles on a tree, vehicle-steps per second, and whole commands.
 
 Compares against a bare vectorised numpy unicycle step loop of the same size,
-measured in the same process (the floor): the simulator's stepping, stepping
+measured in the same process (the floor), beside what a step's transcendental
+calls alone take (cos, sin, atan2 and the exact arc's three): the simulator's stepping, stepping
 with the log, and the whole ``fleet sim`` and ``fleet report`` processes
 (start-up, the log, the printed report) as a user runs them, and what the
 report reads both ways (the series stored in the log, every message). Prints a table
@@ -42,6 +43,25 @@ def bare_unicycle_loop(n: int, steps: int, dt: float) -> float:
     return time.perf_counter() - start
 
 
+def transcendental_loop(n: int, steps: int, dt: float) -> float:
+    """Seconds for the transcendental calls a simulator step makes on n-arrays, alone: what no
+    rearrangement of its other operations removes. The errors' rotation needs cos and sin of the
+    headings, the heading error an atan2, and the world's exact arc sin(h) of the half turn and
+    cos and sin of the mid-step heading (the floor's Euler step: cos and sin only)."""
+    rng = np.random.default_rng(0)
+    theta, omega = rng.normal(size=n), rng.normal(0, 0.2, n)
+    half = 0.5 * dt * omega
+    start = time.perf_counter()
+    for _ in range(steps):
+        np.cos(theta)
+        np.sin(theta)
+        np.arctan2(theta, half)
+        np.sin(half)
+        np.cos(theta + half)
+        np.sin(theta + half)
+    return time.perf_counter() - start
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000)
@@ -55,6 +75,9 @@ def main() -> None:
 
     floor = bare_unicycle_loop(args.n, steps, args.dt)
     figures["floor_vehicle_steps_per_s"] = vehicle_steps / floor
+    transcendental = transcendental_loop(args.n, steps, args.dt)
+    figures["transcendental_s"] = transcendental
+    figures["transcendental_ratio_to_floor"] = transcendental / floor
     for estimator in ("feedforward", "first-order"):
         data = tree_config_data(args.n, duration=args.duration, dt=args.dt, log_rate=args.log_rate)
         data["controller"]["estimator"] = estimator
@@ -98,7 +121,8 @@ def main() -> None:
         subprocess.run([sys.executable, "-m", "fleet", "--version"], check=True, stdout=subprocess.DEVNULL)
         figures["fleet_startup_s"] = time.perf_counter() - start
     print(f"floor (bare numpy unicycle loop): {vehicle_steps / floor:.3e} vehicle-steps/s ({floor:.2f} s); "
-          f"fleet --version alone {figures['fleet_startup_s']:.2f} s")
+          f"fleet --version alone {figures['fleet_startup_s']:.2f} s ({figures['fleet_startup_s'] / floor:.1f}x floor); "
+          f"a step's six transcendental calls alone {transcendental:.2f} s ({transcendental / floor:.1f}x floor)")
     print(json.dumps(figures))
 
 
