@@ -14,6 +14,7 @@ mirror around zero. The maximum is exact.
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 
 import numpy as np
@@ -40,9 +41,11 @@ class LatencyHistogram:
         self._log_growth = math.log(self._growth)
         self._floor = floor
         # the counts of bins low, low + 1, ... (negative bins hold negative values): dense, so that the
-        # quantiles' cumulative sum is one numpy call (a dict's sorted walk took 59 us with 600 bins)
+        # quantiles' cumulative sum is one numpy call (a dict's sorted walk took 59 us with 600 bins), in an
+        # array.array: a count goes up in a fraction of a numpy item's += (every message), and numpy reads
+        # the same buffer without a copy (every report)
         self._low = 0
-        self._counts = np.zeros(0, dtype=np.int64)
+        self._counts = array("q")
         self.count = 0
         self.max = -math.inf
 
@@ -56,7 +59,7 @@ class LatencyHistogram:
             if value < 0:
                 key = -key
         index = key - self._low
-        if not 0 <= index < self._counts.shape[0]:
+        if not 0 <= index < len(self._counts):
             index = self._cover(key)
         self._counts[index] += 1
         self.count += 1
@@ -66,13 +69,13 @@ class LatencyHistogram:
     def _cover(self, key: int) -> int:
         """Widen the bins to hold `key` (rare: only a value beyond every earlier one does it); its index."""
         counts = self._counts
-        if counts.shape[0] == 0:
-            self._low, self._counts = key, np.zeros(1, dtype=np.int64)
+        if len(counts) == 0:
+            self._low, self._counts = key, array("q", [0])
         elif key < self._low:
-            self._counts = np.concatenate([np.zeros(self._low - key, dtype=np.int64), counts])
+            self._counts = array("q", [0] * (self._low - key)) + counts
             self._low = key
         else:
-            self._counts = np.concatenate([counts, np.zeros(key - self._low - counts.shape[0] + 1, dtype=np.int64)])
+            self._counts = counts + array("q", [0] * (key - self._low - len(counts) + 1))  # a new array: never resized under a reader
         return key - self._low
 
     def _value(self, key: int) -> float:
@@ -94,7 +97,7 @@ class LatencyHistogram:
                 raise ValueError(f"q must be in [0, 1], got {q}")
         if self.count == 0:
             return [0.0 for _ in qs]
-        running = np.cumsum(self._counts)  # values in the bins up to each
+        running = np.cumsum(np.frombuffer(self._counts, dtype=np.int64))  # values in the bins up to each
         # the first bin holding the value of each 0-based rank
         found = np.searchsorted(running, [q * (self.count - 1) for q in qs], side="right").tolist()
         return [min(self._value(self._low + index), self.max) if index < running.shape[0] else self.max for index in found]
