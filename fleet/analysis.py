@@ -20,6 +20,7 @@ from bus.messages import DecisionRecord, Event, Heartbeat, LinkReport, decode
 from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
 from fleet.log_columns import Columns, decode_columns
+from fleet.log_completeness import LogCompleteness, log_completeness
 from fleet.log_series import StoredSeries
 from fleet.logfile import LogRecord, read_config, read_stored_series, scan_log
 
@@ -63,6 +64,9 @@ class RunLog:
     events: tuple[Event, ...] = ()
     links: tuple[LinkRow, ...] = ()  # the per-link table (logs of fleet up)
     secured: dict[str, bool] = field(default_factory=dict)  # per process heard: did its session authenticate
+    # what the log holds of what its senders numbered (logs read from their messages; None: a simulator's
+    # stored series, whole by construction)
+    completeness: LogCompleteness | None = None
     # the reference's state and the body-frame formation at the last sample times asked for: a simulator's
     # vehicles share their times, so they are made once, not once per vehicle (the state: 0.09 s of 1000);
     # only the last is kept, as a fleet up log's vehicles each have their own times
@@ -135,6 +139,7 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
         ``Series.refvel``; without them (what ``fleet report`` needs) only the
         poses and the small topics are decoded (and ``refvel`` when the log has
         link reports, for their sent counts), and the columns not read are NaN.
+        Every message's header counts for :attr:`RunLog.completeness` either way.
     stored : bool
         Use a simulator's stored series where the log has them (False: always
         the messages).
@@ -144,8 +149,9 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
     columns = read_stored_series(path) if stored else None
     if columns is not None and set(columns.names) == names:
         return run_from_series(config, columns, velocities)  # a simulator's log: its columns, no message decoded
-    # without velocities the commands are not read at all (a third of a big log); refvel is kept for link reports
-    found = scan_log(path, None if velocities else _not_commands)
+    # every message is scanned (the log's completeness counts them all); without velocities the commands
+    # are not decoded (a third of a big log); refvel is kept for link reports
+    found = scan_log(path)
     topics = []
     for name in found.topics:
         try:
@@ -203,7 +209,8 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
         else:
             command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
         series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
-    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured)
+    return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured,
+                  completeness=log_completeness(found.topics, found.channel, found.data))
 
 
 def run_from_series(config: FleetConfig, stored: StoredSeries, velocities: bool = True) -> RunLog:
@@ -228,13 +235,6 @@ def run_from_series(config: FleetConfig, stored: StoredSeries, velocities: bool 
         if isinstance(message, Event):
             events.append(message)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)))
-
-
-def _not_commands(topic: str) -> bool:
-    try:
-        return keys.parse(topic).kind != "cmd"
-    except ValueError:
-        return True
 
 
 def _groups(owner: NDArray[np.intp]) -> list[tuple[int, NDArray[np.intp]]]:

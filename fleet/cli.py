@@ -267,6 +267,8 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
 
     if run.secured:
         console.print(_secured_line(run.secured), highlight=False)
+    if run.completeness is not None:
+        console.print(_completeness_line(run.completeness), highlight=False, soft_wrap=True)
     rows = run_report(run)
     columns = ("final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]")
     values = [(r.final_formation_error, r.max_formation_error_last_10pct, r.final_tracking_error, r.final_heading_error) for r in rows]
@@ -295,6 +297,17 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
         during = ", ".join(f"{k} {v:.3g}" for k, v in window.during_max.items())
         after = ", ".join(f"{k} {v:.3g}" for k, v in window.after_max.items())
         console.print(f"blackout {window.link} {window.start:g}-{window.end:g} s: max formation error during: {during}; in the 5 s after: {after} m")
+
+
+def _completeness_line(completeness) -> str:  # completeness: LogCompleteness
+    """What the log holds of what its senders numbered, and where it lacks most."""
+    c = completeness
+    line = (f"log: {c.held} of the {c.expected} messages its senders numbered ({c.held_pct:.2f} %) on {c.streams} streams"
+            + (f", {c.duplicates} held twice" if c.duplicates else ""))
+    if not c.gaps:
+        return line + ": none missing"
+    worst = ", ".join(f"{gap.topic} {gap.missing}" for gap in c.gaps[:3])
+    return line + f"; {c.missing} missing on {len(c.gaps)} of them (the most: {worst}), never recorded"
 
 
 def _print_links(links, show_all: bool) -> None:  # links: tuple of LinkRow
@@ -339,6 +352,7 @@ def report(
             "run": run.config.run.name, "log": str(log), "secured": bool(run.secured) and all(run.secured.values()),
             "vehicles": [r.as_dict() for r in rows],
             "links": [r.as_dict() for r in run.links], "faults": [w.as_dict() for w in fault_windows(run)],
+            **({"log_completeness": run.completeness.as_dict()} if run.completeness is not None else {}),
             **({"closest_approach": [a.as_dict() for a in closest_approaches(run)]} if run.config.safety is not None else {}),
         }, indent=2))
         return
