@@ -11,7 +11,7 @@ from collections.abc import Callable
 import zenoh
 
 from bus.base import BusError, Callback, ReplyCallback, Server
-from bus.settings import BusSettings
+from bus.settings import ROUTER_DATA_QUEUE_BATCHES, BusSettings
 
 _IN_USE = re.compile(r"listener bound to (\S+?):\s.*Address already in use")
 _UNREACHABLE = re.compile(r"Unable to connect to any of")
@@ -45,6 +45,8 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
     config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.mode == "router":  # a deeper data queue on each link: it forwards everyone's messages (see the constant)
+        config.insert_json5("transport/link/tx/queue/size/data", str(ROUTER_DATA_QUEUE_BATCHES))
     if settings.mode == "client":
         # keep trying for a while instead of failing when the router is not up yet
         config.insert_json5("connect/timeout_ms", "15000")

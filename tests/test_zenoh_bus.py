@@ -228,3 +228,24 @@ def test_sessions_run_on_fleets_runtime_unless_the_environment_names_one(given: 
         assert runtime.strip() == FLEET_RUNTIME
         assert not any(name.startswith(("rx-", "acc-", "net-")) for name in threads), threads
         assert "app-0" in threads and any(name.startswith("tx-") for name in threads), threads
+
+
+def test_routers_get_the_deeper_data_queue_secured_or_not_and_clients_keep_zenohs(tmp_path: Path) -> None:
+    """At N = 100 on two cores a router's links overflowed Zenoh's two batches: the log lost 11-12 %."""
+    from fleet.config import load_config
+    from fleet.secrets import load, write_secrets
+    from bus.settings import ROUTER_DATA_QUEUE_BATCHES, from_secrets
+
+    def data_queue(settings: BusSettings) -> int:
+        return int(zenoh_config(settings).get_json("transport/link/tx/queue/size/data"))
+
+    assert ROUTER_DATA_QUEUE_BATCHES == 8
+    assert data_queue(BusSettings("router", ("tcp/127.0.0.1:0",), ())) == ROUTER_DATA_QUEUE_BATCHES
+    assert data_queue(BusSettings("client", (), ("tcp/127.0.0.1:7447",))) == 2
+    assert data_queue(BusSettings("peer", ("tcp/127.0.0.1:0",), ())) == 2
+    config = load_config(Path(__file__).resolve().parent.parent / "configs" / "triangle.toml")
+    write_secrets(config, "tls/localhost:7447", tmp_path)
+    router = from_secrets(load(tmp_path, "router"))
+    assert data_queue(router) == ROUTER_DATA_QUEUE_BATCHES
+    assert zenoh_config(router).get_json("transport/link/tls/listen_certificate").endswith('router-cert.pem"')  # TLS kept
+    assert data_queue(from_secrets(load(tmp_path, "v1"))) == 2
