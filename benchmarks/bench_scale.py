@@ -3,7 +3,8 @@
 For each N: missed control ticks (world ticks a vehicle made no tracking
 decision for; also those it did not answer with any command: a vehicle
 whose leader was never heard answers by standing still, a wait, which at
-the start cascades down the tree one tick a level), late world ticks, CPU (over the run itself: the world's last
+the start cascades down the tree one tick a level), late world ticks (the world's largest lag behind its
+schedule, and how often it stopped a vehicle whose commands had gone stale), CPU (over the run itself: the world's last
 ``duration`` seconds, start-up excluded) and RSS per agent, formation
 error, and how much of what was sent the log holds. Prints a table, then
 one JSON line.
@@ -153,6 +154,8 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     logs = out.with_name(out.stem + ".logs")
     world_line = (logs / "world.log").read_text().strip().splitlines()[-1]
     ticks, late = (int(x) for x in re.search(r"world: (\d+) ticks, (\d+) late", world_line).groups())
+    # how far behind its schedule the world fell, and how often it stopped a vehicle whose commands went stale
+    lag_ms, stops = re.search(r"max lag ([\d.]+) ms, (\d+) stops", world_line).groups()
     decisions, waits = [], []
     vehicle_logs = [log for _child, log in nulls.values()] if null else [logs / f"{v['name']}.log" for v in data["vehicles"]]
     for log in vehicle_logs:
@@ -195,6 +198,8 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
         "wall_s": wall,
         "world_ticks": ticks,
         "late_world_ticks": late,
+        "world_max_lag_ms": float(lag_ms),
+        "world_stops": int(stops),
         "missed_ticks_pct": 100.0 * missed / (ticks * n),
         "worst_vehicle_answered_pct": worst_answered,
         "worst_vehicle_commanded_pct": worst_commanded,
@@ -233,7 +238,7 @@ def main() -> None:
         for n in (int(x) for x in args.sizes.split(",")):
             row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles, args.leader_wait)
             results.append(row)
-            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} % by tracking; {row['waits']} waits for leaders, {row['unanswered_ticks']} ticks unanswered, the worst vehicle commanded {row['worst_vehicle_commanded_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']}, "
+            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} % by tracking; {row['waits']} waits for leaders, {row['unanswered_ticks']} ticks unanswered, the worst vehicle commanded {row['worst_vehicle_commanded_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']} (max lag {row['world_max_lag_ms']:.0f} ms, {row['world_stops']} stops of a vehicle for stale commands), "
                   f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
                   f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, router {row['router_cpu_pct']:.0f} %, "
                   f"launcher {row['launcher_cpu_pct']:.0f} %, all of them {row['all_agents_cpu_pct']:.0f} % of {100 * (os.cpu_count() or 1)} %, "
