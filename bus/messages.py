@@ -8,6 +8,7 @@ channel schema, so Foxglove can open the logs.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable, Sequence
 from typing import Annotated, ClassVar, Optional
 
@@ -379,6 +380,12 @@ def decode_header(payload: bytes) -> Header:
 
 _HEADER_FIRST_LEN = len(_HEADER_FIRST)
 _INSTANCE_KEY = b'"instance":'
+# seq and boot where fleet's encoders write them (the header first, its fields in the model's order), at a
+# payload's start after a newline: JSON holds no raw newline, so in payloads joined by newlines each match
+# starts a payload and none spans two. Numbers beyond 63 bits (the model allows them) do not match
+HEADER_SEQ_BOOT = re.compile(
+    rb'\n\{"header":\{"sysid":\d+,"compid":\d+,"seq":(\d{1,18}),"stamp":\d+,"t":[^,]*,"boot":(\d{1,18}|[1-8]\d{18})[,}]')
+HEADER_BYTES = 200  # a header's longest, every number at its widest, is about 150 bytes
 _INSTANCE_KEY_LEN = len(_INSTANCE_KEY)
 
 

@@ -10,13 +10,12 @@ what *it* heard; this says what the *log* is missing, which a study of delays
 and dropouts from the log must know first. A sender's messages from before
 the recorder subscribed, or after it closed, are outside the span: not counted.
 
-The numbers are read from the payloads' bytes (the header comes first, as
-every fleet encoder writes it), without decoding the messages.
+The numbers are read from the payloads' bytes where fleet's encoders write
+them (:data:`bus.messages.HEADER_SEQ_BOOT`), without decoding the messages.
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -24,13 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus import keys
-
-# the header's seq and boot, as every fleet encoder writes the header (its fields in this order); a payload's
-# JSON has no raw newline, so in payloads joined by newlines each match starts a payload and none spans two
-# (numbers beyond 64 bits, which a header's model allows, do not match: not counted rather than overflowing)
-_HEADER = re.compile(rb'\n\{"header":\{"sysid":\d+,"compid":\d+,"seq":(\d{1,18}),"stamp":\d+,"t":[^,]*,"boot":(\d{1,18}|[1-8]\d{18})[,}]')
-_HEADER_BYTES = 200  # a header's longest (every number at its widest) is about 150
-
+from bus.messages import HEADER_BYTES, HEADER_SEQ_BOOT
 
 @dataclass(frozen=True)
 class StreamGap:
@@ -103,11 +96,11 @@ def log_completeness(topics: Sequence[str], channel: NDArray[np.intp], data: Seq
     """
     fleet_topic = np.array([_is_fleet_key(topic) for topic in topics], dtype=bool)
     kept = np.flatnonzero(fleet_topic.take(channel)) if channel.size else np.zeros(0, dtype=np.intp)
-    payloads = [data[i][:_HEADER_BYTES] for i in kept.tolist()]
+    payloads = [data[i][:HEADER_BYTES] for i in kept.tolist()]
     # one regular-expression pass over their heads (a match each: 160 000 in a fraction of a second)
-    numbers = _HEADER.findall(b"\n" + b"\n".join(payloads)) if payloads else []
+    numbers = HEADER_SEQ_BOOT.findall(b"\n" + b"\n".join(payloads)) if payloads else []
     if len(numbers) != len(payloads):  # some payload without a fleet header: which ones, one by one
-        matched = [(i, _HEADER.match(b"\n" + payload)) for i, payload in zip(kept.tolist(), payloads)]
+        matched = [(i, HEADER_SEQ_BOOT.match(b"\n" + payload)) for i, payload in zip(kept.tolist(), payloads)]
         kept = np.array([i for i, found in matched if found is not None], dtype=np.intp)
         numbers = [found.groups() for _i, found in matched if found is not None]
     if not numbers:

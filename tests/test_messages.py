@@ -135,3 +135,19 @@ def test_encode_rows_names_what_is_wrong() -> None:
         encode_rows("cmd", [1], 1, 0, 0, 0.0, [[1.0, "2"]])
     with pytest.raises(ValueError, match="not a number"):
         encode_rows("cmd", [1], 1, 0, 0, 0.0, [[1.0, [2.0, 3.0]]])
+
+
+def test_seq_and_boot_are_read_where_every_encoder_writes_them() -> None:
+    """HEADER_SEQ_BOOT (what fleet.log_completeness reads) against the models' own encoder, encode_fields and
+    encode_rows, at the widest numbers a header takes (19-digit stamps and boots, a negative time)."""
+    from bus.messages import HEADER_BYTES, HEADER_SEQ_BOOT, Event, Header, encode, encode_rows
+
+    for seq, stamp, t, boot in ((0, 0, 0.0, 0), (123_456_789_012, 1_797_595_796_591_230_871, -1234.5678e-9, 8_999_999_999_999_999_999)):
+        header = Header(sysid=65535, compid=255, seq=seq, stamp=stamp, t=t, boot=boot, instance=2**62)
+        payloads = [encode(Event(header=header, vehicle="v1", leader="r", what="link_lost", detail="x" * 500)),
+                    encode_fields("cmd", 65535, 255, seq, stamp, t, [1.0, 2.0], boot, 2**62),
+                    *encode_rows("pose", [65535], 255, seq, stamp, t, [[0.5] * 10], boot, 2**62)]
+        for payload in payloads:
+            found = HEADER_SEQ_BOOT.match(b"\n" + payload[:HEADER_BYTES])
+            assert found is not None, payload[:HEADER_BYTES]
+            assert (int(found.group(1)), int(found.group(2))) == (seq, boot)
