@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import os
-import queue
 import select
 import signal
 import socket
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -28,27 +27,53 @@ PARENT_PID_ENV = "FLEET_PARENT_PID"
 
 
 class Inbox:
-    """Transport threads put ``(key, payload, arrival_ns)``; the agent's thread takes them."""
+    """Transport threads put ``(key, payload, arrival_ns)``; the agent's thread takes them, in order.
+
+    A deque, whose append and pop are atomic under the GIL: a callback takes no lock (a queue's put takes
+    two, and its get two more: at N = 100 the world takes 2000 commands a second). Only a taker waiting in
+    :meth:`get` is woken through a condition. One thread takes.
+    """
 
     def __init__(self, clock: Clock) -> None:
-        self._queue: queue.Queue[tuple[str, bytes, int]] = queue.Queue()
+        self._items: deque[tuple[str, bytes, int]] = deque()
         self._clock = clock
+        self._waiting = 0  # takers inside get(): only then does a callback notify
+        self._arrived = threading.Condition(threading.Lock())
 
     def callback(self, key: str, payload: bytes) -> None:
-        self._queue.put((key, payload, self._clock.wall_ns()))
+        self._items.append((key, payload, self._clock.wall_ns()))
+        # a taker that counted itself after this append finds the item before it waits
+        if self._waiting:
+            with self._arrived:
+                self._arrived.notify()
 
     def get(self, timeout: float) -> tuple[str, bytes, int] | None:
+        """The oldest item, waiting up to `timeout` s of wall time for one; None if none came."""
+        if not self._items:
+            deadline = time.monotonic() + max(0.0, timeout)
+            with self._arrived:
+                self._waiting += 1
+                try:
+                    while not self._items:
+                        remaining = deadline - time.monotonic()
+                        if remaining <= 0:
+                            return None
+                        self._arrived.wait(remaining)
+                finally:
+                    self._waiting -= 1
         try:
-            return self._queue.get(timeout=max(0.0, timeout))
-        except queue.Empty:
+            return self._items.popleft()
+        except IndexError:  # taken meanwhile by another taker
             return None
 
     def drain(self) -> list[tuple[str, bytes, int]]:
+        """Every item there is now, oldest first (without waiting)."""
         items = []
+        take = self._items.popleft
         while True:
             try:
-                items.append(self._queue.get_nowait())
-            except queue.Empty:
+                items.append(take())
+            except IndexError:
                 return items
 
 

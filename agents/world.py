@@ -21,7 +21,7 @@ from agents.common import FINISHED, Heartbeater, Inbox, Stop, heartbeater, total
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.link import LinkPublisher, LinkReceiver, Sender
+from bus.link import LinkPublisher, LinkReceiver, RowPublisher, Sender
 from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat, decode
 from fleet.config import FleetConfig
 from fleet.core.kinematics import integrate_unicycle
@@ -78,7 +78,7 @@ class WorldAgent:
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
         sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
         self._safety = config.safety.params if config.safety is not None else None
-        self.pose_out = [LinkPublisher(bus, keys.world_pose(run, name), "world_pose", sender, clock) for name in self.names]
+        self.pose_out = RowPublisher(bus, [keys.world_pose(run, name) for name in self.names], "world_pose", sender, clock)
         self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
         self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
         self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", sender, clock)
@@ -162,9 +162,8 @@ class WorldAgent:
         """Publish the clock and every measured pose at the current time."""
         self.clock_out.send_message({"speed": self.speed, "running": True}, self.t)
         sensed = self._sensed()
-        for publisher, pose, seen in zip(self.pose_out, self.pose.tolist(), sensed):
-            publisher.send(self.t, pose + [seen])
-        self.heart.rates.tx += 1 + len(self.pose_out)
+        self.pose_out.send(self.t, [pose + [seen] for pose, seen in zip(self.pose.tolist(), sensed)])
+        self.heart.rates.tx += 1 + len(self.names)
 
     def _sensed(self) -> list[list[list[float]]]:
         """Per vehicle, what its range sensor sees (``[safety]``; empty lists without it)."""

@@ -26,7 +26,7 @@ from pydantic import ValidationError
 from bus.base import Bus
 from bus.clock import Clock
 from bus.latency import LatencyHistogram
-from bus.messages import MESSAGE_TYPES, Header, Message, decode, encode_fields
+from bus.messages import LIST_LAST_KINDS, MESSAGE_TYPES, NUMERIC_KINDS, Header, Message, decode, encode_fields, encode_rows
 
 MAX_PAYLOAD = 64 * 1024  # bytes; larger payloads are dropped unparsed
 
@@ -80,6 +80,41 @@ class LinkPublisher:
         self._bus.publish(self.key, payload)
         self.seq += 1
         return payload
+
+
+class RowPublisher:
+    """Publishes one sender's message of one kind on each of several keys at once (the world's measured pose
+    of every vehicle), encoded together by :func:`bus.messages.encode_rows`: the bytes each key's own
+    :class:`LinkPublisher` would send, at about half the cost.
+
+    Every key gets one message a :meth:`send`, so one sequence number serves them all: each key's goes up by
+    one a message, as its own publisher's would. The messages of a send share its stamp.
+    """
+
+    def __init__(self, bus: Bus, keys: Sequence[str], kind: str, sender: Sender, clock: Clock) -> None:
+        if kind not in NUMERIC_KINDS | LIST_LAST_KINDS:
+            raise ValueError(f"{kind}: encode_rows takes only {', '.join(sorted(NUMERIC_KINDS | LIST_LAST_KINDS))}")
+        self._bus = bus
+        self.keys = tuple(keys)
+        self.kind = kind
+        self.sender = sender
+        self._clock = clock
+        self._sysids = [sender.sysid] * len(self.keys)
+        self.seq = 0
+        for key in self.keys:
+            bus.advertise(key)
+
+    def send(self, t: float, rows: Sequence[Sequence[object]]) -> list[bytes]:
+        """Publish ``rows[i]`` (the body, in model field order) on ``keys[i]``, at simulated time `t`."""
+        if len(rows) != len(self.keys):
+            raise ValueError(f"{self.kind}: {len(rows)} rows for {len(self.keys)} keys")
+        s = self.sender
+        payloads = encode_rows(self.kind, self._sysids, s.compid, self.seq, self._clock.wall_ns(), t, rows, s.boot, s.instance)
+        publish = self._bus.publish
+        for key, payload in zip(self.keys, payloads):
+            publish(key, payload)
+        self.seq += 1
+        return payloads
 
 
 def _reason(error: ValidationError) -> str:

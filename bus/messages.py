@@ -298,8 +298,9 @@ def decode(kind: str, payload: bytes) -> Message:
     return MESSAGE_TYPES[kind].model_validate_json(payload)
 
 
-# the kinds whose bodies are numbers only (what encode_rows takes)
+# the kinds whose bodies are numbers only (what encode_rows takes), and those of numbers, then one list last
 NUMERIC_KINDS = frozenset({"pose", "refvel", "cmd"})
+LIST_LAST_KINDS = frozenset({"world_pose"})  # its last field: the rows its range sensor sees
 _BODY_FIELDS: dict[str, tuple[str, ...]] = {
     kind: tuple(name for name in cls.model_fields if name != "header") for kind, cls in MESSAGE_TYPES.items()
 }
@@ -332,14 +333,19 @@ def encode_rows(
     """:func:`encode_fields` of many senders' `kind` messages of one instant, the same bytes, at about half the cost.
 
     For the simulator's log: a tick writes a pose, a refvel and a command of
-    every vehicle. Row ``i`` holds sender ``sysids[i]``'s body values, in the
-    model's order; every value must be a number (the kinds of
-    :data:`NUMERIC_KINDS`). All rows are serialised by one call of the JSON
-    serialiser that :func:`encode_fields` uses, and each message is filled into
-    a template of its kind from the numbers' text.
+    every vehicle; for the world: a measured pose of every vehicle. Row ``i``
+    holds sender ``sysids[i]``'s body values, in the model's order; every value
+    must be a number (the kinds of :data:`NUMERIC_KINDS`), but for the last of a
+    kind of :data:`LIST_LAST_KINDS` (a world pose's sensed neighbours), which is
+    serialised on its own (an empty list costs nothing). The numbers of all rows
+    are serialised by one call of the JSON serialiser that
+    :func:`encode_fields` uses, and each message is filled into a template of
+    its kind from their text.
     """
-    if kind not in NUMERIC_KINDS:
-        raise ValueError(f"{kind}: not a kind of numbers only ({', '.join(sorted(NUMERIC_KINDS))})")
+    list_last = kind in LIST_LAST_KINDS
+    if kind not in NUMERIC_KINDS and not list_last:
+        raise ValueError(f"{kind}: not a kind of numbers only ({', '.join(sorted(NUMERIC_KINDS))}), nor of numbers and "
+                         f"a list last ({', '.join(sorted(LIST_LAST_KINDS))})")
     fields = _BODY_FIELDS[kind]
     if len(sysids) != len(rows):
         raise ValueError(f"{kind}: {len(sysids)} senders for {len(rows)} rows")
@@ -350,10 +356,17 @@ def encode_rows(
     header = b'"compid":%d,"seq":%d,"stamp":%d,"t":%b,"boot":%d,"instance":%d}' % (compid, seq, stamp, to_json(t), boot, instance)
     template = (b'{"header":{"sysid":%b,' + header.replace(b"%", b"%%")
                 + b"".join(b',"%b":%%b' % name.encode() for name in fields) + b"}")
-    text = to_json([[sysid, *row] for sysid, row in zip(sysids, rows)])  # [[sysid,v,...],[...]]: numbers and commas only
+    width = len(fields) - 1 if list_last else len(fields)
+    # [[sysid,v,...],[...]]: numbers and commas only
+    text = to_json([[sysid, *row[:width]] for sysid, row in zip(sysids, rows)])
     numbers = [row.split(b",") for row in text[2:-2].split(b"],[")]
-    if b'"' in text or len(numbers) != len(rows) or set(map(len, numbers)) != {len(fields) + 1}:
+    # a list or a string among the numbers: its quotes, or brackets beyond the rows' own
+    if b'"' in text or text.count(b"[") != len(rows) + 1 or len(numbers) != len(rows) or set(map(len, numbers)) != {width + 1}:
         raise ValueError(f"{kind}: a value that is not a number")
+    if list_last:
+        for row, values in zip(numbers, rows):
+            last = values[width]
+            row.append(b"[]" if type(last) is list and not last else to_json(last))
     return [template % tuple(row) for row in numbers]
 
 

@@ -9,7 +9,9 @@ import time
 import numpy as np
 import pytest
 from conftest import config_dict
+from e2e import wait_for
 
+from agents.common import Inbox
 from agents.controller import VehicleController
 from agents.vehicle import VehicleAgent
 from agents.world import WorldAgent
@@ -323,6 +325,31 @@ def test_world_holds_commands_and_stops_silent_vehicles() -> None:
     assert 1.4 < travelled < 1.56
     # v2 and v3 never commanded: did not move
     assert np.allclose(world.pose[1:], [v.pose for v in config.vehicles[1:]])
+
+
+def test_an_inbox_hands_items_over_in_order_and_wakes_a_taker_that_waits() -> None:
+    """The world's and the reference's inbox: callbacks append without a lock; a taker waiting in get is
+    woken by the next callback (without the wake-up it would wait its whole 60 s)."""
+    clock = ManualClock()
+    inbox = Inbox(clock)
+    assert inbox.get(timeout=0.0) is None and inbox.drain() == []
+    for index in range(3):
+        inbox.callback(f"k{index}", bytes([index]))
+        clock.advance(0.5)
+    assert [(key, payload) for key, payload, _ in inbox.drain()] == [("k0", b"\0"), ("k1", b"\1"), ("k2", b"\2")]
+    inbox.callback("k3", b"3")
+    assert inbox.get(timeout=0.0) == ("k3", b"3", clock.wall_ns())
+    got: list[tuple[str, bytes, int] | None] = []
+    taker = threading.Thread(target=lambda: got.append(inbox.get(timeout=60.0)), daemon=True)
+    taker.start()
+    try:
+        assert wait_for(lambda: inbox._waiting == 1, timeout=20, poll=0.01)  # it waits in get
+        inbox.callback("k4", b"4")
+        taker.join(timeout=20)
+        assert not taker.is_alive() and [item[0] if item else None for item in got] == ["k4"]
+    finally:
+        inbox.callback("end", b"")  # never leave the thread waiting
+    assert inbox.get(timeout=0.01) == ("end", b"", clock.wall_ns()) and inbox.get(timeout=0.01) is None
 
 
 def test_the_world_hears_every_cmd_on_one_subscription_and_drops_keys_of_no_vehicle() -> None:

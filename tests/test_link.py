@@ -8,7 +8,7 @@ import pytest
 
 from bus.base import key_matches
 from bus.clock import ManualClock
-from bus.link import MAX_PAYLOAD, LinkPublisher, LinkReceiver, Sender
+from bus.link import MAX_PAYLOAD, LinkPublisher, LinkReceiver, RowPublisher, Sender
 from bus.memory import MemoryBus
 from bus.messages import Pose, encode_fields
 
@@ -29,6 +29,29 @@ def test_publisher_numbers_and_stamps_every_message() -> None:
     assert {(h["boot"], h["instance"]) for h in headers} == {(55, 9)}
     assert headers[1]["stamp"] - headers[0]["stamp"] == 250_000_000
     assert [h["t"] for h in headers] == [0.0, 0.05]
+
+
+def test_a_row_publisher_sends_on_each_key_what_its_own_publisher_would() -> None:
+    """The world's poses: one send, a message on every key, each key numbered as by a publisher of its own."""
+    sender = Sender(sysid=0, compid=2, boot=55, instance=9)
+    names = [f"fleet/x/world/v{i}/pose" for i in range(1, 6)]
+    rows_of = [[[float(i), 2.0 * i + k, -0.5, [] if i % 2 else [[1.0, 2.0, 0.3, 1.5, -0.1]]] for i in range(5)] for k in range(3)]
+    together, alone = MemoryBus(), MemoryBus()
+    row_publisher = RowPublisher(together, names, "world_pose", sender, ManualClock())
+    publishers = [LinkPublisher(alone, key, "world_pose", sender, ManualClock()) for key in names]
+    for k, rows in enumerate(rows_of):
+        row_publisher.send(0.05 * k, rows)
+        for publisher, row in zip(publishers, rows):
+            publisher.send(0.05 * k, row)
+    assert together.published == alone.published
+    assert [key for key, _ in together.published] == names * 3
+    received = {key: LinkReceiver(key, "world_pose", 0, instance=9) for key in names}
+    assert all(received[key].accept(payload) is not None for key, payload in together.published)
+    assert {receiver.last_seq for receiver in received.values()} == {2}
+    with pytest.raises(ValueError, match="4 rows for 5 keys"):
+        row_publisher.send(1.0, rows_of[0][:4])
+    with pytest.raises(ValueError, match="event: encode_rows takes only cmd, pose, refvel, world_pose"):
+        RowPublisher(together, names, "event", sender, ManualClock())
 
 
 def test_receiver_accepts_in_order_and_counts_gaps() -> None:

@@ -122,11 +122,30 @@ def test_encode_rows_makes_the_bytes_encode_fields_makes(kind: str) -> None:
     assert encode_rows(kind, [], 1, 0, 0, 0.0, []) == []
 
 
+def test_encode_rows_makes_the_bytes_encode_fields_makes_for_world_poses_with_and_without_neighbours() -> None:
+    """The world's poses of every vehicle in one call: numbers, then the sensed neighbours' list last."""
+    from bus.messages import encode_rows
+
+    rng = np.random.default_rng(5)
+    rows: list[list[object]] = [[*rng.normal(scale=10.0, size=3).tolist(), []] for _ in range(20)]
+    rows[3][3] = [rng.normal(size=5).tolist()]
+    rows[7][3] = [tuple(rng.normal(size=5).tolist()), [-0.0, 1e-7, 1e300, 5e-324, 2.0]]
+    rows[9] = [-0.0, 123456789.125, 5e-324, []]
+    sysids = [0] * len(rows)
+    made = encode_rows("world_pose", sysids, 2, 41, 1_765_000_000_123_456_789, 12.35, rows, 77, 5)
+    assert made == [encode_fields("world_pose", 0, 2, 41, 1_765_000_000_123_456_789, 12.35, row, 77, 5) for row in rows]
+    decoded = [decode("world_pose", payload) for payload in made]
+    assert [len(message.neighbours) for message in decoded] == [len(row[3]) for row in rows]  # type: ignore[arg-type]
+    assert decoded[7].neighbours[1] == (-0.0, 1e-7, 1e300, 5e-324, 2.0)
+
+
 def test_encode_rows_names_what_is_wrong() -> None:
     from bus.messages import encode_rows
 
     with pytest.raises(ValueError, match="event: not a kind of numbers only"):
         encode_rows("event", [1], 1, 0, 0, 0.0, [["a", "b", "c", "d"]])
+    with pytest.raises(ValueError, match="not a number"):  # only a world pose's last value is a list
+        encode_rows("world_pose", [0], 2, 0, 0, 0.0, [[1.0, [2.0], 3.0, []]])
     with pytest.raises(ValueError, match="2 senders for 1 rows"):
         encode_rows("cmd", [1, 2], 1, 0, 0, 0.0, [[1.0, 2.0]])
     with pytest.raises(ValueError, match=r"rows of \[1, 2\] values for 2 fields"):
@@ -135,6 +154,8 @@ def test_encode_rows_names_what_is_wrong() -> None:
         encode_rows("cmd", [1], 1, 0, 0, 0.0, [[1.0, "2"]])
     with pytest.raises(ValueError, match="not a number"):
         encode_rows("cmd", [1], 1, 0, 0, 0.0, [[1.0, [2.0, 3.0]]])
+    with pytest.raises(ValueError, match="not a number"):  # a list of one number has as many commas as a number
+        encode_rows("cmd", [1, 2], 1, 0, 0, 0.0, [[1.0, 2.0], [1.0, [2.0]]])
 
 
 def test_seq_and_boot_are_read_where_every_encoder_writes_them() -> None:
