@@ -293,9 +293,16 @@ def encode(message: Message) -> bytes:
     return message.model_dump_json().encode()
 
 
+# each kind's validator itself: BaseModel.model_validate_json only passes its defaults on to it, and took a
+# fourth of a command's decode (3.7 -> 2.7 us; the world decodes 2000 a second at N = 100)
+_VALIDATE_JSON: dict[str, Callable[[bytes], Message]] = {
+    kind: cls.__pydantic_validator__.validate_json for kind, cls in MESSAGE_TYPES.items()
+}
+
+
 def decode(kind: str, payload: bytes) -> Message:
     """Parse and validate a payload of `kind`; raises pydantic's ValidationError."""
-    return MESSAGE_TYPES[kind].model_validate_json(payload)
+    return _VALIDATE_JSON[kind](payload)
 
 
 # the kinds whose bodies are numbers only (what encode_rows takes), and those of numbers, then one list last
