@@ -9,7 +9,11 @@ schedule, and how often it stopped a vehicle whose commands had gone stale), CPU
 error, and how much of what was sent the log holds. Prints a table, then
 one JSON line.
 
-    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--leader-wait S] [--null-vehicles]
+    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--leader-wait S] [--null-vehicles] [--runs K]
+
+With ``--runs K`` each size runs K times (late world ticks vary a lot from run to run on a loaded machine):
+each run's line, then what held in how many runs; the JSON's figures are then the runs' medians, beside
+each run's late ticks, the runs with none late and the worst vehicle's lowest answer rate of all.
 
 With ``--null-vehicles`` the vehicles are `null_vehicle.py` processes (a vehicle's traffic on raw
 zenoh-python, no control) and the rest of the fleet is its own: the floor a vehicle process pays.
@@ -231,18 +235,19 @@ def main() -> None:
                         help="run.leader_wait, s (default: half a control period): how long a vehicle waits for its leaders' samples")
     parser.add_argument("--null-vehicles", action="store_true",
                         help="the floor: each vehicle a null_vehicle.py process (its traffic on raw zenoh-python, no control)")
+    parser.add_argument("--runs", type=int, default=1, help="runs of each size (figures: their medians)")
     args = parser.parse_args()
+    if args.runs < 1:
+        parser.error(f"--runs must be >= 1, got {args.runs}")
     runtime = use_fleet_runtime()  # what every process of the run will use (they inherit it): recorded with the figures
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
-            row = one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles, args.leader_wait)
-            results.append(row)
-            print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} % by tracking; {row['waits']} waits for leaders, {row['unanswered_ticks']} ticks unanswered, the worst vehicle commanded {row['worst_vehicle_commanded_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']} (max lag {row['world_max_lag_ms']:.0f} ms, {row['world_stops']} stops of a vehicle for stale commands), "
-                  f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
-                  f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, router {row['router_cpu_pct']:.0f} %, "
-                  f"launcher {row['launcher_cpu_pct']:.0f} %, all of them {row['all_agents_cpu_pct']:.0f} % of {100 * (os.cpu_count() or 1)} %, "
-                  f"the log holds {row['logged_pct']:.1f} % of the messages sent, max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)
+            runs = []
+            for _ in range(args.runs):
+                runs.append(one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles, args.leader_wait))
+                print_run(runs[-1])
+            results.append(over_runs(runs))
     figures = {f"n{r['n']}_{k}": v for r in results for k, v in r.items() if k != "n"}
     figures["cpu_count"] = os.cpu_count()
     figures["zenoh_runtime"] = runtime
@@ -250,7 +255,36 @@ def main() -> None:
     figures["vehicle_nice"] = args.vehicle_nice
     figures["leader_wait_s"] = args.leader_wait if args.leader_wait is not None else "default"
     figures["null_vehicles"] = args.null_vehicles
+    figures["runs"] = args.runs
     print(json.dumps(figures))
+
+
+def over_runs(runs: list[dict[str, float]]) -> dict[str, float]:
+    """One size's figures over its runs: each one's median, and what held in how many (a summary line if several)."""
+    if len(runs) == 1:
+        return runs[0]
+    row: dict[str, float] = {key: float(np.median([run[key] for run in runs])) for key in runs[0]}
+    row["n"] = runs[0]["n"]
+    late = [int(run["late_world_ticks"]) for run in runs]
+    row["late_world_ticks_per_run"] = late  # type: ignore[assignment]
+    row["runs_without_a_late_world_tick"] = sum(1 for count in late if count == 0)
+    row["worst_vehicle_answered_pct_lowest"] = min(run["worst_vehicle_answered_pct"] for run in runs)
+    row["worst_vehicle_commanded_pct_lowest"] = min(run["worst_vehicle_commanded_pct"] for run in runs)
+    print(f"N = {int(row['n']):3d}, {len(runs)} runs: world ticks late {', '.join(map(str, late))} (none late in "
+          f"{row['runs_without_a_late_world_tick']} of {len(runs)}); the worst vehicle answered at least "
+          f"{row['worst_vehicle_answered_pct_lowest']:.1f} % by tracking and {row['worst_vehicle_commanded_pct_lowest']:.1f} % "
+          f"with a command in every run", flush=True)
+    return row
+
+
+def print_run(row: dict[str, float]) -> None:
+    """A run's line."""
+    n = int(row["n"])
+    print(f"N = {n:3d}: missed ticks {row['missed_ticks_pct']:.2f} % (the worst vehicle answered {row['worst_vehicle_answered_pct']:.1f} % by tracking; {row['waits']} waits for leaders, {row['unanswered_ticks']} ticks unanswered, the worst vehicle commanded {row['worst_vehicle_commanded_pct']:.1f} %), late world ticks {row['late_world_ticks']} of {row['world_ticks']} (max lag {row['world_max_lag_ms']:.0f} ms, {row['world_stops']} stops of a vehicle for stale commands), "
+          f"vehicle CPU {row['vehicle_cpu_pct_mean']:.1f} % and RSS {row['vehicle_rss_mb_mean']:.0f} MB each, "
+          f"world CPU {row['world_cpu_pct']:.0f} %, recorder CPU {row['recorder_cpu_pct']:.0f} %, router {row['router_cpu_pct']:.0f} %, "
+          f"launcher {row['launcher_cpu_pct']:.0f} %, all of them {row['all_agents_cpu_pct']:.0f} % of {100 * (os.cpu_count() or 1)} %, "
+          f"the log holds {row['logged_pct']:.1f} % of the messages sent, max final formation error {row['max_final_formation_error_m']:.3g} m (sim {row['sim_max_final_formation_error_m']:.3g}), wall {row['wall_s']:.0f} s", flush=True)
 
 
 if __name__ == "__main__":
