@@ -21,10 +21,11 @@ serialised, the trails being most of it). The simulator's log, the recorder and 
 
 from __future__ import annotations
 
-import json
 import math
 from collections import deque
 from collections.abc import Mapping
+
+from pydantic_core import from_json, to_json
 
 from bus import keys
 from fleet.config import FleetConfig
@@ -45,7 +46,9 @@ Posture = tuple[float, float, float]
 
 
 def _json(value: object) -> str:
-    return json.dumps(value, separators=(",", ":"))
+    # pydantic's serialiser: a scene's hundred-odd entities ten times a second took the recorder 4 % of a core
+    # through the standard library's (N = 100)
+    return to_json(value).decode()
 
 
 def _stamp(t_ns: int) -> dict:
@@ -135,10 +138,10 @@ class SceneBuilder:
     def update_from_pose(self, name: str, payload: bytes) -> bool:
         """Update `name` from a fleet ``pose`` payload (JSON); False, and nothing changed, if it is not one."""
         try:
-            body = json.loads(payload)
+            body = from_json(payload)
             pose = (float(body["x"]), float(body["y"]), float(body["theta"]))
             error = (float(body["xe"]), float(body["ye"]), float(body["thetae"]))
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError):  # from_json's errors are ValueErrors
             return False
         if not all(math.isfinite(value) for value in pose + error):
             return False
