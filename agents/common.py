@@ -63,7 +63,7 @@ class Inbox:
                     self._waiting -= 1
         try:
             return self._items.popleft()
-        except IndexError:  # taken meanwhile by another taker
+        except IndexError:  # only if a second thread took it meanwhile (one should take)
             return None
 
     def drain(self) -> list[tuple[str, bytes, int]]:
