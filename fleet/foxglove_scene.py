@@ -33,7 +33,7 @@ from fleet.config import FleetConfig
 WORLD_FRAME = "world"
 TRAIL_POINTS = 100  # positions kept per trail
 SCENE_PERIOD = 0.1  # s of wall time between two frames-and-scene messages of the recorder and the live view
-SCENE_MAX_VEHICLES = 200  # above, only the frames: a 200-vehicle scene is about 1 MB of JSON (7 ms to make)
+SCENE_MAX_VEHICLES = 200  # above, only the frames: a 200-vehicle scene, trails full, is about 1 MB of JSON (5 ms to make)
 BODY_SIZE = (0.8, 0.5, 0.3)  # m: a small ground robot
 TRANSFORMS_SCHEMA = "foxglove.FrameTransforms"
 SCENE_SCHEMA = "foxglove.SceneUpdate"
