@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_world.py"
 
 
@@ -18,4 +20,5 @@ def test_the_world_benchmark_prints_its_figures_as_a_last_json_line() -> None:
     assert figures["vehicles"] == 10
     for name in ("world_us_per_period", "baseline_us_per_period", "poses_one_each_us", "poses_one_call_us"):
         assert figures[name] > 0, name
-    assert figures["world_over_baseline"] == figures["world_us_per_period"] / figures["baseline_us_per_period"]
+    # one round: its ratio, computed from seconds, is the microseconds' quotient up to rounding
+    assert figures["world_over_baseline"] == pytest.approx(figures["world_us_per_period"] / figures["baseline_us_per_period"], rel=1e-12)
