@@ -26,7 +26,7 @@ from pydantic import ValidationError
 from bus.base import Bus
 from bus.clock import Clock
 from bus.latency import LatencyHistogram
-from bus.messages import LIST_LAST_KINDS, MESSAGE_TYPES, NUMERIC_KINDS, Header, Message, decode, encode_fields, encode_rows
+from bus.messages import MESSAGE_TYPES, ROW_KINDS, Header, Message, decode, encode_fields, encode_rows
 
 MAX_PAYLOAD = 64 * 1024  # bytes; larger payloads are dropped unparsed
 
@@ -92,8 +92,8 @@ class RowPublisher:
     """
 
     def __init__(self, bus: Bus, keys: Sequence[str], kind: str, sender: Sender, clock: Clock) -> None:
-        if kind not in NUMERIC_KINDS | LIST_LAST_KINDS:
-            raise ValueError(f"{kind}: encode_rows takes only {', '.join(sorted(NUMERIC_KINDS | LIST_LAST_KINDS))}")
+        if kind not in ROW_KINDS:  # refused here, at the start, rather than by encode_rows at the first send
+            raise ValueError(f"{kind}: encode_rows takes only {', '.join(sorted(ROW_KINDS))}")
         self._bus = bus
         self.keys = tuple(keys)
         self.kind = kind

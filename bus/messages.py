@@ -308,6 +308,7 @@ def decode(kind: str, payload: bytes) -> Message:
 # the kinds whose bodies are numbers only (what encode_rows takes), and those of numbers, then one list last
 NUMERIC_KINDS = frozenset({"pose", "refvel", "cmd"})
 LIST_LAST_KINDS = frozenset({"world_pose"})  # its last field: the rows its range sensor sees
+ROW_KINDS = NUMERIC_KINDS | LIST_LAST_KINDS  # every kind encode_rows takes
 _BODY_FIELDS: dict[str, tuple[str, ...]] = {
     kind: tuple(name for name in cls.model_fields if name != "header") for kind, cls in MESSAGE_TYPES.items()
 }
@@ -349,8 +350,7 @@ def encode_rows(
     :func:`encode_fields` uses, and each message is filled into a template of
     its kind from their text.
     """
-    list_last = kind in LIST_LAST_KINDS
-    if kind not in NUMERIC_KINDS and not list_last:
+    if kind not in ROW_KINDS:
         raise ValueError(f"{kind}: not a kind of numbers only ({', '.join(sorted(NUMERIC_KINDS))}), nor of numbers and "
                          f"a list last ({', '.join(sorted(LIST_LAST_KINDS))})")
     fields = _BODY_FIELDS[kind]
@@ -363,6 +363,7 @@ def encode_rows(
     header = b'"compid":%d,"seq":%d,"stamp":%d,"t":%b,"boot":%d,"instance":%d}' % (compid, seq, stamp, to_json(t), boot, instance)
     template = (b'{"header":{"sysid":%b,' + header.replace(b"%", b"%%")
                 + b"".join(b',"%b":%%b' % name.encode() for name in fields) + b"}")
+    list_last = kind in LIST_LAST_KINDS
     width = len(fields) - 1 if list_last else len(fields)
     # [[sysid,v,...],[...]]: numbers and commas only
     text = to_json([[sysid, *row[:width]] for sysid, row in zip(sysids, rows)])
