@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from bus import keys
 from bus.messages import HEADER_BYTES, HEADER_SEQ_BOOT
 
+
 @dataclass(frozen=True)
 class StreamGap:
     """One stream that lacks messages.
