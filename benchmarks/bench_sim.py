@@ -8,6 +8,10 @@ with the log, and the whole ``fleet sim`` and ``fleet report`` processes
 report reads both ways (the series stored in the log, every message). Prints a table
 and, last, one JSON line with the figures.
 
+Beside the floor, a bound: ``fused_step.py``, the same closed loop hand-fused into the fewest
+numpy calls (feedforward estimator, nothing a general pipeline carries; a test holds its
+trajectory to the simulator's). Above a target, it says no arrangement of numpy calls meets it.
+
     python benchmarks/bench_sim.py [--n 1000] [--duration 100] [--dt 0.01]
 """
 
@@ -28,6 +32,8 @@ from fleet.config import parse_config
 from fleet.generate import dump_toml, tree_config_data
 from fleet.sim_log import simulate_to_log
 from fleet.simulator import Simulation
+
+from fused_step import fused_run  # beside this file (the script's folder is on sys.path)
 
 
 def bare_unicycle_loop(n: int, steps: int, dt: float) -> float:
@@ -78,6 +84,9 @@ def main() -> None:
     transcendental = transcendental_loop(args.n, steps, args.dt)
     figures["transcendental_s"] = transcendental
     figures["transcendental_ratio_to_floor"] = transcendental / floor
+    fused, _pose = fused_run(parse_config(tree_config_data(args.n, duration=args.duration, dt=args.dt, log_rate=args.log_rate)))
+    figures["fused_bound_s"] = fused
+    figures["fused_bound_ratio_to_floor"] = fused / floor
     for estimator in ("feedforward", "first-order"):
         data = tree_config_data(args.n, duration=args.duration, dt=args.dt, log_rate=args.log_rate)
         data["controller"]["estimator"] = estimator
@@ -122,7 +131,8 @@ def main() -> None:
         figures["fleet_startup_s"] = time.perf_counter() - start
     print(f"floor (bare numpy unicycle loop): {vehicle_steps / floor:.3e} vehicle-steps/s ({floor:.2f} s); "
           f"fleet --version alone {figures['fleet_startup_s']:.2f} s ({figures['fleet_startup_s'] / floor:.1f}x floor); "
-          f"a step's six transcendental calls alone {transcendental:.2f} s ({transcendental / floor:.1f}x floor)")
+          f"a step's six transcendental calls alone {transcendental:.2f} s ({transcendental / floor:.1f}x floor); "
+          f"the loop hand-fused (fused_step.py, stepping only) {fused:.2f} s ({fused / floor:.1f}x floor)")
     print(json.dumps(figures))
 
 

@@ -1,0 +1,43 @@
+"""bench_sim.py's bound (benchmarks/fused_step.py) runs the simulator's very loop: its trajectory is the simulator's."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet.generate import tree_config, tree_config_data
+from fleet.config import parse_config
+from fleet.simulator import Simulation
+
+FUSED_STEP = Path(__file__).resolve().parents[1] / "benchmarks" / "fused_step.py"
+
+
+@pytest.fixture(scope="module")
+def fused_step():
+    spec = importlib.util.spec_from_file_location("fused_step", FUSED_STEP)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_its_trajectory_is_the_simulators_to_rounding(fused_step) -> None:
+    config = tree_config(40, duration=20.0, dt=0.01)
+    seconds, pose = fused_step.fused_run(config)
+    final = Simulation(config).run().pose
+    assert seconds > 0.0
+    difference = pose - final
+    difference[:, 2] = (difference[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    assert np.abs(difference).max() < 1e-9
+    # and the fleet did move and converge: the comparison is not of two standing fleets
+    start = np.array([v.pose for v in config.vehicles])
+    assert np.abs(final[:, :2] - start[:, :2]).max() > 10.0
+
+
+def test_it_refuses_a_fleet_it_does_not_cover(fused_step) -> None:
+    data = tree_config_data(10, duration=1.0)
+    data["controller"]["estimator"] = "first-order"
+    with pytest.raises(ValueError, match="feedforward estimator"):
+        fused_step.fused_run(parse_config(data))
