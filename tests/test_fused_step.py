@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.generate import tree_config, tree_config_data
 from fleet.config import parse_config
+from fleet.generate import tree_config, tree_config_data
 from fleet.simulator import Simulation
 
 FUSED_STEP = Path(__file__).resolve().parents[1] / "benchmarks" / "fused_step.py"
