@@ -11,14 +11,13 @@ hears (the world makes one up), so two runs of the same name never mix.
 
 from __future__ import annotations
 
-import os
 import secrets
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 from agents import recorder, reference, vehicle, world
 from agents.common import FINISHED, RunWatch, Stop, die_with_launcher, stop_on_signals
+from agents.scheduling import check_nice, check_rt_priority, lower_priority, realtime_threads, use_realtime
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock, SystemClock
@@ -28,7 +27,6 @@ from fleet.config import FleetConfig
 
 ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
 VIEW_NICENESS = 10  # the foxglove process's nice increment
-MAX_NICE = 19  # the largest nice increment Linux applies
 
 
 @dataclass(frozen=True)
@@ -63,34 +61,6 @@ def adopt_instance(bus: Bus, run: str, clock: Clock, stop: Stop, timeout: float)
     return found[0] if found else None
 
 
-def check_nice(increment: int, option: str) -> None:
-    """Raise ValueError naming `option` unless `increment` is a nice increment fleet applies (0 to 19)."""
-    if not 0 <= increment <= MAX_NICE:
-        raise ValueError(f"{option} must be from 0 to {MAX_NICE}, got {increment}")
-
-
-def lower_priority(increment: int) -> None:
-    """Lower this process's CPU priority by `increment`, every thread of it.
-
-    On Linux a thread inherits its creator's niceness, and ``os.nice`` sets
-    the calling thread's only: the threads already there (numpy's BLAS pool,
-    zenoh's, a server's) are set one by one, and those started later inherit
-    it. (The view process calls it once its server listens, the others before
-    their threads start.)
-    """
-    os.nice(increment)
-    me = threading.get_native_id()
-    tasks = Path("/proc/self/task")
-    for task in tasks.iterdir() if tasks.is_dir() else ():
-        tid = int(task.name)
-        if tid == me:
-            continue
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, min(MAX_NICE, os.getpriority(os.PRIO_PROCESS, tid) + increment))
-        except OSError:  # a thread that ended meanwhile
-            pass
-
-
 # where each role's bus callbacks run (see ZenohBus): a vehicle on Zenoh's own thread (no hand-off); the
 # recorder from a queue that Zenoh fills without the GIL (a stalled write loses nothing); the others on a
 # Python thread per subscription
@@ -111,13 +81,17 @@ def run_role(
     clock_offset: float = 0.0,
     foxglove_address: tuple[str, int] | None = None,
     nice: int = 0,
+    rt_priority: int = 0,
 ) -> RoleResult:
     """Open the bus, run `role` until the run ends or a signal stops it.
 
     `nice` (0 to 19) lowers this process's CPU priority by that much, before
     any thread starts: ``fleet up --vehicle-nice`` gives it to the vehicles, so
     that on an overloaded machine the world, the router and the recorder, which
-    every vehicle depends on, still get the CPU they need.
+    every vehicle depends on, still get the CPU they need. `rt_priority` (1 to
+    99; 0: none) runs it as ``SCHED_FIFO`` at that priority instead, Zenoh's
+    threads included (``fleet up --world-rt-priority``; it needs a privilege,
+    see :mod:`agents.scheduling`).
 
     Raises ValueError for a bad role or vehicle, :class:`bus.base.BusError`
     when the bus cannot be opened.
@@ -125,11 +99,17 @@ def run_role(
     if role not in ROLES:
         raise ValueError(f"unknown role '{role}' (roles: {', '.join(ROLES)})")
     check_nice(nice, "--nice")
+    if rt_priority:
+        check_rt_priority(rt_priority, "--rt-priority")
+        if nice:
+            raise ValueError("--nice and --rt-priority exclude each other")
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
     if nice > 0 and role != "foxglove":
         lower_priority(nice)
+    if rt_priority:
+        use_realtime(rt_priority)  # before the bus opens: Zenoh's threads inherit it
     stop = stop_on_signals()
     die_with_launcher()
     from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
@@ -141,6 +121,9 @@ def run_role(
             stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
+            if rt_priority:
+                fifo, threads, own = realtime_threads()
+                summary += f", SCHED_FIFO priority {own} on {fifo} of its {threads} threads"
             if stats.never_heard and not stop.is_set():
                 return RoleResult(1, f"{summary}; never heard {', '.join(stats.never_heard)} deciding (no command, "
                                      "or only waiting for leaders)")

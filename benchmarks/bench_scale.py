@@ -9,7 +9,7 @@ schedule, and how often it stopped a vehicle whose commands had gone stale), CPU
 error, and how much of what was sent the log holds. Prints a table, then
 one JSON line.
 
-    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--leader-wait S] [--null-vehicles] [--runs K]
+    python benchmarks/bench_scale.py [--sizes 10,25,50] [--duration 20] [--mode client] [--vehicle-nice 5] [--leader-wait S] [--null-vehicles] [--runs K] [--world-rt-priority N]
 
 With ``--runs K`` each size runs K times (late world ticks vary a lot from run to run on a loaded machine):
 each run's line, then what held in how many runs; the JSON's figures are then the runs' medians, beside
@@ -102,10 +102,10 @@ def logged_pct(out: Path) -> float:
 
 
 def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nice: int = 0, null: bool = False,
-             leader_wait: float | None = None) -> dict[str, float]:
+             leader_wait: float | None = None, world_rt_priority: int = 0) -> dict[str, float]:
     """One `fleet up` of an N-vehicle tree; with `null`, its vehicles are :mod:`null_vehicle` processes
     (a vehicle's traffic on raw zenoh-python) and the rest is fleet's own. `leader_wait`: ``run.leader_wait``
-    (None: the default, half a control period)."""
+    (None: the default, half a control period). `world_rt_priority`: ``fleet up --world-rt-priority`` (0: none)."""
     data = tree_config_data(n, duration=duration, dt=0.01, log_rate=2.0, name=f"scale{n}")
     data["run"]["control_rate"] = 20.0
     if leader_wait is not None:
@@ -116,6 +116,8 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     hub = f"tcp/127.0.0.1:{free_port()}"
     out = tmp / f"scale{n}.mcap"
     argv = [sys.executable, "-m", "fleet", "up", str(config_path), "--out", str(out), "--hub", hub, "-q", "--vehicle-nice", str(vehicle_nice)]
+    if world_rt_priority:
+        argv += ["--world-rt-priority", str(world_rt_priority)]
     if null:
         argv += ["--only", "world,reference,recorder"]  # the router comes with the world in client mode
     started = time.monotonic()
@@ -236,6 +238,8 @@ def main() -> None:
     parser.add_argument("--null-vehicles", action="store_true",
                         help="the floor: each vehicle a null_vehicle.py process (its traffic on raw zenoh-python, no control)")
     parser.add_argument("--runs", type=int, default=1, help="runs of each size (figures: their medians)")
+    parser.add_argument("--world-rt-priority", type=int, default=0,
+                        help="fleet up --world-rt-priority: the world as SCHED_FIFO at this priority (0: not; needs root, CAP_SYS_NICE or ulimit -r)")
     args = parser.parse_args()
     if args.runs < 1:
         parser.error(f"--runs must be >= 1, got {args.runs}")
@@ -245,7 +249,8 @@ def main() -> None:
         for n in (int(x) for x in args.sizes.split(",")):
             runs = []
             for _ in range(args.runs):
-                runs.append(one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles, args.leader_wait))
+                runs.append(one_size(n, args.duration, Path(tmp), args.mode, args.vehicle_nice, args.null_vehicles, args.leader_wait,
+                                     args.world_rt_priority))
                 print_run(runs[-1])
             results.append(over_runs(runs))
     figures = {f"n{r['n']}_{k}": v for r in results for k, v in r.items() if k != "n"}
@@ -253,6 +258,7 @@ def main() -> None:
     figures["zenoh_runtime"] = runtime
     figures["mode"] = args.mode
     figures["vehicle_nice"] = args.vehicle_nice
+    figures["world_rt_priority"] = args.world_rt_priority
     figures["leader_wait_s"] = args.leader_wait if args.leader_wait is not None else "default"
     figures["null_vehicles"] = args.null_vehicles
     figures["runs"] = args.runs

@@ -518,6 +518,7 @@ def agent(
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
     foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT", help="Where to serve (role foxglove; default 127.0.0.1:8765)."),
     nice: int = typer.Option(0, "--nice", help="Lower this process's CPU priority by 0 to 19 (as nice(1))."),
+    rt_priority: int = typer.Option(0, "--rt-priority", help="Run this process as SCHED_FIFO at priority 1 to 99 (as chrt -f; needs root, CAP_SYS_NICE or ulimit -r). Meant for the world."),
 ) -> None:
     """Run one process of the fleet by hand, on this or any host."""
     from agents.process import run_role
@@ -543,7 +544,7 @@ def agent(
         else:
             settings = _bus_options(config, role, hub, connect, listen, mode)
         result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance,
-                          clock_offset, foxglove_address, nice)
+                          clock_offset, foxglove_address, nice, rt_priority)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
         raise _fail(str(error)) from None
     errors.print(result.summary, highlight=False)
@@ -601,6 +602,7 @@ def up(
     restart: int = typer.Option(3, "--restarts", help="How often a killed vehicle, or a router started here, is restarted (0: never)."),
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
     vehicle_nice: int = typer.Option(0, "--vehicle-nice", help="Lower the vehicles' CPU priority by 0 to 19: on an overloaded machine the world, router and recorder keep up (see the README's scale figures)."),
+    world_rt_priority: int = typer.Option(0, "--world-rt-priority", help="Run the world as SCHED_FIFO at priority 1 to 99, so that its ticks keep time on an overloaded machine (needs root, CAP_SYS_NICE or ulimit -r; see the README's scale figures)."),
     clock_offset: list[str] = typer.Option([], "--clock-offset", hidden=True, help="Test only: NAME=S shifts that process's wall clock by S seconds."),
     secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: a router with its access-control list, every process with its own credentials."),
     foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT",
@@ -642,10 +644,12 @@ def up(
         raise _fail(f"--speed must be > 0, got {speed}")
     if restart < 0:
         raise _fail(f"--restarts must be >= 0, got {restart}")
-    from agents.process import check_nice
+    from agents.scheduling import check_nice, check_rt_priority
 
     try:
         check_nice(vehicle_nice, "--vehicle-nice")
+        if world_rt_priority:
+            check_rt_priority(world_rt_priority, "--world-rt-priority")
     except ValueError as error:
         raise _fail(str(error)) from None
     try:
@@ -682,6 +686,8 @@ def up(
             child.argv += ["--clock-offset", repr(offsets[child.name])]
         if child.role == "vehicle" and vehicle_nice:
             child.argv += ["--nice", str(vehicle_nice)]
+        if child.role == "world" and world_rt_priority:
+            child.argv += ["--rt-priority", str(world_rt_priority)]
     try:
         run_lock = _refuse_conflicts(config, children, out, log_dir, hub)
     except LaunchRefused as error:

@@ -142,8 +142,11 @@ def test_parse_config_raises_config_error() -> None:
     (["up", "--vehicle-nice", "20"], "--vehicle-nice must be from 0 to 19, got 20"),
     (["up", "--vehicle-nice", "-1"], "--vehicle-nice must be from 0 to 19, got -1"),
     (["agent", "vehicle", "--vehicle", "v1", "--nice", "25"], "--nice must be from 0 to 19, got 25"),
+    (["up", "--world-rt-priority", "100"], "--world-rt-priority must be from 1 to 99, got 100"),
+    (["up", "--world-rt-priority", "-3"], "--world-rt-priority must be from 1 to 99, got -3"),
+    (["agent", "world", "--rt-priority", "120"], "--rt-priority must be from 1 to 99, got 120"),
 ])
-def test_a_nice_increment_out_of_range_exits_2(tmp_path: Path, argv: list[str], message: str) -> None:
+def test_a_nice_increment_or_real_time_priority_out_of_range_exits_2(tmp_path: Path, argv: list[str], message: str) -> None:
     path = write_toml(config_dict("triangle"), tmp_path / "triangle.toml")
     command = argv[:2] + [str(path)] + argv[2:] if argv[0] == "agent" else argv[:1] + [str(path)] + argv[1:]
     result = runner.invoke(app, command)
