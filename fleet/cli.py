@@ -547,7 +547,7 @@ def agent(
                           clock_offset, foxglove_address, nice, rt_priority)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
         raise _fail(str(error)) from None
-    errors.print(result.summary, highlight=False)
+    errors.print(result.summary, highlight=False, soft_wrap=True)  # one line, however long: logs are grepped
     if result.code != 0:
         raise typer.Exit(result.code)
 

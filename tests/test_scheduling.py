@@ -82,7 +82,7 @@ def test_fleet_up_runs_the_world_real_time_and_nothing_else(tmp_path: Path) -> N
     assert os.SCHED_FIFO in world_policies, world_policies
     assert all(policies == {os.SCHED_OTHER} for policies in other_policies.values()), other_policies
     # the world says what it ran with: its own thread and Zenoh's (started after it) at priority 10
-    log = " ".join((tmp_path / "run.logs" / "world.log").read_text().split())  # the console may wrap its lines
-    said = re.search(r"world: \d+ ticks, .* SCHED_FIFO priority 10 on (\d+) of its (\d+) threads", log)
-    assert said, log
+    last = (tmp_path / "run.logs" / "world.log").read_text().strip().splitlines()[-1]  # one line, as bench_scale.py reads it
+    said = re.search(r"^world: \d+ ticks, \d+ late, .* SCHED_FIFO priority 10 on (\d+) of its (\d+) threads$", last)
+    assert said, last
     assert 3 <= int(said.group(1)) <= int(said.group(2)), said.group(0)
