@@ -94,6 +94,11 @@ def use_realtime(priority: int) -> None:
         raise ValueError(f"SCHED_FIFO priority {priority} was refused: {error}") from None
 
 
+def running_realtime() -> bool:
+    """Whether the calling thread runs at a real-time policy (``SCHED_FIFO`` or ``SCHED_RR``)."""
+    return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+
+
 def realtime_threads() -> tuple[int, int, int]:
     """``(threads at SCHED_FIFO, all threads, the calling thread's priority or 0)`` of this process."""
     fifo = total = 0

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.common import FINISHED, Heartbeater, Inbox, Stop, heartbeater, total_dropped
+from agents.scheduling import running_realtime
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -212,7 +213,9 @@ class WorldAgent:
 
     def finish(self) -> None:
         """Announce the end of the run: everyone else ends on hearing it."""
-        self._event("", "finished", f"t = {self.t:g} s, late ticks {self.stats.late_ticks} of {self.stats.ticks}")
+        realtime = ", real-time" if running_realtime() else ""
+        self._event("", "finished", f"t = {self.t:g} s, late ticks {self.stats.late_ticks} of {self.stats.ticks}, "
+                                    f"max lag {self.stats.max_lag * 1e3:.1f} ms{realtime}")
         self.clock_out.send_message({"speed": self.speed, "running": False}, self.t)
         # a vehicle that never sent a command, or only the standstill of one waiting for its leaders
         silent = sorted(name for name, count in self.stats.commands.items() if count == 0 or name not in self.tracking)

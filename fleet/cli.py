@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 from collections.abc import Callable
 from typing import Optional, TypeVar
@@ -269,6 +270,9 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
         console.print(_secured_line(run.secured), highlight=False)
     if run.completeness is not None:
         console.print(_completeness_line(run.completeness), highlight=False, soft_wrap=True)
+    finished = [event for event in run.events if event.what == "finished" and not event.vehicle]
+    if finished:  # a runtime's log: how the world kept its schedule
+        console.print(_world_line(finished[-1].detail), highlight=False, soft_wrap=True)
     rows = run_report(run)
     columns = ("final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]")
     values = [(r.final_formation_error, r.max_formation_error_last_10pct, r.final_tracking_error, r.final_heading_error) for r in rows]
@@ -297,6 +301,16 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
         during = ", ".join(f"{k} {v:.3g}" for k, v in window.during_max.items())
         after = ", ".join(f"{k} {v:.3g}" for k, v in window.after_max.items())
         console.print(f"blackout {window.link} {window.start:g}-{window.end:g} s: max formation error during: {during}; in the 5 s after: {after} m")
+
+
+def _world_line(detail: str) -> str:
+    """The world's word on its schedule (its ``finished`` event), and what to do if its ticks came late."""
+    late = re.search(r"late ticks (\d+) of", detail)
+    hint = ""
+    if late and int(late.group(1)) > 0 and not detail.endswith("real-time"):
+        hint = ("; its ticks came late: on a machine short of CPU, fleet up --world-rt-priority N keeps them on time "
+                "(README: The world in real time)")
+    return f"world: {detail}{hint}"
 
 
 def _completeness_line(completeness) -> str:  # completeness: LogCompleteness

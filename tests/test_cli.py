@@ -230,3 +230,17 @@ def test_a_log_command_names_what_it_got_instead_of_a_log(argv: list[str], tmp_p
         assert result.exit_code == 2, (argv, given, result.output)
         assert says in text and text.count(str(given)) == 1, (argv, given, text)
         assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+@pytest.mark.parametrize("detail, hinted", [
+    ("t = 30 s, late ticks 0 of 601, max lag 3.2 ms", False),
+    ("t = 30 s, late ticks 4 of 601, max lag 81.0 ms", True),
+    ("t = 30 s, late ticks 4 of 601, max lag 81.0 ms, real-time", False),  # already real-time: no advice
+    ("t = 30 s, late ticks 2 of 601", True),  # a log of before the lag was in it
+])
+def test_the_worlds_line_says_what_to_do_about_late_ticks(detail: str, hinted: bool) -> None:
+    from fleet.cli import _world_line
+
+    line = _world_line(detail)
+    assert line.startswith(f"world: {detail}")
+    assert ("--world-rt-priority" in line) is hinted, line

@@ -79,6 +79,7 @@ def test_fleet_up_runs_the_world_real_time_and_nothing_else(tmp_path: Path) -> N
         other_policies = {pid: _thread_policies(pid) for pid in others}
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
+    assert re.search(r"^world: t = 20 s, late ticks \d+ of \d+, max lag [\d.]+ ms, real-time$", output.decode(), re.MULTILINE), output
     assert os.SCHED_FIFO in world_policies, world_policies
     assert all(policies == {os.SCHED_OTHER} for policies in other_policies.values()), other_policies
     # the world says what it ran with: its own thread and Zenoh's (started after it) at priority 10

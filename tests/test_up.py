@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -48,6 +49,8 @@ def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path)
     text = output.decode(errors="replace")
     assert process.returncode == 0, text
     assert "finished" in text
+    # how the world kept its schedule, from its event in the log
+    assert re.search(r"^world: t = 30 s, late ticks \d+ of \d+, max lag [\d.]+ ms", text, re.MULTILINE), text
     run = load_run(out)
     rows = {r.name: r for r in report(run)}
     sim = dict(zip(("v1", "v2", "v3"), _sim_final_errors(30.0)))
