@@ -662,8 +662,6 @@ def up(
 
     try:
         check_nice(vehicle_nice, "--vehicle-nice")
-        if world_rt_priority:
-            check_rt_priority(world_rt_priority, "--world-rt-priority")
     except ValueError as error:
         raise _fail(str(error)) from None
     try:
@@ -685,6 +683,13 @@ def up(
         unknown = sorted(roles - known)
         if unknown:
             raise _fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    if world_rt_priority:
+        if roles is not None and "world" not in roles:
+            raise _fail(f"--world-rt-priority: the world does not run here (--only {only})")
+        try:
+            check_rt_priority(world_rt_priority, "--world-rt-priority")
+        except ValueError as error:
+            raise _fail(str(error)) from None
     log_dir = default_log_dir(out)
     from agents.launcher import LaunchRefused
     from agents.process import new_instance

@@ -144,6 +144,7 @@ def test_parse_config_raises_config_error() -> None:
     (["agent", "vehicle", "--vehicle", "v1", "--nice", "25"], "--nice must be from 0 to 19, got 25"),
     (["up", "--world-rt-priority", "100"], "--world-rt-priority must be from 1 to 99, got 100"),
     (["up", "--world-rt-priority", "-3"], "--world-rt-priority must be from 1 to 99, got -3"),
+    (["up", "--only", "v1,v2", "--world-rt-priority", "5"], "--world-rt-priority: the world does not run here (--only v1,v2)"),
     (["agent", "world", "--rt-priority", "120"], "--rt-priority must be from 1 to 99, got 120"),
 ])
 def test_a_nice_increment_or_real_time_priority_out_of_range_exits_2(tmp_path: Path, argv: list[str], message: str) -> None:
