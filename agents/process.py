@@ -100,9 +100,9 @@ def run_role(
         raise ValueError(f"unknown role '{role}' (roles: {', '.join(ROLES)})")
     check_nice(nice, "--nice")
     if rt_priority:
-        check_rt_priority(rt_priority, "--rt-priority")
         if nice:
             raise ValueError("--nice and --rt-priority exclude each other")
+        check_rt_priority(rt_priority, "--rt-priority")
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")

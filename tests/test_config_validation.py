@@ -146,6 +146,7 @@ def test_parse_config_raises_config_error() -> None:
     (["up", "--world-rt-priority", "-3"], "--world-rt-priority must be from 1 to 99, got -3"),
     (["up", "--only", "v1,v2", "--world-rt-priority", "5"], "--world-rt-priority: the world does not run here (--only v1,v2)"),
     (["agent", "world", "--rt-priority", "120"], "--rt-priority must be from 1 to 99, got 120"),
+    (["agent", "world", "--nice", "3", "--rt-priority", "5"], "--nice and --rt-priority exclude each other"),
 ])
 def test_a_nice_increment_or_real_time_priority_out_of_range_exits_2(tmp_path: Path, argv: list[str], message: str) -> None:
     path = write_toml(config_dict("triangle"), tmp_path / "triangle.toml")
