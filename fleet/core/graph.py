@@ -137,20 +137,42 @@ class FormationGraph:
         return self.vehicles + (self.reference,)
 
     def index(self, name: str) -> int:
-        """Vertex index of `name` (``N`` for the reference)."""
-        return self.vertex_names.index(name)
+        """Vertex index of `name` (``N`` for the reference); ValueError for a name not in the graph."""
+        try:
+            return self._vertex_index[name]
+        except KeyError:
+            raise ValueError(f"{name!r} is not a vertex of the graph") from None
 
     def leaders(self, vehicle: str) -> tuple[str, ...]:
         """Leaders of `vehicle`, in edge order."""
-        return tuple(e.leader for e in self.edges if e.follower == vehicle)
+        return tuple(e.leader for e in self.incoming(vehicle))
 
     def followers(self, name: str) -> tuple[str, ...]:
         """Followers of vertex `name`, in edge order."""
-        return tuple(e.follower for e in self.edges if e.leader == name)
+        return tuple(e.follower for e in self._outgoing.get(name, ()))
 
     def incoming(self, vehicle: str) -> tuple[Edge, ...]:
         """Edges into `vehicle`, in edge order."""
-        return tuple(e for e in self.edges if e.follower == vehicle)
+        return self._incoming.get(vehicle, ())
+
+    # per-vertex lookups, built once: callers ask for every vehicle in turn (O(N) each by scanning the edges)
+    @cached_property
+    def _vertex_index(self) -> dict[str, int]:
+        return {name: i for i, name in enumerate(self.vertex_names)}
+
+    @cached_property
+    def _incoming(self) -> dict[str, tuple[Edge, ...]]:
+        grouped: dict[str, list[Edge]] = {}
+        for edge in self.edges:
+            grouped.setdefault(edge.follower, []).append(edge)
+        return {name: tuple(group) for name, group in grouped.items()}
+
+    @cached_property
+    def _outgoing(self) -> dict[str, tuple[Edge, ...]]:
+        grouped: dict[str, list[Edge]] = {}
+        for edge in self.edges:
+            grouped.setdefault(edge.leader, []).append(edge)
+        return {name: tuple(group) for name, group in grouped.items()}
 
     def in_degree(self) -> NDArray[np.float64]:
         """Weighted in-degree ``d_i = sum_j a_ij`` per vehicle, shape (N,)."""
