@@ -23,6 +23,17 @@ def fleet_argv(*args: str) -> list[str]:
     return [sys.executable, "-m", "fleet", *args]
 
 
+def command_lines_mentioning(text: str) -> dict[int, str]:
+    """``{pid: command line}`` of the live processes whose command line contains `text` (arguments space-separated)."""
+    lines = {}
+    for pid in processes_mentioning(text):
+        try:
+            lines[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # ended meanwhile
+            pass
+    return lines
+
+
 def processes_mentioning(text: str) -> list[int]:
     """PIDs of live processes whose command line contains `text`."""
     found = []

@@ -2,25 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import benchmark_module
 
 from fleet.config import parse_config
 from fleet.generate import tree_config, tree_config_data
 from fleet.simulator import Simulation
 
-FUSED_STEP = Path(__file__).resolve().parents[1] / "benchmarks" / "fused_step.py"
-
 
 @pytest.fixture(scope="module")
 def fused_step():
-    spec = importlib.util.spec_from_file_location("fused_step", FUSED_STEP)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_module("fused_step")
 
 
 def test_its_trajectory_is_the_simulators_to_rounding(fused_step) -> None:

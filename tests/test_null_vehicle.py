@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from conftest import benchmark_module
 
 from bus.link import LinkReceiver
 from bus.messages import COMPID_CONTROLLER, Command, DecisionRecord, Pose, RefVel, encode_fields
 
-NULL_VEHICLE = Path(__file__).resolve().parents[1] / "benchmarks" / "null_vehicle.py"
-
 
 @pytest.fixture(scope="module")
 def null_vehicle():
-    spec = importlib.util.spec_from_file_location("null_vehicle", NULL_VEHICLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_module("null_vehicle")
 
 
 def test_its_messages_pass_a_fleet_receiver_in_sequence(null_vehicle) -> None:

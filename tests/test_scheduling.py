@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CONFIGS
-from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
+from e2e import command_lines_mentioning, fleet_argv, free_port, launched, wait_for
 
 from agents import scheduling
 
@@ -69,9 +69,7 @@ def test_fleet_up_runs_the_world_real_time_and_nothing_else(tmp_path: Path) -> N
                       "--world-rt-priority", "10")
     with launched(argv, hub) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)  # running: every thread started
-        def command_line(pid: int) -> str:
-            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-        agents = {pid: command_line(pid) for pid in processes_mentioning(hub)}
+        agents = command_lines_mentioning(hub)
         worlds = [pid for pid, line in agents.items() if " agent world " in line]
         others = [pid for pid, line in agents.items() if " agent " in line and " agent world " not in line]
         assert len(worlds) == 1 and len(others) == 5, agents  # v1-v3, recorder, reference

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentioning, thread_niceness, wait_for
+from e2e import command_lines_mentioning, fleet_argv, free_port, join_run_code, launched, processes_mentioning, thread_niceness, wait_for
 
 from bus import keys
 from bus.messages import Heartbeat
@@ -167,9 +167,7 @@ def test_vehicle_nice_lowers_every_vehicle_thread_and_nothing_else(tmp_path: Pat
     argv, hub, out = _up(tmp_path, "--vehicle-nice", "7", duration=20.0)
     with launched(argv, hub) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)  # running: every thread started
-        def command_line(pid: int) -> str:
-            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-        agents = {pid: command_line(pid) for pid in processes_mentioning(hub)}
+        agents = command_lines_mentioning(hub)
         vehicles = [pid for pid, line in agents.items() if " agent vehicle " in line]
         others = [pid for pid, line in agents.items() if " agent vehicle " not in line and " agent " in line]
         assert len(vehicles) == 3 and len(others) == 3, agents  # v1-v3; world, recorder, reference

@@ -88,6 +88,14 @@ class EdgeArrays:
     body: NDArray[np.bool_]
 
 
+def _grouped(edges: tuple[Edge, ...], end: str) -> dict[str, tuple[Edge, ...]]:
+    """The edges by the vertex at their `end` ("leader" or "follower"), each group in edge order."""
+    grouped: dict[str, list[Edge]] = {}
+    for edge in edges:
+        grouped.setdefault(getattr(edge, end), []).append(edge)
+    return {name: tuple(group) for name, group in grouped.items()}
+
+
 @dataclass(frozen=True)
 class FormationGraph:
     """A validated formation graph (a DAG rooted at the reference).
@@ -162,17 +170,11 @@ class FormationGraph:
 
     @cached_property
     def _incoming(self) -> dict[str, tuple[Edge, ...]]:
-        grouped: dict[str, list[Edge]] = {}
-        for edge in self.edges:
-            grouped.setdefault(edge.follower, []).append(edge)
-        return {name: tuple(group) for name, group in grouped.items()}
+        return _grouped(self.edges, "follower")
 
     @cached_property
     def _outgoing(self) -> dict[str, tuple[Edge, ...]]:
-        grouped: dict[str, list[Edge]] = {}
-        for edge in self.edges:
-            grouped.setdefault(edge.leader, []).append(edge)
-        return {name: tuple(group) for name, group in grouped.items()}
+        return _grouped(self.edges, "leader")
 
     def in_degree(self) -> NDArray[np.float64]:
         """Weighted in-degree ``d_i = sum_j a_ij`` per vehicle, shape (N,)."""
