@@ -10,7 +10,7 @@ and, last, one JSON line with the figures.
 
 Beside the floor, a bound: ``fused_step.py``, the same closed loop hand-fused into the fewest
 numpy calls (feedforward estimator, nothing a general pipeline carries; a test holds its
-trajectory to the simulator's). Above a target, it says no arrangement of numpy calls meets it.
+trajectory to the simulator's). Above a target, it says rearranging numpy calls will hardly meet it.
 
     python benchmarks/bench_sim.py [--n 1000] [--duration 100] [--dt 0.01]
 """

@@ -10,7 +10,8 @@ safety filter, no failsafe modes, no command rates, no log (nor atan2's -pi take
 :func:`fleet.core.kinematics.integrate_unicycle`), and a test holds its trajectory to the
 simulator's, so what it measures is that loop and nothing less.
 
-If this bound is already above a target, no rearrangement of the numpy calls meets it.
+If this bound is already above a target, rearranging the simulator's numpy calls will hardly meet it:
+the bound has shed everything they carry besides the loop itself.
 """
 
 from __future__ import annotations
