@@ -80,17 +80,18 @@ def use_realtime(priority: int) -> None:
     """Run the calling thread, and the threads it starts from now on, as ``SCHED_FIFO`` at `priority`.
 
     The threads already there (numpy's BLAS pool) keep their policy: a pool that
-    spins while waiting for work must not do it at a real-time priority.
+    spins while waiting for work must not do it at a real-time priority. The
+    caller checks first (:func:`check_rt_priority`, naming its option).
 
     Raises
     ------
     ValueError
-        Not permitted (see :func:`check_rt_priority`) or out of range.
+        The kernel refused it (e.g. a container's root without CAP_SYS_NICE in
+        effect for it, or a priority out of range).
     """
-    check_rt_priority(priority, "the real-time priority")
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except PermissionError as error:  # e.g. a container's root without CAP_SYS_NICE in effect for it
+    except OSError as error:
         raise ValueError(f"SCHED_FIFO priority {priority} was refused: {error}") from None
 
 
