@@ -163,6 +163,17 @@ def _leave():
 """
 
 
+def thread_policies(pid: int) -> set[int]:
+    """The scheduling policy (``os.SCHED_*``) of every thread of process `pid` (Linux)."""
+    policies = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            policies.add(os.sched_getscheduler(int(task.name)))
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return policies
+
+
 def thread_niceness(pid: int) -> set[int]:
     """The nice value of every thread of process `pid` (Linux /proc)."""
     values = set()

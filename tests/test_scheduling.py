@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CONFIGS
-from e2e import command_lines_mentioning, fleet_argv, free_port, launched, wait_for
+from e2e import command_lines_mentioning, fleet_argv, free_port, launched, thread_policies, wait_for
 
 from agents import scheduling
 
@@ -49,16 +49,6 @@ def test_root_reads_as_having_cap_sys_nice() -> None:
     assert scheduling._has_sys_nice()
 
 
-def _thread_policies(pid: int) -> set[int]:
-    policies = set()
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            policies.add(os.sched_getscheduler(int(task.name)))
-        except OSError:  # a thread that ended meanwhile
-            pass
-    return policies
-
-
 @pytest.mark.slow
 def test_fleet_up_runs_the_world_real_time_and_nothing_else(tmp_path: Path) -> None:
     refused = _permitted(10)
@@ -73,8 +63,8 @@ def test_fleet_up_runs_the_world_real_time_and_nothing_else(tmp_path: Path) -> N
         worlds = [pid for pid, line in agents.items() if " agent world " in line]
         others = [pid for pid, line in agents.items() if " agent " in line and " agent world " not in line]
         assert len(worlds) == 1 and len(others) == 5, agents  # v1-v3, recorder, reference
-        world_policies = _thread_policies(worlds[0])
-        other_policies = {pid: _thread_policies(pid) for pid in others}
+        world_policies = thread_policies(worlds[0])
+        other_policies = {pid: thread_policies(pid) for pid in others}
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
     assert re.search(r"^world: t = 20 s, late ticks \d+ of \d+, max lag [\d.]+ ms, real-time$", output.decode(), re.MULTILINE), output
