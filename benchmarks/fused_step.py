@@ -17,6 +17,7 @@ the bound has shed everything they carry besides the loop itself.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from fleet.config import FleetConfig
 from fleet.core.control import Coupling
 from fleet.core.estimators import Estimator
+from fleet.core.reference import ReferenceState
 
 _TWO_PI = 2.0 * np.pi
 
@@ -44,15 +46,48 @@ def _levels(leader: NDArray[np.intp], n: int) -> list[tuple[slice, NDArray[np.in
     return levels
 
 
-def fused_run(config: FleetConfig) -> tuple[float, NDArray[np.float64]]:
-    """Run `config` to its end with the fused step.
+@dataclass(frozen=True)
+class FusedInputs:
+    """What the fused loop runs on, from a config it covers (N vehicles, K steps).
 
-    Returns
-    -------
-    seconds : float
-        Wall time of the stepping loop alone (set-up excluded), s.
+    Attributes
+    ----------
+    leader : ndarray of int, shape (N,)
+        Each vehicle's leader (N: the reference), numbered before it.
+    levels : list of (slice, ndarray of int)
+        The tree's levels as contiguous slices of vehicles, with their leaders.
+    offset_x, offset_y : ndarray, shape (N,)
+        The formation's offsets from each leader, world frame, m.
+    weight : ndarray, shape (N,)
+        The edges' weights a_ij, 1/s.
+    c1, c2, gamma, dt : float
+        The law's gains (1/s, 1/s, 1/s) and the step, s.
+    steps : int
+    reference : ReferenceState
+        The reference at the K + 1 instants ``k dt``.
     pose : ndarray, shape (N, 3)
-        The final postures, m, m, rad (headings wrapped to (-pi, pi]).
+        The initial postures, m, m, rad.
+    refvel0 : ndarray, shape (2,)
+        The initial estimate ``(v_hat_r, omega_hat_r)`` of every vehicle, m/s, rad/s.
+    """
+
+    leader: NDArray[np.intp]
+    levels: list[tuple[slice, NDArray[np.intp]]]
+    offset_x: NDArray[np.float64]
+    offset_y: NDArray[np.float64]
+    weight: NDArray[np.float64]
+    c1: float
+    c2: float
+    gamma: float
+    dt: float
+    steps: int
+    reference: ReferenceState
+    pose: NDArray[np.float64]
+    refvel0: NDArray[np.float64]
+
+
+def fused_inputs(config: FleetConfig) -> FusedInputs:
+    """The fused loop's inputs from `config`.
 
     Raises
     ------
@@ -71,15 +106,37 @@ def fused_run(config: FleetConfig) -> tuple[float, NDArray[np.float64]]:
     if not np.all(edges.share == 1.0) or edges.body is not None and edges.body.any():
         raise ValueError("the fused step needs world-frame offsets, every share 1 (a single leader)")
     leader = edges.leader.astype(np.intp)
-    levels = _levels(leader, n)
-    offset_x, offset_y, weight = edges.offset[:, 0].copy(), edges.offset[:, 1].copy(), edges.weight.copy()
-    c1, c2, gamma, dt, steps = law.c1, law.c2, law.gamma, config.run.dt, config.run.steps
-    reference = config.reference_model.state(np.arange(steps + 1) * dt)
+    steps, dt = config.run.steps, config.run.dt
+    return FusedInputs(
+        leader, _levels(leader, n), edges.offset[:, 0].copy(), edges.offset[:, 1].copy(), edges.weight.copy(),
+        law.c1, law.c2, law.gamma, dt, steps, config.reference_model.state(np.arange(steps + 1) * dt),
+        np.array([v.pose for v in config.vehicles], dtype=float).reshape(n, 3), np.asarray(config.controller.refvel0, dtype=float))
+
+
+def fused_run(config: FleetConfig) -> tuple[float, NDArray[np.float64]]:
+    """Run `config` to its end with the fused step.
+
+    Returns
+    -------
+    seconds : float
+        Wall time of the stepping loop alone (set-up excluded), s.
+    pose : ndarray, shape (N, 3)
+        The final postures, m, m, rad (headings wrapped to (-pi, pi]).
+
+    Raises
+    ------
+    ValueError
+        A fleet outside what the fused step covers (see the module's docstring).
+    """
+    inputs = fused_inputs(config)
+    leader, levels, n = inputs.leader, inputs.levels, inputs.leader.size
+    offset_x, offset_y, weight = inputs.offset_x, inputs.offset_y, inputs.weight
+    c1, c2, gamma, dt, steps, reference = inputs.c1, inputs.c2, inputs.gamma, inputs.dt, inputs.steps, inputs.reference
     # every vertex in one buffer: rows 0..n-1 the vehicles (their state itself), row n the reference
-    pose = np.array([v.pose for v in config.vehicles], dtype=float).reshape(n, 3)
+    pose = inputs.pose
     vertex_x, vertex_y, vertex_theta = (np.append(pose[:, j], 0.0) for j in range(3))
     vertex_refvel, vertex_rate = np.zeros((n + 1, 2)), np.zeros((n + 1, 2))
-    vertex_refvel[:n] = config.controller.refvel0
+    vertex_refvel[:n] = inputs.refvel0
     vertex_along, vertex_heading_error = np.zeros(n + 1), np.zeros(n + 1)  # the reference's errors stay 0
     x, y, theta, refvel, rate = vertex_x[:n], vertex_y[:n], vertex_theta[:n], vertex_refvel[:n], vertex_rate[:n]
     start = time.perf_counter()

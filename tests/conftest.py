@@ -21,7 +21,16 @@ def benchmark_module(name: str) -> ModuleType:
     if spec is None or spec.loader is None:
         raise ImportError(f"benchmarks/{name}.py cannot be loaded")
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    folder = str(ROOT / "benchmarks")
+    if folder not in sys.path:  # as when it runs as a script: it imports the scripts beside it
+        sys.path.append(folder)
+    # registered before it runs, as importlib's own recipe does: dataclasses look their module up there
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
     return module
 
 
