@@ -8,6 +8,9 @@ with the log, and the whole ``fleet sim`` and ``fleet report`` processes
 report reads both ways (the series stored in the log, every message). Prints a table
 and, last, one JSON line with the figures.
 
+And writing the log alone from a run's snapshots (what the log's second process does beside the
+stepping): however fast a step, ``fleet sim`` takes at least its start-up and that.
+
 Beside the floor, a bound: ``fused_step.py``, the same closed loop hand-fused into the fewest
 numpy calls (feedforward estimator, nothing a general pipeline carries; a test holds its
 trajectory to the simulator's). Above a target, it says rearranging numpy calls will hardly meet it.
@@ -28,10 +31,11 @@ import time
 import numpy as np
 
 from fleet.analysis import load_run
-from fleet.config import parse_config
+from fleet.chunked_log import ChunkedLogWriter
+from fleet.config import FleetConfig, parse_config
 from fleet.generate import dump_toml, tree_config_data
-from fleet.sim_log import simulate_to_log
-from fleet.simulator import Simulation
+from fleet.sim_log import SnapshotLogger, simulate_to_log
+from fleet.simulator import Simulation, Snapshot
 
 from fused_step import fused_run  # beside this file (the script's folder is on sys.path)
 
@@ -68,6 +72,19 @@ def transcendental_loop(n: int, steps: int, dt: float) -> float:
     return time.perf_counter() - start
 
 
+def log_writing_alone(config: FleetConfig, snapshots: list[Snapshot], path: str) -> float:
+    """Seconds to write a run's log from its `snapshots`, in this process, without stepping: what the
+    log's second process does beside the stepping, so a lower bound of ``fleet sim`` however fast it steps."""
+    start = time.perf_counter()
+    with ChunkedLogWriter(path) as writer:
+        writer.add_config(config)
+        logger = SnapshotLogger(writer, config)
+        for snapshot in snapshots:
+            logger(snapshot)
+        logger.attach_series()
+    return time.perf_counter() - start
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000)
@@ -94,6 +111,13 @@ def main() -> None:
         start = time.perf_counter()
         Simulation(config).run()
         stepping = time.perf_counter() - start
+        if estimator == "feedforward":
+            snapshots: list[Snapshot] = []
+            Simulation(config).run(snapshots.append)
+            with tempfile.TemporaryDirectory() as tmp:
+                figures["log_writing_alone_s"] = log_writing_alone(config, snapshots, os.path.join(tmp, "alone.mcap"))
+            figures["log_writing_alone_ratio_to_floor"] = figures["log_writing_alone_s"] / floor
+            del snapshots
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, "bench.mcap")
             start = time.perf_counter()
@@ -132,7 +156,9 @@ def main() -> None:
     print(f"floor (bare numpy unicycle loop): {vehicle_steps / floor:.3e} vehicle-steps/s ({floor:.2f} s); "
           f"fleet --version alone {figures['fleet_startup_s']:.2f} s ({figures['fleet_startup_s'] / floor:.1f}x floor); "
           f"a step's six transcendental calls alone {transcendental:.2f} s ({transcendental / floor:.1f}x floor); "
-          f"the loop hand-fused (fused_step.py, stepping only) {fused:.2f} s ({fused / floor:.1f}x floor)")
+          f"the loop hand-fused (fused_step.py, stepping only) {fused:.2f} s ({fused / floor:.1f}x floor); "
+          f"writing the log alone, from the run's snapshots {figures['log_writing_alone_s']:.2f} s "
+          f"({figures['log_writing_alone_ratio_to_floor']:.1f}x floor)")
     print(json.dumps(figures))
 
 
