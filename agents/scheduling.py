@@ -30,6 +30,12 @@ def check_nice(increment: int, option: str) -> None:
         raise ValueError(f"{option} must be from 0 to {MAX_NICE}, got {increment}")
 
 
+def _thread_ids() -> list[int]:
+    """The ids of this process's threads (Linux /proc; none elsewhere)."""
+    tasks = Path("/proc/self/task")
+    return [int(task.name) for task in tasks.iterdir()] if tasks.is_dir() else []
+
+
 def lower_priority(increment: int) -> None:
     """Lower this process's CPU priority by `increment`, every thread of it.
 
@@ -40,9 +46,7 @@ def lower_priority(increment: int) -> None:
     """
     os.nice(increment)
     me = threading.get_native_id()
-    tasks = Path("/proc/self/task")
-    for task in tasks.iterdir() if tasks.is_dir() else ():
-        tid = int(task.name)
+    for tid in _thread_ids():
         if tid == me:
             continue
         try:
@@ -103,10 +107,9 @@ def running_realtime() -> bool:
 def realtime_threads() -> tuple[int, int, int]:
     """``(threads at SCHED_FIFO, all threads, the calling thread's priority or 0)`` of this process."""
     fifo = total = 0
-    tasks = Path("/proc/self/task")
-    for task in tasks.iterdir() if tasks.is_dir() else ():
+    for tid in _thread_ids():
         try:
-            policy = os.sched_getscheduler(int(task.name))
+            policy = os.sched_getscheduler(tid)
         except OSError:  # a thread that ended meanwhile
             continue
         total += 1
