@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet.config import FleetConfig, parse_config
+from fleet.core.error_coordinates import wrap_angle
 from fleet.generate import tree_config_data
 
 from bench_sim import bare_unicycle_loop  # beside this file (the script's folder is on sys.path)
@@ -173,7 +174,7 @@ def main() -> int:
     subprocess.run([sys.executable, "-m", "fleet", "--version"], check=True, stdout=subprocess.DEVNULL)
     startup = time.perf_counter() - start
     difference = compiled_pose - fused_pose
-    difference[:, 2] = (difference[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    difference[:, 2] = wrap_angle(difference[:, 2])
     before_first_step = startup + float(figures["numba_import_s"]) + float(figures["first_call_from_cache_s"])
     figures.update({
         "floor_s": floor, "compiled_s": compiled, "compiled_ratio_to_floor": compiled / floor,

@@ -7,6 +7,7 @@ import pytest
 from conftest import benchmark_module
 
 from fleet.config import parse_config
+from fleet.core.error_coordinates import wrap_angle
 from fleet.generate import tree_config, tree_config_data
 from fleet.simulator import Simulation
 
@@ -22,7 +23,7 @@ def test_its_trajectory_is_the_simulators_to_rounding(fused_step) -> None:
     final = Simulation(config).run().pose
     assert seconds > 0.0
     difference = pose - final
-    difference[:, 2] = (difference[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    difference[:, 2] = wrap_angle(difference[:, 2])
     assert np.abs(difference).max() < 1e-9
     # and the fleet did move and converge: the comparison is not of two standing fleets
     start = np.array([v.pose for v in config.vehicles])
@@ -43,7 +44,7 @@ def test_compiled_bounds_loop_uncompiled_is_the_fused_loop(fused_step) -> None:
     _seconds, pose = compiled_bound.compiled_run(config)
     _fused_seconds, fused_pose = fused_step.fused_run(config)
     difference = pose - fused_pose
-    difference[:, 2] = (difference[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    difference[:, 2] = wrap_angle(difference[:, 2])
     assert np.abs(difference).max() < 1e-12
     start = np.array([v.pose for v in config.vehicles])
     assert np.abs(pose[:, :2] - start[:, :2]).max() > 1.0  # they moved
