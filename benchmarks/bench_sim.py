@@ -108,16 +108,15 @@ def main() -> None:
         data = tree_config_data(args.n, duration=args.duration, dt=args.dt, log_rate=args.log_rate)
         data["controller"]["estimator"] = estimator
         config = parse_config(data)
+        snapshots: list[Snapshot] = []  # the logged instants (the simulator makes them with or without a sink)
         start = time.perf_counter()
-        Simulation(config).run()
+        Simulation(config).run(snapshots.append)
         stepping = time.perf_counter() - start
         if estimator == "feedforward":
-            snapshots: list[Snapshot] = []
-            Simulation(config).run(snapshots.append)
             with tempfile.TemporaryDirectory() as tmp:
                 figures["log_writing_alone_s"] = log_writing_alone(config, snapshots, os.path.join(tmp, "alone.mcap"))
             figures["log_writing_alone_ratio_to_floor"] = figures["log_writing_alone_s"] / floor
-            del snapshots
+        del snapshots
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, "bench.mcap")
             start = time.perf_counter()
