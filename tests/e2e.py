@@ -8,7 +8,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -163,23 +163,22 @@ def _leave():
 """
 
 
-def thread_policies(pid: int) -> set[int]:
-    """The scheduling policy (``os.SCHED_*``) of every thread of process `pid` (Linux)."""
-    policies = set()
+def _of_each_thread(pid: int, read: Callable[[Path], int]) -> set[int]:
+    """`read` of every thread of process `pid` (its /proc task folder), those that ended meanwhile left out."""
+    values = set()
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            policies.add(os.sched_getscheduler(int(task.name)))
-        except OSError:  # a thread that ended meanwhile
+            values.add(read(task))
+        except (OSError, IndexError, ValueError):  # a thread that ended meanwhile
             pass
-    return policies
+    return values
+
+
+def thread_policies(pid: int) -> set[int]:
+    """The scheduling policy (``os.SCHED_*``) of every thread of process `pid` (Linux)."""
+    return _of_each_thread(pid, lambda task: os.sched_getscheduler(int(task.name)))
 
 
 def thread_niceness(pid: int) -> set[int]:
     """The nice value of every thread of process `pid` (Linux /proc)."""
-    values = set()
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            values.add(int((task / "stat").read_text().rsplit(")", 1)[1].split()[16]))
-        except (OSError, IndexError, ValueError):
-            pass  # a thread that ended meanwhile
-    return values
+    return _of_each_thread(pid, lambda task: int((task / "stat").read_text().rsplit(")", 1)[1].split()[16]))
