@@ -7,7 +7,7 @@ own pose into a :class:`Decision` through the core's decision pipeline
 vehicle's own incoming edges and ``n = 1``; in the common case (every leader
 fresh, no compensation, safety filter or body-frame feedforward) through
 :mod:`fleet.core.one_follower`, the same decision on floats, from the same
-formulas.
+formulas. Its commands are within the vehicle's actuator limits.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from bus.messages import Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
 from fleet.core.one_follower import PoseSample, RefvelSample, decide_one, follower_edges, handles
-from fleet.core.safety import Neighbours
+from fleet.core.safety import Neighbours, responsibility
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,9 @@ class Decision:
     leader_age: tuple[float, ...] = ()
     mode: str = "track"  # track | predict (a leader dead-reckoned) | stop (failsafe)
     command_rate: tuple[float, float] = (0.0, 0.0)
+    saturated: bool = False  # the law's command was beyond the actuator limits
+    filtered: bool = False  # the safety filter changed the command
+    infeasible: bool = False  # no command within the limits kept every neighbour clear
 
 
 class VehicleController:
@@ -87,6 +90,14 @@ class VehicleController:
         self._law = config.law
         self._failsafe = config.links.failsafe
         self._safety = config.safety.params if config.safety is not None else None
+        self._period = config.run.control_period
+        limits = config.actuator_limits
+        index = graph.vehicles.index(name)
+        self._limits = limits.of(np.array([index], dtype=np.intp)) if limits is not None else None
+        self._limit_row = self._limits.row(0) if self._limits is not None else None
+        # who gives way to whom: the depth of every vehicle, by the id its sensor row carries
+        self._depth = graph.depth[index]
+        self._depth_by_sysid = {config.sysids[other]: depth for other, depth in zip(graph.vehicles, graph.depth)}
         # the common case on floats (fleet.core.one_follower), the same decisions as the pipeline's
         self._one = follower_edges(self._edges) if floats and handles(self._law, self._failsafe, self._safety is not None) else None
         # the decision state as floats
@@ -158,12 +169,13 @@ class VehicleController:
         one = None
         if self._one is not None:
             one = decide_one(t, pose, self._estimate, self._rate, self.last_t, self._command, self._one, self._poses, self._refvels,
-                             self._law, self._failsafe)
+                             self._law, self._failsafe, self._limit_row, self._period)
         if one is not None:
             if on_command is not None:
                 on_command(t, one.command)
             self._estimate, self._rate, self._command, self.last_t = one.estimate, one.rate, one.command, t
-            return self._decision(t, pose, one.error, one.command, one.estimate, one.rate, one.age, "track", one.command_rate)
+            return self._decision(t, pose, one.error, one.command, one.estimate, one.rate, one.age, "track", one.command_rate,
+                                  saturated=one.saturated)
         return self._through_pipeline(message, t, pose, on_command)
 
     def _through_pipeline(
@@ -181,11 +193,15 @@ class VehicleController:
         last_t = np.array([np.nan if self.last_t is None else self.last_t])
         neighbours = None
         if self._safety is not None:  # what the world's range sensor saw at this measurement
-            seen = np.array(message.neighbours, dtype=float).reshape(-1, 5)
-            neighbours = Neighbours(np.zeros(len(seen), dtype=np.intp), seen[:, :2], seen[:, 2], seen[:, 3:5])
+            seen = np.array(message.neighbours, dtype=float).reshape(-1, 6)
+            # a neighbour of an id not in the config is taken as of this vehicle's depth: the pair is shared
+            other_depth = [self._depth_by_sysid.get(int(sysid), self._depth) for sysid in seen[:, 5].tolist()]
+            neighbours = Neighbours(np.zeros(len(seen), dtype=np.intp), seen[:, :2], seen[:, 2], seen[:, 3:5],
+                                    responsibility(np.full(len(seen), self._depth), other_depth))
         refvel_hat, refvel_rate = np.array([self._estimate]), np.array([self._rate])
         decided = decide_commands(t, np.array([pose]), refvel_hat, refvel_rate, last_t, self._edges, samples, self._law, self._failsafe,
-                                  safety=self._safety, neighbours=neighbours)
+                                  safety=self._safety, neighbours=neighbours, limits=self._limits,
+                                  previous_command=np.array([self._command]), period=self._period)
         command = (float(decided.command[0, 0]), float(decided.command[0, 1]))
         if on_command is not None:
             on_command(t, command)
@@ -200,13 +216,22 @@ class VehicleController:
         after = next_last_t(t, decided.mode, last_t)[0]
         self.last_t = None if np.isnan(after) else float(after)
         return self._decision(t, pose, tuple(decided.error[0].tolist()), command, estimate, rate_pair,  # type: ignore[arg-type]
-                              tuple(age.tolist()), MODE_NAMES[mode], (float(command_rate[0, 0]), float(command_rate[0, 1])))
+                              tuple(age.tolist()), MODE_NAMES[mode], (float(command_rate[0, 0]), float(command_rate[0, 1])),
+                              saturated=_first(decided.saturated), filtered=_first(decided.filtered),
+                              infeasible=_first(decided.infeasible))
 
     def _decision(
         self, t: float, pose: tuple[float, float, float], error: tuple[float, float, float], command: tuple[float, float],
         estimate: tuple[float, float], rate: tuple[float, float], age: tuple[float, ...], mode: str, command_rate: tuple[float, float],
+        saturated: bool = False, filtered: bool = False, infeasible: bool = False,
     ) -> Decision:
         poses, refvels = self.leader_pose, self.leader_refvel
         used = tuple((lead, poses[lead].header.seq, refvels[lead].header.seq, poses[lead].header.boot) for lead in self.leaders)
         return Decision(t=t, pose=pose, error=error, command=command, refvel_hat=estimate, refvel_rate=rate, used=used,
-                        leader_age=age, mode=mode, command_rate=command_rate)
+                        leader_age=age, mode=mode, command_rate=command_rate, saturated=saturated, filtered=filtered,
+                        infeasible=infeasible)
+
+
+def _first(flags: np.ndarray | None) -> bool:
+    """The one follower's flag of a decision's (n = 1) mask; False where the pipeline set none."""
+    return bool(flags[0]) if flags is not None else False

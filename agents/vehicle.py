@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import select
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 
 from agents.alarm import Alarm
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
@@ -42,6 +44,7 @@ from bus.faults import LinkFaults
 from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Heartbeat, Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
+from fleet.core.safety import StallWatch, stall_detail
 
 
 @dataclass
@@ -121,6 +124,9 @@ class VehicleAgent:
         self.clocks = {leader: clock_sync.ClockFilter() for leader in self.links}  # offsets to each leader's clock
         self.stats = VehicleStats()
         self._last_t = 0.0
+        self._saturated = False
+        self._infeasible = False
+        self._stalls = StallWatch(1) if config.safety is not None else None
         self._mode = "track"
         self._world_seq = -1
         self._measured_at: float | None = None  # monotonic s of the latest own measurement
@@ -330,10 +336,28 @@ class VehicleAgent:
         if decision.mode != self._mode:
             self._event(f"mode_{decision.mode}", "", f"leader ages {', '.join(f'{a:.2f}' for a in decision.leader_age)} s")
             self._mode = decision.mode
+        self._note_limits(decision)
         self.stats.decisions += 1
         self.stats.last = decision
         self.stats.modes[decision.mode] = self.stats.modes.get(decision.mode, 0) + 1
         return decision
+
+    def _note_limits(self, decision: Decision) -> None:
+        """Events where the saturation, the filter's feasibility or a stall changes (the simulator logs the same)."""
+        if decision.saturated != self._saturated:
+            self._saturated = decision.saturated
+            self._event("saturated" if decision.saturated else "unsaturated", "", "the law's command " + (
+                "is beyond the actuator limits" if decision.saturated else "is within the limits again"))
+        if decision.infeasible and not self._infeasible:
+            self._event("safety_infeasible", "", "no command within the limits keeps every neighbour clear: the least violating taken")
+        self._infeasible = decision.infeasible
+        if self._stalls is not None:
+            error = math.hypot(decision.error[0], decision.error[1])
+            stalled, clear = self._stalls.update(decision.t, np.zeros(1, dtype=np.intp), np.array([error]), np.array([decision.filtered]))
+            if stalled.size:
+                self._event("safety_stalled", "", stall_detail(self._stalls, float(self._stalls.best[0])))
+            if clear.size:
+                self._event("safety_cleared", "", "closing on its place again")
 
     def beat(self) -> None:
         status = ("running" if self._mode == "track" else self._mode) if self.controller.ready else (

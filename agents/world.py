@@ -1,7 +1,9 @@
 """The world process: integrates every vehicle's kinematics, paced to the wall clock.
 
 Every ``dt`` it advances all vehicles with their latest commands (zero-order
-hold) using the core's exact unicycle step; every control period it publishes
+hold) using the core's exact unicycle step; with ``[limits]`` each vehicle's
+velocities follow its command no faster than its limits allow, as a plant's
+do (:func:`fleet.core.limits.plant_velocity`, the simulator's own step); every control period it publishes
 the clock and each vehicle's measured pose. A vehicle whose latest command is
 older than ``run.command_timeout`` (simulated) is stopped (v = omega = 0) and
 an event says so; it resumes when fresh commands come back. A command is as
@@ -26,6 +28,7 @@ from bus.link import LinkPublisher, LinkReceiver, RowPublisher, Sender
 from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat, decode
 from fleet.config import FleetConfig
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.limits import plant_velocity
 from fleet.core.safety import sense
 
 
@@ -79,6 +82,9 @@ class WorldAgent:
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
         sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
         self._safety = config.safety.params if config.safety is not None else None
+        self._limits = config.actuator_limits
+        self.applied = np.zeros((len(self.names), 2))  # the velocities each vehicle moves with
+        self._sysid_column = np.array([config.sysids[name] for name in self.names], dtype=float)
         self.pose_out = RowPublisher(bus, [keys.world_pose(run, name) for name in self.names], "world_pose", sender, clock)
         self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
         self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
@@ -157,7 +163,9 @@ class WorldAgent:
             self.stats.stopped_events += 1
             self._event(self.names[index], "command_timeout", f"no command on a measurement of the last {timeout:g} s: stopped")
         command = np.where(self.stopped[:, None], 0.0, self.command)
-        self.pose = integrate_unicycle(self.pose, command[:, 0], command[:, 1], self.config.run.dt)
+        dt = self.config.run.dt
+        self.applied = command if self._limits is None else plant_velocity(self.applied, command, self._limits, dt)
+        self.pose = integrate_unicycle(self.pose, self.applied[:, 0], self.applied[:, 1], dt)
 
     def publish(self) -> None:
         """Publish the clock and every measured pose at the current time."""
@@ -171,9 +179,9 @@ class WorldAgent:
         sensed: list[list[list[float]]] = [[] for _ in self.names]
         if self._safety is None:
             return sensed
-        moving = np.where(self.stopped[:, None], 0.0, self.command)
+        moving = np.where(self.stopped[:, None], 0.0, self.command) if self._limits is None else self.applied
         seen = sense(self.pose, moving, self._safety.sensing_range)
-        rows = np.concatenate([seen.offset, seen.heading[:, None], seen.speed], axis=1).tolist()
+        rows = np.concatenate([seen.offset, seen.heading[:, None], seen.speed, self._sysid_column[seen.other][:, None]], axis=1).tolist()
         for owner, row in zip(seen.owner.tolist(), rows):
             sensed[owner].append(row)
         return sensed

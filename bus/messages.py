@@ -171,16 +171,17 @@ class WorldPose(Message):
     """The world's measurement of one vehicle (m, m, rad).
 
     With ``[safety]``, also what its range sensor sees: one row per vehicle
-    within ``safety.sensing_range``, ``(dx, dy, theta, v, omega)`` = that
-    vehicle's position minus this one's (world axes, m), its heading (rad)
-    and the velocities it moves with (m/s, rad/s), as a tracker gives them.
+    within ``safety.sensing_range``, ``(dx, dy, theta, v, omega, sysid)`` = that
+    vehicle's position minus this one's (world axes, m), its heading (rad),
+    the velocities it moves with (m/s, rad/s), as a tracker gives them, and
+    the id it broadcasts (which tells the filter who gives way to whom).
     """
 
     kind: ClassVar[str] = "world_pose"
     x: Finite
     y: Finite
     theta: Finite
-    neighbours: list[tuple[Finite, Finite, Finite, Finite, Finite]] = []
+    neighbours: list[tuple[Finite, Finite, Finite, Finite, Finite, Finite]] = []
 
 
 class Clock(Message):

@@ -13,6 +13,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
 
+import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from bus.keys import NAME_PATTERN, RESERVED_NAMES
@@ -20,6 +21,7 @@ from fleet.core.control import Coupling
 from fleet.core.decision import FailsafeParams, LawParams
 from fleet.core.estimators import Estimator
 from fleet.core.graph import Edge, FormationGraph, GraphError
+from fleet.core.limits import ActuatorLimits
 from fleet.core.links import FaultParams
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 from fleet.core.safety import SafetyParams
@@ -210,10 +212,29 @@ class ControllerConfig(_Strict):
     feedforward: Optional[Literal["estimate", "setpoint"]] = None
 
 
+class VehicleLimitsConfig(_Strict):
+    """One vehicle's own actuator limits: each given field replaces the fleet's ``[limits]``."""
+
+    v_max: Optional[Positive] = None  # m/s
+    omega_max: Optional[Positive] = None  # rad/s
+    accel_max: Optional[Positive] = None  # m/s^2
+    alpha_max: Optional[Positive] = None  # rad/s^2
+
+
+class LimitsConfig(_Strict):
+    """The fleet's actuator limits (:mod:`fleet.core.limits`): every command respects them, and so does the world."""
+
+    v_max: Positive  # m/s: largest |v|
+    omega_max: Positive  # rad/s: largest |omega|
+    accel_max: Optional[Positive] = None  # m/s^2: largest |dv/dt|; unset: none
+    alpha_max: Optional[Positive] = None  # rad/s^2: largest |domega/dt|; unset: none
+
+
 class VehicleConfig(_Strict):
     name: VertexName
     pose: tuple[Finite, Finite, Finite]
     sysid: int | None = Field(default=None, ge=1, le=65535)
+    limits: Optional[VehicleLimitsConfig] = None
 
 
 class ShareConfig(_Strict):
@@ -332,6 +353,7 @@ class FleetConfig(_Strict):
     links: LinksConfig = LinksConfig()
     faults: list[FaultConfig] = []
     safety: Optional[SafetyConfig] = None
+    limits: Optional[LimitsConfig] = None
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:
@@ -382,6 +404,20 @@ class FleetConfig(_Strict):
         if self.controller.feedforward is not None:
             return self.controller.feedforward
         return "setpoint" if self.graph.has_body_frame else "estimate"
+
+    @cached_property
+    def actuator_limits(self) -> ActuatorLimits | None:
+        """Every vehicle's limits, in vehicle order (``inf``: none); ``None`` when no vehicle has any."""
+        if self.limits is None and all(v.limits is None for v in self.vehicles):
+            return None
+        fleet = self.limits
+        columns: dict[str, list[float]] = {field: [] for field in VehicleLimitsConfig.model_fields}
+        for vehicle in self.vehicles:
+            for field, values in columns.items():
+                own = getattr(vehicle.limits, field) if vehicle.limits is not None else None
+                shared = getattr(fleet, field) if fleet is not None else None
+                values.append(own if own is not None else shared if shared is not None else float("inf"))
+        return ActuatorLimits(*(np.array(columns[field]) for field in ("v_max", "omega_max", "accel_max", "alpha_max")))
 
     @cached_property
     def reference_model(self) -> Reference:

@@ -36,12 +36,13 @@ TOPICS = ("pose", "refvel")
 
 @dataclass(frozen=True)
 class LinkEvent:
-    """A link of the simulation lost or heard again (as a vehicle would log it)."""
+    """Something a vehicle of the simulation would log as an event: a link lost or heard again, a limit reached."""
 
     t: float
     vehicle: str
     leader: str
-    what: str  # link_lost | link_restored
+    what: str  # link_lost | link_restored, or the simulator's own: saturated, unsaturated, safety_infeasible, ...
+    detail: str = "simulated link model"
 
 
 @dataclass(frozen=True)

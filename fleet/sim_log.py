@@ -70,7 +70,7 @@ class SnapshotLogger:
     def __call__(self, snap: Snapshot) -> None:
         self._snapshots.append(snap)
         for event in snap.events:
-            self._event(event.vehicle, event.t, event.leader, event.what, "simulated link model")
+            self._event(event.vehicle, event.t, event.leader, event.what, event.detail)
         for i, mode in enumerate(snap.mode.tolist()):
             if mode != self._mode[i]:
                 self._event(self._names[i], snap.t, "", f"mode_{MODE_NAMES[mode]}", "")

@@ -29,8 +29,9 @@ from fleet.config import FleetConfig
 from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
 from fleet.core.estimators import chain_plan
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.limits import plant_velocity
 from fleet.core.reference import ReferenceState
-from fleet.core.safety import sense
+from fleet.core.safety import StallWatch, sense, stall_detail
 from fleet.sim_links import LinkEvent, SimulatedLinks
 
 Array = NDArray[np.float64]
@@ -160,7 +161,17 @@ class Simulation:
         self._edge_heard = np.ones(len(edges.leader), dtype=bool)
         self._vertex_pose, self._vertex_refvel, self._vertex_rate = np.empty((n + 1, 3)), np.empty((n + 1, 2)), np.empty((n + 1, 2))
         self._safety = config.safety.params if config.safety is not None else None
+        self._depth_of = np.array(graph.depth, dtype=np.intp)
+        self._limits = config.actuator_limits
+        # the plant's velocities: the command, reached no faster than the limits allow (without limits: the command)
+        self._applied = np.zeros((n, 2))
+        self.saturated_time = np.zeros(n)  # s each vehicle's law asked for more than its limits
+        self._saturated = np.zeros(n, dtype=bool)
+        self._infeasible = np.zeros(n, dtype=bool)
+        self._stalls = StallWatch(n) if self._safety is not None else None
+        self._own_events: list[LinkEvent] = []  # the decisions' own events (the links' are the link model's)
         self._events_seen = 0
+        self._own_seen = 0
         self._decided_at = -1  # step of the latest decision
         self.k = 0
 
@@ -222,10 +233,12 @@ class Simulation:
             chain=self._chain,
         )
         last_t = self._last_t
-        neighbours = sense(self._pose, self._command, self._safety.sensing_range) if self._safety is not None else None
+        neighbours = self._sensed()
         decided = decide_commands(self.t, self._pose, self._refvel, self._rate, last_t, self._all, samples, self._law,
-                                  self._failsafe, pose_trig=(vertex_cos[:n], vertex_sin[:n]), safety=self._safety, neighbours=neighbours)
+                                  self._failsafe, pose_trig=(vertex_cos[:n], vertex_sin[:n]), safety=self._safety, neighbours=neighbours,
+                                  limits=self._limits, previous_command=self._command, period=self.period)
         rate = estimate_rates(decided, self._all, samples, self._law)
+        self._note(np.arange(n), decided)
         self._store(slice(None), decided, rate, last_t)
 
     def _decide_by_level(self, links: SimulatedLinks) -> None:
@@ -242,15 +255,18 @@ class Simulation:
         sent = np.ones(n + 1, dtype=bool)
         links.publish(tick, 0, sent)
         # what each vehicle's range sensor sees at this tick (the world's measurement, as the runtime's world sends it)
-        sensed = sense(self._pose, self._command, self._safety.sensing_range) if self._safety is not None else None
+        sensed = self._sensed()
         for source, level in enumerate(self._levels, start=1):
             vehicles = level.vehicles
             samples = links.samples(tick, level.edge_ids)
             last_t = self._last_t.take(vehicles)
             decided = decide_commands(t, self._pose.take(vehicles, axis=0), self._refvel.take(vehicles, axis=0),
                                       self._rate.take(vehicles, axis=0), last_t, level.edges, samples, self._law, self._failsafe,
-                                      safety=self._safety, neighbours=sensed.of(vehicles) if sensed is not None else None)
+                                      safety=self._safety, neighbours=sensed.of(vehicles) if sensed is not None else None,
+                                      limits=self._limits.of(vehicles) if self._limits is not None else None,
+                                      previous_command=self._command.take(vehicles, axis=0), period=self.period)
             rate = estimate_rates(decided, level.edges, samples, self._law)
+            self._note(vehicles, decided)
             self._store(vehicles, decided, rate, last_t)
             # this level's samples of the instant, for the levels below and for later ticks
             vertex_error[vehicles] = decided.error
@@ -260,6 +276,36 @@ class Simulation:
             vertex_rate[vehicles] = rate
             sent[vehicles] = decided.mode != WAIT  # a waiting vehicle publishes nothing
             links.publish(tick, source, sent)
+
+    def _sensed(self):  # -> Neighbours | None
+        """What each vehicle's range sensor sees now: the others' postures and the velocities they move with."""
+        if self._safety is None:
+            return None
+        moving = self._applied if self._limits is not None else self._command
+        return sense(self._pose, moving, self._safety.sensing_range, self._depth_of)
+
+    def _note(self, vehicles: NDArray[np.intp], decided) -> None:  # decided: Commands
+        """The time saturated, and an event where a vehicle's saturation, feasibility or stall changes."""
+        t, names = self.t, self.config.graph.vehicles
+        if decided.saturated is not None:
+            self.saturated_time[vehicles] += np.where(decided.saturated, self.period, 0.0)
+            for i in vehicles[decided.saturated != self._saturated[vehicles]].tolist():
+                what = "unsaturated" if self._saturated[i] else "saturated"
+                self._own_events.append(LinkEvent(t, names[i], "", what, "the law's command " + (
+                    "is within the limits again" if self._saturated[i] else "is beyond the actuator limits")))
+            self._saturated[vehicles] = decided.saturated
+        if decided.infeasible is not None:
+            for i in vehicles[decided.infeasible & ~self._infeasible[vehicles]].tolist():
+                self._own_events.append(LinkEvent(t, names[i], "", "safety_infeasible",
+                                                  "no command within the limits keeps every neighbour clear: the least violating taken"))
+            self._infeasible[vehicles] = decided.infeasible
+        if self._stalls is not None and decided.filtered is not None:
+            error = np.hypot(decided.error[:, 0], decided.error[:, 1])
+            stalled, clear = self._stalls.update(t, vehicles, error, decided.filtered)
+            for i in stalled.tolist():
+                self._own_events.append(LinkEvent(t, names[i], "", "safety_stalled", stall_detail(self._stalls, self._stalls.best[i])))
+            for i in clear.tolist():
+                self._own_events.append(LinkEvent(t, names[i], "", "safety_cleared", "closing on its place again"))
 
     def snapshot(self) -> Snapshot:
         """The current instant (decides first if this is a control tick not yet decided)."""
@@ -274,6 +320,9 @@ class Simulation:
         if self._links is not None and len(self._links.events) > self._events_seen:
             events = tuple(self._links.events[self._events_seen:])
             self._events_seen = len(self._links.events)
+        if len(self._own_events) > self._own_seen:
+            events += tuple(self._own_events[self._own_seen:])
+            self._own_seen = len(self._own_events)
         return Snapshot(k, self.t, self._pose.copy(), self._error.copy(), self._command.copy(), self._command_rate.copy(), self._refvel.copy(),
                         self._rate.copy(), reference, self._mode.copy(), events)
 
@@ -286,7 +335,11 @@ class Simulation:
         if self.k % self.control_every == 0 and self._decided_at != self.k:
             self._decide()
         snap = self._snapshot() if self.k % self.log_every == 0 else None
-        self._pose = integrate_unicycle(self._pose, self._command[:, 0], self._command[:, 1], self.dt)
+        if self._limits is None:
+            self._pose = integrate_unicycle(self._pose, self._command[:, 0], self._command[:, 1], self.dt)
+        else:  # the plant: its velocities follow the command within the limits, step by step
+            self._applied = plant_velocity(self._applied, self._command, self._limits, self.dt)
+            self._pose = integrate_unicycle(self._pose, self._applied[:, 0], self._applied[:, 1], self.dt)
         self.k += 1
         return snap
 

@@ -32,6 +32,9 @@ def _bits(decision: Decision | None) -> object:
     return None if decision is None else canon(dataclasses.astuple(decision))
 
 
+_MODE, _SATURATED = ([field.name for field in dataclasses.fields(Decision)].index(name) for name in ("mode", "saturated"))
+
+
 def _feed(config, name: str, seed: int, ticks: int = 40) -> tuple[list[object], int]:
     """The same random messages to a controller on floats and to one through the pipeline: their decisions, and
     how many the floats decided themselves."""
@@ -56,7 +59,10 @@ def _feed(config, name: str, seed: int, ticks: int = 40) -> tuple[list[object], 
                 fast.on_leader_refvel(leader, refvel)
                 slow.on_leader_refvel(leader, refvel)
             seq += 1
-        neighbours = [tuple(rng.normal(size=5).tolist()) for _ in range(int(rng.integers(0, 3)))] if config.safety is not None else []
+        # rows (dx, dy, theta, v, omega, sysid): the sysids of the fleet's vehicles, and one the config does not know
+        ids = [*config.sysids.values(), 999]
+        neighbours = [(*rng.normal(size=5).tolist(), float(rng.choice(ids))) for _ in range(int(rng.integers(0, 3)))
+                      ] if config.safety is not None else []
         measurement = WorldPose(header=_header(k, t), x=rng.normal() * 5, y=rng.normal() * 5, theta=rng.normal() * 3, neighbours=neighbours)
         sent_fast: list[tuple[float, tuple[float, float]]] = []
         sent_slow: list[tuple[float, tuple[float, float]]] = []
@@ -78,20 +84,26 @@ def _feed(config, name: str, seed: int, ticks: int = 40) -> tuple[list[object], 
 @pytest.mark.parametrize("name", CONFIGS)
 def test_floats_decide_as_the_pipeline_to_the_bit_in_every_mode_and_option(name: str) -> None:
     base = tomllib.loads((Path(__file__).parent.parent / "configs" / f"{name}.toml").read_text())
-    on_floats = 0
-    for lost in ("predict", "stop"):
-        for compensate in (False, True):
-            for estimator in ("feedforward", "first-order"):
-                data = copy.deepcopy(base)
-                data.setdefault("links", {}).update(on_leader_lost=lost, delay_compensation=compensate)
-                data.setdefault("controller", {})["estimator"] = estimator
-                config = parse_config(data)
-                for vehicle in config.graph.vehicles:
-                    seed = zlib.crc32(repr((name, lost, compensate, estimator, vehicle)).encode())
-                    decisions, floats = _feed(config, vehicle, seed)
-                    on_floats += floats
-                    modes = {decision[-2] for decision in decisions if decision is not None}
-                    assert "track" in modes
+    on_floats = saturated = 0
+    # without limits, and with limits the random commands often reach (the rate limits too)
+    for limits in (None, {"v_max": 1.5, "omega_max": 0.5, "accel_max": 4.0, "alpha_max": 6.0}):
+        for lost in ("predict", "stop"):
+            for compensate in (False, True):
+                for estimator in ("feedforward", "first-order"):
+                    data = copy.deepcopy(base)
+                    data.setdefault("links", {}).update(on_leader_lost=lost, delay_compensation=compensate)
+                    data.setdefault("controller", {})["estimator"] = estimator
+                    if limits is not None:
+                        data["limits"] = limits
+                    config = parse_config(data)
+                    for vehicle in config.graph.vehicles:
+                        seed = zlib.crc32(repr((name, lost, compensate, estimator, vehicle, limits)).encode())
+                        decisions, floats = _feed(config, vehicle, seed)
+                        on_floats += floats
+                        modes = {decision[_MODE] for decision in decisions if decision is not None}
+                        assert "track" in modes
+                        saturated += sum(bool(decision[_SATURATED]) for decision in decisions if decision is not None)
+    assert saturated > 50, saturated  # the limits were reached, on both paths alike
     uses_floats = handles(parse_config(base).law, parse_config(base).links.failsafe, parse_config(base).safety is not None)
     if uses_floats:
         assert on_floats > 100, on_floats  # the comparison covered the floats' own decisions

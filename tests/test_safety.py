@@ -53,8 +53,9 @@ def test_the_filter_leaves_safe_commands_alone_and_meets_every_barrier_condition
     pose = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, np.pi]])
     command = np.array([[1.0, 0.0], [1.0, 0.0]])
     seen = sense(pose, command, 6.0)
-    filtered, changed = safety_filter(pose, command, seen, params)
-    assert changed.all()
+    result = safety_filter(pose, command, seen, params)
+    filtered, changed = result.command, result.changed
+    assert changed.all() and not result.infeasible.any()
     for i in range(2):  # (q_i - q_j) . u_i >= (q_i - q_j) . u_j - alpha h / 2, for the filtered commands
         j = 1 - i
         q = pose[:, :2] + 0.25 * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=1)
@@ -66,10 +67,10 @@ def test_the_filter_leaves_safe_commands_alone_and_meets_every_barrier_condition
         assert rel @ u[i] >= rel @ u_other - params.gain * h / 2 - 1e-9
     # far apart, or moving apart: the formation's command as it is
     away = np.array([[-1.0, 0.0], [-1.0, 0.0]])
-    same, changed = safety_filter(pose, away, sense(pose, away, 6.0), params)
-    assert not changed.any() and np.array_equal(same, away)
-    alone, changed = safety_filter(pose, command, Neighbours.none(), params)
-    assert not changed.any() and np.array_equal(alone, command)
+    same = safety_filter(pose, away, sense(pose, away, 6.0), params)
+    assert not same.changed.any() and np.array_equal(same.command, away)
+    alone = safety_filter(pose, command, Neighbours.none(), params)
+    assert not alone.changed.any() and np.array_equal(alone.command, command)
 
 
 def test_fleet_check_warns_when_the_formation_is_tighter_than_the_filter_allows(tmp_path: Path) -> None:

@@ -19,6 +19,10 @@ Per follower, with the ages of its leaders' pose samples:
   leaders' estimates when tracking resumes).
 
 With ``compensate`` every sample is dead-reckoned by its age, in any mode.
+
+Last, the command is saturated to the actuator limits (:mod:`fleet.core.limits`),
+and with ``[safety]`` the collision filter chooses among the commands within
+them (:mod:`fleet.core.safety`).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from fleet.core.estimators import ChainPlan, Estimator, chained_feedforward_rate
 from fleet.core.error_coordinates import error_coordinates
 from fleet.core.formation import moving_setpoints, tracking_errors
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.limits import ActuatorLimits, command_box, saturate
 from fleet.core.safety import Neighbours, SafetyParams, safety_filter
 
 Array = NDArray[np.float64]
@@ -208,6 +213,12 @@ class Commands:
         Leaders' estimates as used (dead-reckoned where the mode asks).
     all_tracking : bool
         True: every mode is ``TRACK``, known without testing them (the common case); False: test the modes.
+    saturated : ndarray of bool, shape (n,), optional
+        Where the law's command was beyond the actuator limits (``None``: no limits, none).
+    filtered : ndarray of bool, shape (n,), optional
+        Where the safety filter changed the command (``None``: no filter, none).
+    infeasible : ndarray of bool, shape (n,), optional
+        Where no command within the limits kept every neighbour clear (the least violating was taken).
     """
 
     mode: NDArray[np.int8]
@@ -216,6 +227,9 @@ class Commands:
     refvel_hat: Array
     leader_refvel: Array
     all_tracking: bool = False
+    saturated: NDArray[np.bool_] | None = None
+    filtered: NDArray[np.bool_] | None = None
+    infeasible: NDArray[np.bool_] | None = None
 
 
 def _here(samples: EdgeSamples) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
@@ -257,6 +271,9 @@ def decide_commands(
     pose_trig: tuple[Array, Array] | None = None,
     safety: SafetyParams | None = None,
     neighbours: Neighbours | None = None,
+    limits: ActuatorLimits | None = None,
+    previous_command: Array | None = None,
+    period: float = 0.0,
 ) -> Commands:
     """Modes, errors and commands of n followers at time `t`.
 
@@ -280,6 +297,14 @@ def decide_commands(
     safety, neighbours : optional
         With both, the commands (in every mode: a vehicle standing still
         also steps aside) go through :func:`fleet.core.safety.safety_filter`.
+    limits : ActuatorLimits, optional
+        The followers' actuator limits: every command is within them.
+    previous_command : ndarray, shape (n, 2), optional
+        The commands of the followers' previous decision (zeros if ``None``):
+        the rate limits and the filter's shared pairs start from them.
+    period : float
+        The control period, s: how far the rate limits let a command move
+        from the previous one.
 
     Returns
     -------
@@ -364,9 +389,21 @@ def decide_commands(
         command[idle] = 0.0
         error[idle] = 0.0
         estimate[idle] = refvel_hat[idle]
-    if safety is not None and neighbours is not None:
-        command, _changed = safety_filter(pose, command, neighbours, safety)
-    return Commands(mode, error, command, estimate, leader_refvel, all_tracking)  # all TRACK: no mode was set
+    saturated = filtered = infeasible = None
+    filtering = safety is not None and neighbours is not None
+    if limits is not None or filtering:
+        previous = np.zeros((n, 2)) if previous_command is None else previous_command
+        low = high = None
+        if limits is not None:
+            low, high = command_box(limits, previous, period)
+            saturated = ((command < low) | (command > high)).any(axis=1)
+        if filtering:
+            result = safety_filter(pose, command, neighbours, safety, previous, low, high)  # type: ignore[arg-type]
+            command, filtered, infeasible = result.command, result.changed, result.infeasible
+        else:
+            command, _ = saturate(command, low, high)  # type: ignore[arg-type]
+    return Commands(mode, error, command, estimate, leader_refvel, all_tracking,  # all TRACK: no mode was set
+                    saturated, filtered, infeasible)
 
 
 def estimate_rates(commands: Commands, edges: EdgeSet, samples: EdgeSamples, law: LawParams) -> Array:

@@ -41,6 +41,7 @@ from fleet.core.control import basic_inputs, consensus_inputs, consensus_kanayam
 from fleet.core.decision import EdgeSet, FailsafeParams, LawParams, advanced, backward_rate
 from fleet.core.estimators import Estimator, feedforward_part, first_order_part, in_degree_fractions
 from fleet.core.formation import error_parts, setpoint_parts
+from fleet.core.limits import axis_bounds, clip_between
 
 
 class PoseSample(NamedTuple):
@@ -117,6 +118,7 @@ class OneDecision(NamedTuple):
     rate: tuple[float, float]
     command_rate: tuple[float, float]
     age: tuple[float, ...]
+    saturated: bool = False  # the law's command was beyond the actuator limits (the command is clipped to them)
 
 
 def decide_one(
@@ -131,6 +133,8 @@ def decide_one(
     refvels: Sequence[RefvelSample],
     law: LawParams,
     failsafe: FailsafeParams,
+    limits: tuple[float, float, float, float] | None = None,
+    period: float = 0.0,
 ) -> OneDecision | None:
     """One follower's decision at `t` in the common case; None in any other (then run the pipeline).
 
@@ -149,6 +153,10 @@ def decide_one(
         The latest sample of each edge's leader, in the order of `edges`.
     law, failsafe
         As for the pipeline; the caller checks :func:`handles` once.
+    limits : tuple of float, optional
+        ``(v_max, omega_max, accel_max, alpha_max)`` (:class:`fleet.core.limits.ActuatorLimits`'s row).
+    period : float
+        The control period, s (the rate limits' span).
 
     Returns
     -------
@@ -187,7 +195,9 @@ def decide_one(
             v, omega = kanayama_inputs(v_ref, omega_ref, x_e, y_e, math.cos(theta_e), math.sin(theta_e), law.c1, law.c2, law.c3)
         else:
             v, omega = basic_inputs(v_ref, omega_ref, x_e, theta_e, law.c1, law.c2)
-        return OneDecision((x_e, y_e, theta_e), (v, omega), (v_ref, omega_ref), (0.0, 0.0), _rate(v, omega, previous_command, span), age)
+        v, omega, saturated = _saturated(v, omega, previous_command, limits, period)
+        return OneDecision((x_e, y_e, theta_e), (v, omega), (v_ref, omega_ref), (0.0, 0.0), _rate(v, omega, previous_command, span), age,
+                           saturated)
     coupling_x = coupling_theta = 0.0
     for sample, weight in zip(poses, edges.weight):
         coupling_x += coupling_part(weight, sample.x_e, x_e)
@@ -198,6 +208,7 @@ def decide_one(
                                              sign * coupling_x, sign * coupling_theta, law.c1, law.c2, law.c3)
     else:
         v, omega = consensus_inputs(v_hat, omega_hat, x_e, theta_e, sign * coupling_x, sign * coupling_theta, law.c1, law.c2)
+    v, omega, saturated = _saturated(v, omega, previous_command, limits, period)
     rate_v = rate_omega = 0.0
     if law.estimator is Estimator.FIRST_ORDER:
         for sample, weight in zip(refvels, edges.weight):
@@ -208,7 +219,20 @@ def decide_one(
         for sample, fraction in zip(refvels, edges.fraction):
             rate_v += feedforward_part(fraction, sample.v_hat_rate, v_hat, sample.v_hat, gamma)
             rate_omega += feedforward_part(fraction, sample.omega_hat_rate, omega_hat, sample.omega_hat, gamma)
-    return OneDecision((x_e, y_e, theta_e), (v, omega), (v_hat, omega_hat), (rate_v, rate_omega), _rate(v, omega, previous_command, span), age)
+    return OneDecision((x_e, y_e, theta_e), (v, omega), (v_hat, omega_hat), (rate_v, rate_omega), _rate(v, omega, previous_command, span), age,
+                       saturated)
+
+
+def _saturated(v: float, omega: float, previous: tuple[float, float], limits: tuple[float, float, float, float] | None,
+               period: float) -> tuple[float, float, bool]:
+    """The command within the limits (the pipeline's :func:`fleet.core.limits.command_box` on floats), and whether it had to be."""
+    if limits is None:
+        return v, omega, False
+    v_max, omega_max, accel_max, alpha_max = limits
+    low_v, high_v = axis_bounds(previous[0], v_max, accel_max, period)
+    low_w, high_w = axis_bounds(previous[1], omega_max, alpha_max, period)
+    clipped_v, clipped_w = clip_between(v, low_v, high_v), clip_between(omega, low_w, high_w)
+    return clipped_v, clipped_w, clipped_v != v or clipped_w != omega
 
 
 def _rate(v: float, omega: float, previous: tuple[float, float], span: float) -> tuple[float, float]:
