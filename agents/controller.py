@@ -126,6 +126,10 @@ class VehicleController:
         self._rate = (float(rate[0]), float(rate[1]))
         self.last_t = None if t < 0 else t
 
+    def set_previous_command(self, command: tuple[float, float]) -> None:
+        """The command of the previous decision, which the rate limits and the filter's shared pairs start from (replay)."""
+        self._command = (float(command[0]), float(command[1]))
+
     def on_leader_pose(self, leader: str, message: Pose) -> None:
         self.leader_pose[leader] = message
         row = self._row[leader]

@@ -8,7 +8,7 @@ and ``refvel`` at or before each pose (as-of join) complete the row.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -449,19 +449,45 @@ def fault_windows(run_log: RunLog, settle: float = 5.0) -> list[FaultWindow]:
     return windows
 
 
-def link_lost_intervals(run_log: RunLog) -> list[tuple[str, float, float]]:
-    """``(leader->follower, lost at, restored at)`` from the vehicles' events (end of log if never)."""
+def _open_intervals(run_log: RunLog, opens: str, closes: str, label: Callable[[Event], str]) -> list[tuple[str, float, float]]:
+    """``(label, start, end)`` of every span between an `opens` event and the next `closes` of the same label
+    (the end of the log if none)."""
     end = max((s.t[-1] for s in run_log.series.values()), default=0.0)
     open_since: dict[str, float] = {}
     intervals = []
     for event in run_log.events:
-        link = f"{event.leader}->{event.vehicle}"
-        if event.what == "link_lost":
-            open_since.setdefault(link, event.header.t)
-        elif event.what == "link_restored" and link in open_since:
-            intervals.append((link, open_since.pop(link), event.header.t))
-    intervals += [(link, start, end) for link, start in open_since.items()]
+        if event.what == opens:
+            open_since.setdefault(label(event), event.header.t)
+        elif event.what == closes and label(event) in open_since:
+            intervals.append((label(event), open_since.pop(label(event)), event.header.t))
+    intervals += [(name, start, end) for name, start in open_since.items()]
     return sorted(intervals, key=lambda item: item[1])
+
+
+def link_lost_intervals(run_log: RunLog) -> list[tuple[str, float, float]]:
+    """``(leader->follower, lost at, restored at)`` from the vehicles' events (end of log if never)."""
+    return _open_intervals(run_log, "link_lost", "link_restored", lambda event: f"{event.leader}->{event.vehicle}")
+
+
+def saturated_time(run_log: RunLog) -> dict[str, float]:
+    """Seconds each vehicle's law asked for more than its actuator limits (its ``saturated`` events), every vehicle listed."""
+    total = {name: 0.0 for name in run_log.vehicles}
+    for name, start, end in _open_intervals(run_log, "saturated", "unsaturated", lambda event: event.vehicle):
+        if name in total:
+            total[name] += end - start
+    return total
+
+
+SAFETY_EVENTS = ("safety_infeasible", "safety_stalled")
+
+
+def safety_events(run_log: RunLog) -> dict[str, dict[str, int]]:
+    """Per vehicle, how often its filter found no command that kept every neighbour clear, and how often it stalled."""
+    counts = {name: {what: 0 for what in SAFETY_EVENTS} for name in run_log.vehicles}
+    for event in run_log.events:
+        if event.what in SAFETY_EVENTS and event.vehicle in counts:
+            counts[event.vehicle][event.what] += 1
+    return counts
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from typing import Optional, TypeVar
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -87,7 +88,7 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
         console.print("feedforward: each setpoint's own motion (body-frame edges: the places turn with their leaders)", highlight=False)
     table = Table(title="formation graph")
     for column in ("vehicle", "leaders", "depth", "in-degree d_i"):
-        table.add_column(column)
+        table.add_column(escape(column))
     degree = graph.in_degree()
     for i, name in enumerate(graph.vehicles):
         table.add_row(name, ", ".join(graph.leaders(name)), str(graph.depth[i]), f"{degree[i]:g}")
@@ -134,6 +135,10 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
                       f"{safety.sensing_range:g} m; the formation's closest pair: {result.formation_spacing:.4g} m", highlight=False)
     for warning in result.warnings:
         errors.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+    for violation in result.limit_violations:
+        errors.print(f"[bold red]beyond the limits:[/] {violation}", highlight=False, soft_wrap=True)
+    if result.limit_violations:
+        raise typer.Exit(NEGATIVE)
     if not cert.certified:
         names = ", ".join(v.name for v in cert.failing)
         errors.print(f"[bold red]not certified:[/] {names}", highlight=False)
@@ -256,7 +261,7 @@ def _print_approaches(run, show_all: bool) -> None:  # run: RunLog
              f", min_distance R = {safety.min_distance:g} m: {below} below R")
     table = Table(title=title)
     for column in ("pair", "distance [m]", "distance / R", "at t [s]"):
-        table.add_column(column, justify="right")
+        table.add_column(escape(column), justify="right")
     for a in shown:
         table.add_row(f"{a.a}-{a.b}", f"{a.distance:.4g}", f"{a.distance / safety.min_distance:.3f}", f"{a.t:.4g}")
     console.print(table)
@@ -281,19 +286,21 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
     title = f"formation error, {label}" + (f": the worst {WORST} of {len(rows)} vehicles (--all for every one)" if summarise else "")
     table = Table(title=title)
     for column in ("vehicle",) + columns:
-        table.add_column(column, justify="right")
+        table.add_column(escape(column), justify="right")
     for i in shown:
         table.add_row(rows[i].name, *(f"{value:.4g}" for value in values[i]))
     console.print(table)
     if summarise:
         table = Table(title=f"over all {len(rows)} vehicles")
         for column in ("",) + columns:
-            table.add_column(column, justify="right")
+            table.add_column(escape(column), justify="right")
         matrix = np.array(values)
         for name, figure in (("mean", np.mean(matrix, axis=0)), ("median", np.median(matrix, axis=0)),
                              ("p95", np.percentile(matrix, 95, axis=0)), ("max", np.max(matrix, axis=0))):
             table.add_row(name, *(f"{value:.4g}" for value in figure))
         console.print(table)
+    if run.config.actuator_limits is not None:
+        _print_saturation(run)
     if run.config.safety is not None:
         _print_approaches(run, show_all)
     _print_links(run.links, show_all)
@@ -301,6 +308,22 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
         during = ", ".join(f"{k} {v:.3g}" for k, v in window.during_max.items())
         after = ", ".join(f"{k} {v:.3g}" for k, v in window.after_max.items())
         console.print(f"blackout {window.link} {window.start:g}-{window.end:g} s: max formation error during: {during}; in the 5 s after: {after} m")
+
+
+def _print_saturation(run) -> None:  # run: RunLog
+    """The time each vehicle's law asked for more than its limits, and its safety filter's events."""
+    from fleet.analysis import safety_events, saturated_time
+
+    duration = max((s.t[-1] - s.t[0] for s in run.series.values()), default=0.0)
+    saturated, events = saturated_time(run), safety_events(run)
+    table = Table(title="actuator limits: time saturated")
+    for column in ("vehicle", "saturated [s]", "of the run [%]", "no clear command", "stalled"):
+        table.add_column(escape(column), justify="right")
+    for name in run.vehicles:
+        share = 100.0 * saturated[name] / duration if duration > 0 else 0.0
+        table.add_row(name, f"{saturated[name]:.3g}", f"{share:.3g}", str(events[name]["safety_infeasible"]),
+                      str(events[name]["safety_stalled"]))
+    console.print(table)
 
 
 def _world_line(detail: str) -> str:
@@ -334,7 +357,7 @@ def _print_links(links, show_all: bool) -> None:  # links: tuple of LinkRow
         title += f": the {WORST} of {len(links)} with the most loss (--all for every one)"
     table = Table(title=title)
     for column in ("link", "topic", "sent", "received", "lost %", "p50", "p95", "max", "longest gap [s]", "lost events", "dropped"):
-        table.add_column(column, justify="left" if column in ("link", "topic", "dropped") else "right")
+        table.add_column(escape(column), justify="left" if column in ("link", "topic", "dropped") else "right")
     for row in shown:
         table.add_row(f"{row.leader}->{row.follower}", row.topic, str(row.sent), str(row.received), f"{row.lost_pct:.1f}",
                       f"{row.latency_p50_ms:.1f}", f"{row.latency_p95_ms:.1f}", f"{row.latency_max_ms:.1f}",
@@ -359,7 +382,7 @@ def report(
 
     run = _load(log, velocities=False)
     if as_json:
-        from fleet.analysis import closest_approaches, fault_windows
+        from fleet.analysis import closest_approaches, fault_windows, safety_events, saturated_time
 
         rows = run_report(run)
         typer.echo(json.dumps({
@@ -368,6 +391,8 @@ def report(
             "links": [r.as_dict() for r in run.links], "faults": [w.as_dict() for w in fault_windows(run)],
             **({"log_completeness": run.completeness.as_dict()} if run.completeness is not None else {}),
             **({"closest_approach": [a.as_dict() for a in closest_approaches(run)]} if run.config.safety is not None else {}),
+            **({"saturated_s": saturated_time(run)} if run.config.actuator_limits is not None else {}),
+            **({"safety_events": safety_events(run)} if run.config.safety is not None else {}),
         }, indent=2))
         return
     _print_report(run, str(log), show_all)
@@ -474,7 +499,7 @@ def replay(
         table = Table(title=f"replay --check {log}")
         for column in ("vehicle", "decisions", "re-executed", "waiting", "missing inputs", "max |Δv| [m/s]", "max |Δω| [rad/s]",
                        "max state gap", "modes"):
-            table.add_column(column, justify="right" if column not in ("vehicle", "modes") else "left")
+            table.add_column(escape(column), justify="right" if column not in ("vehicle", "modes") else "left")
         for r in results:
             table.add_row(r.name, str(r.decisions), str(r.checked), str(r.waiting), str(r.missing_inputs), f"{r.max_dv:.3g}",
                           f"{r.max_domega:.3g}", f"{r.max_state_gap:.3g}", ", ".join(f"{k} {v}" for k, v in sorted(r.modes.items())))

@@ -68,10 +68,16 @@ def check(path: str | Path) -> list[VehicleCheck]:
         result = VehicleCheck(name)
         controller = VehicleController(config, name)
         after: tuple[tuple[int, int], tuple[tuple[float, float], tuple[float, float], float]] | None = None  # (boot, seq), state
+        boot: int | None = None
+        previous_command = (0.0, 0.0)  # what the vehicle sent at its previous decision (the limits' rates start from it)
         for rec in sorted(decisions[name], key=lambda d: (d.header.boot, d.header.seq)):
-            if after is not None and after[0][0] != rec.header.boot:
+            if boot is not None and boot != rec.header.boot:
                 # a new incarnation: a fresh controller, as the restarted process had
-                controller, after = VehicleController(config, name), None
+                controller, after, previous_command = VehicleController(config, name), None, (0.0, 0.0)
+            boot = rec.header.boot
+            prior = previous_command
+            if rec.mode != "wait":  # a waiting vehicle's controller keeps its last command
+                previous_command = (rec.v, rec.omega)
             result.decisions += 1
             recorded = rec.estimate is not None and rec.estimate_rate is not None and rec.estimate_t is not None
             start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t) if recorded else None
@@ -95,6 +101,7 @@ def check(path: str | Path) -> list[VehicleCheck]:
                 controller.on_leader_refvel(leader, refvel)  # type: ignore[arg-type]
             if start_state is not None:  # else (older logs) the state carries over from the last decision
                 controller.set_estimator_state(*start_state)  # type: ignore[arg-type]
+            controller.set_previous_command(prior)
             decision = controller.on_world_pose(measurement)
             after = ((rec.header.boot, rec.header.seq), controller.estimator_state())
             if decision is None:

@@ -111,10 +111,15 @@ def test_fleet_up_keeps_the_distance_through_the_world_and_replays_exactly(tmp_p
     # core, the processes fell behind, acted on old measurements and two vehicles came within 8 cm
     data = _swap()
     data["run"]["control_rate"] = 20.0
+    data["limits"] = {"v_max": 3.0, "omega_max": 2.0, "accel_max": 4.0}  # and within actuator limits, rates too
     config = tmp_path / "swap20.toml"
     config.write_text(dump_toml(data))
     out = fleet_up_log(config, tmp_path / "swap.mcap", 30.0)
-    closest = closest_approaches(load_run(out))
+    run_log = load_run(out)
+    closest = closest_approaches(run_log)
     assert len(closest) == 6 and closest[0].distance >= 0.95 * 1.0, closest[0]
+    for name in run_log.vehicles:  # every command the vehicles sent
+        command = run_log.series[name].command
+        assert np.abs(command[:, 0]).max() <= 3.0 and np.abs(command[:, 1]).max() <= 2.0, name
     checks = check(out)  # the neighbours the world sent are in the log: decisions re-execute exactly
     assert all(c.checked > 100 and c.max_deviation == 0.0 for c in checks), checks

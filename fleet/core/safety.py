@@ -259,7 +259,7 @@ def safety_filter(
         mine = owner == i
         target = _keep_right(nominal_command[i] * scale, normal[mine], bound[mine])
         z, met = _closest_within(target, normal[mine], bound[mine], low_box[i] * scale, high_box[i] * scale)
-        out[i] = z / scale
+        out[i] = np.minimum(np.maximum(z / scale, low_box[i]), high_box[i])  # exactly within the limits (the solve rounds)
         changed[i] = True
         infeasible[i] = not met
     return FilterResult(out, changed, infeasible)
