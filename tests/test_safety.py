@@ -123,3 +123,44 @@ def test_fleet_up_keeps_the_distance_through_the_world_and_replays_exactly(tmp_p
         assert np.abs(command[:, 0]).max() <= 3.0 and np.abs(command[:, 1]).max() <= 2.0, name
     checks = check(out)  # the neighbours the world sent are in the log: decisions re-execute exactly
     assert all(c.checked > 100 and c.max_deviation == 0.0 for c in checks), checks
+
+
+def _look_ahead(pose: np.ndarray, command: np.ndarray, ell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Look-ahead points and their velocities, shape (n, 2) each."""
+    heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=1)
+    left = np.stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])], axis=1)
+    return pose[:, :2] + ell * heading, heading * command[:, :1] + ell * left * command[:, 1:]
+
+
+def test_a_deeper_vehicle_gives_way_alone_and_vehicles_of_one_depth_meet_the_condition_together() -> None:
+    params = SafetyParams(min_distance=1.0, sensing_range=6.0, lookahead=0.25, gain=1.0)
+    pose = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, np.pi]])
+    command = np.array([[1.0, 0.0], [1.0, 0.0]])  # driving at each other
+    previous = command.copy()
+    # depths 1 and 2: the first does not give way, the second takes the whole condition
+    ranked = safety_filter(pose, command, sense(pose, command, 6.0, depth=[1, 2]), params, previous)
+    assert ranked.changed.tolist() == [False, True] and np.array_equal(ranked.command[0], command[0])
+    q, u = _look_ahead(pose, ranked.command, 0.25)
+    _, u_before = _look_ahead(pose, command, 0.25)
+    a = q[1] - q[0]
+    h = a @ a - params.barrier_distance ** 2
+    assert a @ u[1] >= a @ u_before[0] - params.gain * h / 2 - 1e-9
+    # equal depths: each does half, and together the pair's condition holds
+    shared = safety_filter(pose, command, sense(pose, command, 6.0, depth=[1, 1]), params, previous)
+    assert shared.changed.all()
+    q, u = _look_ahead(pose, shared.command, 0.25)
+    a = q[0] - q[1]
+    assert a @ (u[0] - u[1]) >= -params.gain * (a @ a - params.barrier_distance ** 2) / 2 - 1e-9
+
+
+def test_where_no_command_within_the_limits_keeps_clear_the_least_violating_one_within_them_is_taken() -> None:
+    params = SafetyParams(min_distance=1.0, sensing_range=6.0, lookahead=0.25, gain=1.0)
+    # already inside the barrier, and the neighbour (not giving way) drives at this vehicle faster than it may back off
+    pose = np.array([[0.0, 0.0, 0.0], [1.2, 0.0, np.pi]])
+    command = np.array([[0.0, 0.0], [2.0, 0.0]])
+    seen = sense(pose, command, 6.0, depth=[2, 1])
+    low, high = np.array([[-0.5, -1.0], [-0.5, -1.0]]), np.array([[0.5, 1.0], [0.5, 1.0]])
+    result = safety_filter(pose, command, seen, params, command, low, high)
+    assert result.infeasible.tolist() == [True, False]
+    assert (result.command[0] >= low[0]).all() and (result.command[0] <= high[0]).all()
+    assert result.command[0, 0] == -0.5  # backing away as fast as the limits allow: the least violation

@@ -13,6 +13,7 @@ in-process simulator, the distributed agents and the replay checker:
   errors, command, estimate) that the simulator and every vehicle run.
 - :mod:`fleet.core.one_follower` -- its common case for one vehicle on
   floats (the same formulas, the same results, a tenth of the time).
+- :mod:`fleet.core.limits` -- actuator limits: the commands' box and the plant's ramp.
 - :mod:`fleet.core.safety` -- the collision-avoidance filter (a CBF on
   look-ahead points).
 - :mod:`fleet.core.links` -- the link fault model (drops, delays, blackouts).
