@@ -284,7 +284,8 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
     summarise = len(rows) > SUMMARY_ABOVE and not show_all
     shown = sorted(range(len(rows)), key=lambda i: -values[i][0])[:WORST] if summarise else range(len(rows))
     title = f"formation error, {label}" + (f": the worst {WORST} of {len(rows)} vehicles (--all for every one)" if summarise else "")
-    table = Table(title=title)
+    console.print(title, highlight=False, soft_wrap=True)  # a line of its own: a title wrapped to the table's width splits its words
+    table = Table()
     for column in ("vehicle",) + columns:
         table.add_column(escape(column), justify="right")
     for i in shown:
