@@ -35,7 +35,7 @@ def test_a_row_publisher_sends_on_each_key_what_its_own_publisher_would() -> Non
     """The world's poses: one send, a message on every key, each key numbered as by a publisher of its own."""
     sender = Sender(sysid=0, compid=2, boot=55, instance=9)
     names = [f"fleet/x/world/v{i}/pose" for i in range(1, 6)]
-    rows_of = [[[float(i), 2.0 * i + k, -0.5, [] if i % 2 else [[1.0, 2.0, 0.3, 1.5, -0.1]]] for i in range(5)] for k in range(3)]
+    rows_of = [[[float(i), 2.0 * i + k, -0.5, [] if i % 2 else [[1.0, 2.0, 0.3, 1.5, -0.1, 3.0]]] for i in range(5)] for k in range(3)]
     together, alone = MemoryBus(), MemoryBus()
     row_publisher = RowPublisher(together, names, "world_pose", sender, ManualClock())
     publishers = [LinkPublisher(alone, key, "world_pose", sender, ManualClock()) for key in names]

@@ -128,15 +128,15 @@ def test_encode_rows_makes_the_bytes_encode_fields_makes_for_world_poses_with_an
 
     rng = np.random.default_rng(5)
     rows: list[list[object]] = [[*rng.normal(scale=10.0, size=3).tolist(), []] for _ in range(20)]
-    rows[3][3] = [rng.normal(size=5).tolist()]
-    rows[7][3] = [tuple(rng.normal(size=5).tolist()), [-0.0, 1e-7, 1e300, 5e-324, 2.0]]
+    rows[3][3] = [[*rng.normal(size=5).tolist(), 2.0]]  # (dx, dy, theta, v, omega, sysid)
+    rows[7][3] = [(*rng.normal(size=5).tolist(), 4.0), [-0.0, 1e-7, 1e300, 5e-324, 2.0, 1.0]]
     rows[9] = [-0.0, 123456789.125, 5e-324, []]
     sysids = [0] * len(rows)
     made = encode_rows("world_pose", sysids, 2, 41, 1_765_000_000_123_456_789, 12.35, rows, 77, 5)
     assert made == [encode_fields("world_pose", 0, 2, 41, 1_765_000_000_123_456_789, 12.35, row, 77, 5) for row in rows]
     decoded = [decode("world_pose", payload) for payload in made]
     assert [len(message.neighbours) for message in decoded] == [len(row[3]) for row in rows]  # type: ignore[arg-type]
-    assert decoded[7].neighbours[1] == (-0.0, 1e-7, 1e300, 5e-324, 2.0)
+    assert decoded[7].neighbours[1] == (-0.0, 1e-7, 1e300, 5e-324, 2.0, 1.0)
 
 
 def test_encode_rows_names_what_is_wrong() -> None:
