@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pydantic import ValidationError
 
 from bus.messages import decode_header
-from fleet.config import FaultConfig
+from fleet.config import LINK_PATTERN, FaultConfig
 from fleet.core.links import fates, stream_key
 
 
@@ -61,6 +61,8 @@ class LinkFaults:
 
 
 _FLAG = re.compile(r"^(?P<link>[^=]+)=(?P<value>.+)$")
+_LINK = re.compile(LINK_PATTERN)
+_EXAMPLE = {"delay": "'v2->v1=200ms'", "jitter": "'v2->v1=20ms'", "drop": "'v2->v1=0.3'", "blackout": "'v2->v1=10:15'"}
 
 
 def parse_fault_flags(
@@ -75,8 +77,11 @@ def parse_fault_flags(
     def entry(flag: str, text: str) -> tuple[str, str]:
         match = _FLAG.match(text.strip())
         if match is None:
-            raise ValueError(f"--{flag} {text!r}: expected LEADER->FOLLOWER=VALUE")
-        return match.group("link").strip(), match.group("value").strip()
+            raise ValueError(f"--{flag} {text!r}: expected LEADER->FOLLOWER=VALUE, e.g. {_EXAMPLE[flag]}")
+        link = match.group("link").strip()
+        if _LINK.match(link) is None:
+            raise ValueError(f"--{flag} {text!r}: the link {link!r} is not LEADER->FOLLOWER (vehicle names or *), e.g. {_EXAMPLE[flag]}")
+        return link, match.group("value").strip()
 
     def milliseconds(flag: str, value: str) -> float:
         number = value[:-2] if value.endswith("ms") else value[:-1] if value.endswith("s") else value
@@ -99,7 +104,9 @@ def parse_fault_flags(
         try:
             probability = float(value.rstrip("%")) / (100.0 if value.endswith("%") else 1.0)
         except ValueError:
-            raise ValueError(f"--drop {value!r}: expected a probability such as 0.3 or 30%") from None
+            raise ValueError(f"--drop {text!r}: expected a probability such as 0.3 or 30%") from None
+        if not 0.0 <= probability <= 1.0:
+            raise ValueError(f"--drop {text!r}: a probability is from 0 to 1 (or 0% to 100%), e.g. {_EXAMPLE['drop']}")
         per_link.setdefault(link, {})["drop"] = probability
     for text in blackout:
         link, value = entry("blackout", text)
@@ -112,6 +119,8 @@ def parse_fault_flags(
     for link, fields in per_link.items():
         try:
             faults.append(FaultConfig(link=link, **fields))
-        except Exception as error:  # pydantic's message names the field
-            raise ValueError(f"fault on {link!r}: {error}") from None
+        except ValidationError as error:  # one line: the field and pydantic's own words, without its address
+            first = error.errors()[0]
+            field = ".".join(str(part) for part in first["loc"])
+            raise ValueError(f"the fault on {link!r}: {field}: {first['msg']}") from None
     return faults

@@ -94,6 +94,13 @@ def is_loopback(endpoint: str) -> bool:
     return host == "localhost" or host == "::1" or host.startswith("127.")
 
 
+def free_loopback_endpoint() -> str:
+    """``tcp/127.0.0.1:PORT`` on a port free now (the kernel's choice), for a run's hub that nobody else needs to know."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+
+
 def listen_conflict(endpoint: str) -> str:
     """Why this host cannot listen on `endpoint` (a ``tcp/HOST:PORT`` locator), or "".
 

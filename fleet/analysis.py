@@ -291,6 +291,33 @@ def report(run: RunLog) -> list[VehicleReport]:
     return rows
 
 
+@dataclass(frozen=True)
+class Divergence:
+    """The first vehicle whose formation error passed ``run.divergence``."""
+
+    vehicle: str
+    t: float  # s: the first logged instant beyond the bound
+    error: float  # m: its error then
+    worst: float  # m: its largest error over the run
+
+    def sentence(self, bound: float) -> str:
+        return (f"diverged: {self.vehicle}'s formation error passed run.divergence = {bound:g} m at t = {self.t:g} s "
+                f"({self.error:.3g} m; {self.worst:.3g} m at its worst)")
+
+
+def divergence(run: RunLog) -> Divergence | None:
+    """Where a vehicle's formation error first exceeds the config's ``run.divergence`` (None: nowhere)."""
+    bound = run.config.run.divergence
+    first: Divergence | None = None
+    for name in run.vehicles:
+        t, err = run.formation_error(name)
+        beyond = np.flatnonzero(~(err <= bound))  # NaN counts as beyond
+        if beyond.size and (first is None or t[beyond[0]] < first.t):
+            finite = err[np.isfinite(err)]
+            first = Divergence(name, float(t[beyond[0]]), float(err[beyond[0]]), float(finite.max()) if finite.size else float("inf"))
+    return first
+
+
 def csv_rows(run: RunLog) -> Iterator[tuple[float | str, ...]]:
     """Rows of :data:`CSV_COLUMNS`: per logged instant, the reference then each vehicle."""
     names = (run.reference,) + run.vehicles

@@ -62,6 +62,52 @@ def _fail(message: str, code: int = INVALID) -> typer.Exit:
     return typer.Exit(code)
 
 
+def _endpoint(flag: str, text: Optional[str]) -> Optional[str]:
+    """`text` if it is a Zenoh endpoint (``tcp/HOST:PORT``), else exit 2 naming `flag`."""
+    from fleet.config import ENDPOINT_PATTERN
+
+    if text is not None and re.match(ENDPOINT_PATTERN, text) is None:
+        hint = f" (tcp/{text}?)" if re.match(r"^[^/]+:\d+$", text) else ""
+        raise _fail(f"{flag} {text!r}: expected an endpoint PROTOCOL/ADDRESS such as tcp/127.0.0.1:7447{hint}")
+    return text
+
+
+RUNS = "runs"  # where a run's log goes when --out is not given
+
+
+def _new_log(out: Optional[Path], config: FleetConfig, force: bool) -> Path:
+    """The log a run writes: `out`, refused (exit 2) if it exists without `force` or its folder does not; without
+    `out` a new name that says what and when, under :data:`RUNS`."""
+    if out is None:
+        from datetime import datetime
+
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        folder = Path(RUNS)
+        folder.mkdir(exist_ok=True)
+        out, k = folder / f"{config.run.name}-{stamp}.mcap", 2
+        while out.exists():
+            out, k = folder / f"{config.run.name}-{stamp}-{k}.mcap", k + 1
+        return out
+    _writable("--out", out)
+    from fleet.logfile import check_not_locked
+
+    try:
+        check_not_locked(out)  # a run writing it now: that, not --force, is the answer
+    except LogError as error:
+        raise _fail(str(error)) from None
+    if out.exists() and not force:
+        raise _fail(f"--out {out}: exists; refusing to overwrite it (--force replaces it, or give another --out)")
+    return out
+
+
+def _writable(flag: str, path: Path) -> None:
+    """Exit 2 naming `flag` unless `path` can be a file written here: its folder exists, and it is no folder itself."""
+    if path.is_dir():
+        raise _fail(f"{flag} {path}: a folder, not a file")
+    if not path.parent.is_dir():
+        raise _fail(f"{flag} {path}: no folder {path.parent} (make it first)")
+
+
 def _config(path: Path) -> FleetConfig:
     try:
         return load_config(path)
@@ -149,7 +195,8 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
 @app.command()
 def sim(
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
-    out: Path = typer.Option(Path("run.mcap"), "--out", "-o", help="MCAP log to write."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help=f"MCAP log to write (default: {RUNS}/NAME-YYYYmmdd-HHMMSS.mcap)."),
+    force: bool = typer.Option(False, "--force", help="Replace the --out log if it exists (else the run is refused)."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (default: run.duration)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     show_all: bool = typer.Option(False, "--all", help=f"Report every vehicle (above {SUMMARY_ABOVE}: the worst {WORST} and aggregates)."),
@@ -165,6 +212,7 @@ def sim(
         config = config.with_duration(duration)
     except ConfigError as error:
         raise _fail(f"--duration: {error}") from None
+    out = _new_log(out, config, force)
     result = check_config(config)
     if not result.certificate.certified:
         names = ", ".join(f"{v.name} ({v.reason})" for v in result.certificate.failing)
@@ -191,6 +239,13 @@ def sim(
         raise typer.Exit(NEGATIVE) from None
     console.print(f"wrote {out} ({sim_run.simulation.steps} steps of {config.run.dt:g} s, {sim_run.simulation.n} vehicles)")
     _print_report(sim_run.run, str(out), show_all)  # the log's contents, kept while writing it: not read back
+    from fleet.analysis import divergence
+
+    diverged = divergence(sim_run.run)
+    if diverged is not None:
+        errors.print(f"[bold red]{diverged.sentence(config.run.divergence)}[/]; the log {out} holds the whole run", highlight=False,
+                     soft_wrap=True)
+        raise typer.Exit(NEGATIVE)
 
 
 def _load(path: Path, velocities: bool = True):  # -> RunLog
@@ -407,6 +462,7 @@ def export(
     """One CSV row per vehicle (the reference included) per logged instant."""
     from fleet.analysis import CSV_COLUMNS, csv_rows
 
+    _writable("--csv", csv_path)
     run = _load(log)
     with open(csv_path, "w", newline="") as stream:
         writer = csv.writer(stream)
@@ -431,6 +487,7 @@ def plot(
     formats = plot_formats()
     if out.suffix.lstrip(".").lower() not in formats:
         raise _fail(f"--out {out}: unknown figure format '{out.suffix}' (use one of {', '.join('.' + f for f in formats)})")
+    _writable("--out", out)
     run = _load(log)
     if scene:
         plot_scene(run, out, at)
@@ -447,6 +504,7 @@ def foxglove_layout(
     """A Foxglove layout for this config's runs: the 3D panel, error, latency and loss plots (import it in Foxglove)."""
     from fleet.foxglove_layout import layout_json
 
+    _writable("--out", out)
     out.write_text(layout_json(_config(config_path)))
     console.print(f"wrote {out} (Foxglove: Layouts, Import from file)")
 
@@ -531,6 +589,10 @@ def replay(
 def _bus_options(config: FleetConfig, role: str, hub: Optional[str], connect: list[str], listen: list[str], mode: Optional[str] = None):
     from bus.settings import settings_for
 
+    _endpoint("--hub", hub)
+    for flag, endpoints in (("--connect", connect), ("--listen", listen)):
+        for endpoint in endpoints:
+            _endpoint(flag, endpoint)
     bus = config.bus if mode is None else config.bus.model_copy(update={"mode": mode})
     return settings_for(bus, role, connect=connect, listen=listen, hub=hub)
 
@@ -609,6 +671,9 @@ def router(
 
     if until_end and config_path is None:
         raise _fail("--until-end needs CONFIG (whose run to follow)")
+    _endpoint("--hub", hub)
+    for endpoint in listen:
+        _endpoint("--listen", endpoint)
     config = _config(config_path) if config_path is not None else None
     settings = settings_for(config.bus if config is not None else BusConfig(), "router", listen=listen, hub=hub)
     if secrets_dir is not None:
@@ -630,7 +695,8 @@ def up(
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (default: run.duration)."),
     speed: float = typer.Option(1.0, "--speed", help="Simulated seconds per wall second."),
-    out: Path = typer.Option(Path("run.mcap"), "--out", "-o", help="MCAP log the recorder writes."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help=f"MCAP log the recorder writes (default: {RUNS}/NAME-YYYYmmdd-HHMMSS.mcap)."),
+    force: bool = typer.Option(False, "--force", help="Replace the --out log if it exists (else the run is refused)."),
     only: Optional[str] = typer.Option(None, "--only", help="Start only these roles or vehicles, comma-separated (the rest run elsewhere)."),
     hub: Optional[str] = typer.Option(None, "--hub", help="Override bus.hub."),
     connect: list[str] = typer.Option([], "--connect", help="Extra endpoint every process connects to (repeatable)."),
@@ -658,6 +724,11 @@ def up(
     from bus.zenoh_bus import ZenohBus
 
     config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
+    _endpoint("--hub", hub)
+    for endpoint in connect:
+        _endpoint("--connect", endpoint)
+    if hub is not None and secrets_dir is not None:
+        raise _fail(f"--hub {hub}: a run with --secrets goes through the router its folder was made for; leave --hub out")
     foxglove_at = None
     if foxglove is not None:
         host, port = _foxglove_address(foxglove)
@@ -716,6 +787,15 @@ def up(
             check_rt_priority(world_rt_priority, "--world-rt-priority")
         except ValueError as error:
             raise _fail(str(error)) from None
+    if hub is None and roles is None and secrets_dir is None and "hub" not in config.bus.model_fields_set:
+        # a whole run on this machine: its own free loopback port, so that two runs at once do not meet
+        from bus.settings import free_loopback_endpoint
+
+        hub = free_loopback_endpoint()
+    if roles is None or "recorder" in roles:
+        out = _new_log(out, config, force)
+    elif out is None:
+        out = Path("run.mcap")  # written where the recorder runs; only the process logs' folder is named after it here
     log_dir = default_log_dir(out)
     from agents.launcher import LaunchRefused
     from agents.process import new_instance

@@ -7,11 +7,12 @@ message names the TOML field (``reference.radius``, ``edges[2].leader``).
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from dataclasses import replace
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union, get_args
 
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -26,8 +27,13 @@ from fleet.core.links import FaultParams
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 from fleet.core.safety import SafetyParams
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+# strict: a number in quotes ("0.3") is a mistake to name, not a number; an integer is a number of its own kind
+Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)]
+Fraction = Annotated[float, Field(ge=0, le=1, strict=True)]
+Flag = Annotated[bool, Field(strict=True)]
+Integer = Annotated[int, Field(strict=True)]
 Name = Annotated[str, Field(pattern=NAME_PATTERN, max_length=64)]
 Vec2 = tuple[Finite, Finite]
 
@@ -56,7 +62,8 @@ class RunConfig(_Strict):
     log_rate: Positive = 10.0
     control_rate: Optional[Positive] = None  # Hz; default: every step (1 / dt)
     command_timeout: Positive = 0.5  # s of simulated time; the world stops a vehicle whose command is older
-    leader_wait: Optional[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = None  # s simulated; default half a control period
+    leader_wait: Optional[NonNegative] = None  # s simulated; default half a control period
+    divergence: Positive = 1000.0  # m: a formation error beyond this is a diverged run (fleet sim exits 1)
 
     @model_validator(mode="after")
     def _rates_fit(self) -> RunConfig:
@@ -99,7 +106,8 @@ class RunConfig(_Strict):
         return 0.5 * self.control_period if self.leader_wait is None else self.leader_wait
 
 
-Endpoint = Annotated[str, Field(pattern=r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")]
+ENDPOINT_PATTERN = r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$"  # a Zenoh locator: PROTOCOL/ADDRESS
+Endpoint = Annotated[str, Field(pattern=ENDPOINT_PATTERN)]
 
 
 class BusConfig(_Strict):
@@ -112,14 +120,14 @@ class BusConfig(_Strict):
 
     mode: Literal["peer", "client"] = "peer"
     hub: Endpoint = "tcp/127.0.0.1:7447"
-    multicast: bool = False
+    multicast: Flag = False
     listen: list[Endpoint] = []
     connect: list[Endpoint] = []
 
 
 class _ReferenceBase(_Strict):
     name: VertexName = "r"
-    sysid: int | None = Field(default=None, ge=1, le=65535)
+    sysid: Integer | None = Field(default=None, ge=1, le=65535)
 
 
 class CircleReference(_ReferenceBase):
@@ -172,7 +180,7 @@ class WaypointsReference(_ReferenceBase):
     kind: Literal["waypoints"]
     points: list[Vec2] = Field(min_length=2)
     speed: Positive
-    closed: bool = False
+    closed: Flag = False
 
     @field_validator("points")
     @classmethod
@@ -233,14 +241,14 @@ class LimitsConfig(_Strict):
 class VehicleConfig(_Strict):
     name: VertexName
     pose: tuple[Finite, Finite, Finite]
-    sysid: int | None = Field(default=None, ge=1, le=65535)
+    sysid: Integer | None = Field(default=None, ge=1, le=65535)
     limits: Optional[VehicleLimitsConfig] = None
 
 
 class ShareConfig(_Strict):
-    x: Annotated[float, Field(ge=0, le=1)] = 1.0
-    y: Annotated[float, Field(ge=0, le=1)] = 1.0
-    theta: Annotated[float, Field(ge=0, le=1)] = 1.0
+    x: Fraction = 1.0
+    y: Fraction = 1.0
+    theta: Fraction = 1.0
 
 
 class EdgeConfig(_Strict):
@@ -259,7 +267,7 @@ class LinksConfig(_Strict):
     on_leader_lost: Literal["predict", "stop"] = "predict"
     hold_s: Positive = 2.0  # predict: dead-reckon a leader at most this long, then stop
     max_age: Positive = 1.0  # a leader sample older than this is not used as it is
-    delay_compensation: bool = False  # extrapolate every sample by its age with the leader's v, omega
+    delay_compensation: Flag = False  # extrapolate every sample by its age with the leader's v, omega
     future_tolerance: Positive = 2.0  # s of wall time; stamps further ahead are rejected
 
     @property
@@ -275,11 +283,11 @@ class FaultConfig(_Strict):
     """Faults injected where a follower receives a leader's messages (simulated time)."""
 
     link: Annotated[str, Field(pattern=LINK_PATTERN)]  # "leader->follower", either side may be "*"
-    delay_ms: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
-    jitter_ms: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
-    drop: Annotated[float, Field(ge=0, le=1)] = 0.0
+    delay_ms: NonNegative = 0.0
+    jitter_ms: NonNegative = 0.0
+    drop: Fraction = 0.0
     blackout: list[tuple[Finite, Finite]] = []
-    seed: int = 0
+    seed: Integer = 0
 
     @field_validator("blackout")
     @classmethod
@@ -335,7 +343,7 @@ class CheckConfig(_Strict):
     """Settings of the persistence-of-excitation check (8)."""
 
     pe_window: Positive = 10.0
-    pe_threshold: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1e-3
+    pe_threshold: NonNegative = 1e-3
 
 
 class FleetConfig(_Strict):
@@ -459,6 +467,31 @@ def _format_location(loc: tuple[Any, ...]) -> str:
     return text
 
 
+def _models_in(annotation: Any) -> list[type[BaseModel]]:
+    """The pydantic models an annotation holds (through Optional, list, Annotated and unions)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [model for argument in get_args(annotation) for model in _models_in(argument)]
+
+
+def _known_fields(loc: tuple[Any, ...]) -> list[str]:
+    """The field names of the table at `loc` (an unknown key's location, the key last)."""
+    models: list[type[BaseModel]] = [FleetConfig]
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        inner = [m for model in models if part in model.model_fields for m in _models_in(model.model_fields[part].annotation)]
+        if inner:
+            models = inner
+        # else: a union's branch name (reference.circle): the same models
+    return sorted({name for model in models for name in model.model_fields})
+
+
+def _did_you_mean(loc: tuple[Any, ...]) -> str:
+    close = difflib.get_close_matches(str(loc[-1]), _known_fields(loc), n=1, cutoff=0.6)
+    return f"unknown key; did you mean '{close[0]}'?" if close else "unknown key (known: " + ", ".join(_known_fields(loc)) + ")"
+
+
 def parse_config(data: dict[str, Any]) -> FleetConfig:
     """Validate a TOML-shaped dict; raise :class:`ConfigError` naming the field."""
     try:
@@ -471,6 +504,8 @@ def parse_config(data: dict[str, Any]) -> FleetConfig:
             context = item.get("ctx", {}).get("error")
             if isinstance(context, GraphError):
                 where, message = context.where, context.message
+            elif item["type"] == "extra_forbidden":
+                message = _did_you_mean(tuple(item["loc"]))
             elif message.startswith("Value error, "):
                 message = message[len("Value error, "):]
             problems.append(f"{where}: {message}" if where else message)

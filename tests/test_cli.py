@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -85,13 +86,66 @@ def test_sim_report_export_plot(tmp_path: Path) -> None:
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 50_000
 
 
-def test_sim_warns_but_runs_when_not_certified(tmp_path: Path) -> None:
+def test_sim_warns_when_not_certified_runs_to_the_end_and_exits_1_once_an_error_passes_the_divergence_bound(tmp_path: Path) -> None:
     log = tmp_path / "ex2.mcap"
     result = runner.invoke(app, ["sim", str(CONFIGS / "paper_example2.toml"), "--out", str(log), "--quiet", "--duration", "20"])
-    assert result.exit_code == 0
+    assert result.exit_code == 1
     assert "not certified, expect divergence" in _flat(result.output)
+    assert "diverged: v2's formation error passed run.divergence = 1000 m" in _flat(result.output)
     doc = json.loads(runner.invoke(app, ["report", str(log), "--json"]).output)
-    assert max(v["final_formation_error"] for v in doc["vehicles"]) > 1e6
+    assert max(v["final_formation_error"] for v in doc["vehicles"]) > 1e6  # the whole run is in the log
+    # a bound above what the run reaches: the same run exits 0
+    data = config_dict("paper_example2")
+    data["run"]["divergence"] = 1e15
+    bounded = runner.invoke(app, ["sim", str(write_toml(data, tmp_path / "loose.toml")), "--out", str(tmp_path / "loose.mcap"), "-q",
+                                  "--duration", "20"])
+    assert bounded.exit_code == 0, bounded.output
+
+
+def test_a_run_never_overwrites_a_log_without_force_and_names_its_own_log_without_out(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    log = tmp_path / "run.mcap"
+    log.write_bytes(b"a log fleet up wrote")
+    for command in ("sim", "up"):
+        refused = runner.invoke(app, [command, str(CONFIGS / "triangle.toml"), "--out", str(log), "-q", "--duration", "1"])
+        assert refused.exit_code == 2 and "exists; refusing to overwrite it" in _flat(refused.output), refused.output
+        assert log.read_bytes() == b"a log fleet up wrote"
+    forced = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(log), "-q", "--duration", "1", "--force"])
+    assert forced.exit_code == 0 and log.read_bytes().startswith(b"\x89MCAP")
+    named = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "-q", "--duration", "1"])
+    again = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "-q", "--duration", "1"])
+    written = sorted((tmp_path / "runs").glob("triangle-*.mcap"))
+    assert named.exit_code == 0 and again.exit_code == 0 and len(written) == 2  # never the same name twice
+    assert re.fullmatch(r"triangle-\d{8}-\d{6}(-2)?\.mcap", written[0].name)
+    assert f"wrote runs/{written[0].name}" in named.output or f"wrote runs/{written[1].name}" in named.output
+
+
+def test_outputs_into_a_missing_folder_and_endpoints_without_a_protocol_are_one_line_and_exit_2(tmp_path: Path) -> None:
+    log = tmp_path / "tri.mcap"
+    assert runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(log), "-q", "--duration", "1"]).exit_code == 0
+    missing = tmp_path / "no" / "such"
+    for argv, flag in ((["plot", str(log), "--out", str(missing / "a.png")], "--out"), (["export", str(log), "--csv", str(missing / "a.csv")], "--csv"),
+                       (["sim", str(CONFIGS / "triangle.toml"), "--out", str(missing / "a.mcap")], "--out"),
+                       (["up", str(CONFIGS / "triangle.toml"), "--hub", "localhost:7447"], "--hub"),
+                       (["router", "--hub", "localhost:7447"], "--hub"),
+                       (["up", str(CONFIGS / "triangle.toml"), "--delay", "v1-v3=200ms"], "--delay"),
+                       (["up", str(CONFIGS / "triangle.toml"), "--drop", "v1->v3=1.5"], "--drop")):
+        outcome = runner.invoke(app, argv)
+        lines = [line for line in outcome.output.splitlines() if line.strip()]
+        assert outcome.exit_code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {flag}"), (argv, outcome.output)
+        assert "Traceback" not in outcome.output and "pydantic" not in outcome.output
+    assert not missing.exists()
+
+
+def test_config_values_are_strict_and_an_unknown_key_gets_a_suggestion(tmp_path: Path) -> None:
+    data = config_dict("triangle")
+    data["controller"]["c2"] = "0.3"
+    outcome = runner.invoke(app, ["check", str(write_toml(data, tmp_path / "quoted.toml"))])
+    assert outcome.exit_code == 2 and "controller.c2: Input should be a valid number" in _flat(outcome.output)
+    data = config_dict("triangle")
+    data["controller"]["c22"] = 0.3
+    outcome = runner.invoke(app, ["check", str(write_toml(data, tmp_path / "typo.toml"))])
+    assert outcome.exit_code == 2 and "controller.c22: unknown key; did you mean 'c2'?" in _flat(outcome.output)
 
 
 def test_sim_is_deterministic_to_the_byte(tmp_path: Path) -> None:
@@ -110,11 +164,11 @@ def test_sim_diverging_to_overflow_exits_1_and_keeps_the_log(tmp_path: Path) -> 
     assert runner.invoke(app, ["report", str(log), "--json"]).exit_code == 0
 
 
-def test_sim_into_a_missing_directory_exits_1_naming_the_log(tmp_path: Path) -> None:
+def test_sim_into_a_missing_directory_is_refused_before_it_runs_naming_the_log(tmp_path: Path) -> None:
     out = tmp_path / "no" / "such" / "run.mcap"
     result = runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(out), "-q", "--duration", "2"])
-    assert result.exit_code == 1
-    assert f"the log {out} could not be written" in _flat(result.output) and "No such file" in result.output
+    assert result.exit_code == 2  # bad input, named before any work
+    assert f"--out {out}: no folder {out.parent}" in _flat(result.output) and "wrote" not in result.output
 
 
 def test_bad_duration_and_bad_log_exit_2(tmp_path: Path) -> None:

@@ -61,7 +61,7 @@ CASES = [
     ("unknown estimator", _set("controller.estimator", "kalman"), "controller.estimator: Input should be 'first-order' or 'feedforward'"),
     ("v_r = 0 (sine)", _set("reference.speed", 0.0), "reference.speed: must be non-zero"),
     ("unknown reference kind", _set("reference.kind", "spiral"), "reference: Input tag 'spiral' found using 'kind' does not match"),
-    ("unknown field", _set("run.speeed", 2.0), "run.speeed: Extra inputs are not permitted"),
+    ("unknown field", _set("run.speeed", 2.0), "run.speeed: unknown key"),
     ("missing field", lambda d: d["vehicles"][0].pop("pose"), "vehicles[0].pose: Field required"),
     ("pose of two numbers", _set("vehicles.0.pose", [1.0, 2.0]), "vehicles[0].pose[2]: Field required"),
     ("wrong type", _set("run.dt", "fast"), "run.dt: Input should be a valid number"),

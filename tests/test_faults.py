@@ -60,7 +60,7 @@ def test_flags_become_one_fault_per_link() -> None:
         (["--delay", "v1->v3"], "--delay 'v1->v3': expected LEADER->FOLLOWER=VALUE"),
         (["--delay", "v1->v3=soon"], "expected a duration such as 200ms"),
         (["--drop", "v1->v3=lots"], "expected a probability"),
-        (["--drop", "v1->v3=1.5"], "less than or equal to 1"),
+        (["--drop", "v1->v3=1.5"], "a probability is from 0 to 1"),
         (["--blackout", "v1->v3=10"], "expected START:END"),
         (["--blackout", "v1->v3=15:10"], "end 10.0 must be after start 15.0"),
         (["--delay", "v9->v3=10ms"], "faults[0].link: unknown leader 'v9'"),
