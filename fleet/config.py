@@ -442,16 +442,16 @@ class FleetConfig(_Strict):
         """A copy with `faults` added after the config's own (validated)."""
         if not faults:
             return self
-        data = self.model_dump(mode="json")
-        data["faults"] = data["faults"] + [f.model_dump(mode="json") for f in faults]
+        data = self.model_dump(mode="json", exclude_unset=True)  # what the TOML set stays what was set (bus.hub: given or not)
+        data["faults"] = data.get("faults", []) + [f.model_dump(mode="json") for f in faults]
         return parse_config(data)
 
     def with_duration(self, duration: float | None) -> FleetConfig:
         """A copy with another ``run.duration`` (validated)."""
         if duration is None:
             return self
-        data = self.model_dump(mode="json")
-        data["run"]["duration"] = duration
+        data = self.model_dump(mode="json", exclude_unset=True)  # what the TOML set stays what was set (bus.hub: given or not)
+        data.setdefault("run", {})["duration"] = duration
         return parse_config(data)
 
 

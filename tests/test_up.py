@@ -178,3 +178,31 @@ def test_vehicle_nice_lowers_every_vehicle_thread_and_nothing_else(tmp_path: Pat
     assert all(threads[pid] == {0} for pid in others), threads
     assert all(len(_t) > 0 for _t in threads.values())
     assert max(row.final_formation_error for row in report(load_run(out))) < 0.1
+
+
+def test_two_fleet_ups_of_the_readme_at_once_neither_given_a_hub_both_run_to_the_end(tmp_path: Path) -> None:
+    # the README's first command twice on one machine: each takes a free loopback port and names its own log
+    runs = []
+    for name in ("first", "second"):
+        folder = tmp_path / name
+        folder.mkdir()
+        config = folder / "triangle.toml"
+        config.write_text(Path(TRIANGLE).read_text())
+        runs.append((folder, config))
+    with launched(fleet_argv("up", str(runs[0][1]), "--duration", "8", "--speed", "2", "-q"), str(runs[0][1]), cwd=runs[0][0]) as a, \
+            launched(fleet_argv("up", str(runs[1][1]), "--duration", "8", "--speed", "2", "-q"), str(runs[1][1]), cwd=runs[1][0]) as b:
+        outputs = [process.communicate(timeout=180)[0].decode(errors="replace") for process in (a, b)]
+        codes = [a.returncode, b.returncode]
+    assert codes == [0, 0], outputs
+    data = config_dict("triangle")
+    data["run"]["duration"] = 8.0
+    sim = Simulation(parse_config(data))
+    final = sim.run()
+    places = parse_config(data).graph.formation_positions(final.reference[None, :3], final.reference[None, 3:5])[0]
+    simulated = np.hypot(*(places - final.pose[:, :2]).T).tolist()
+    for (folder, _config), output in zip(runs, outputs):
+        logs = list((folder / "runs").glob("triangle-*.mcap"))
+        assert len(logs) == 1 and f"log runs/{logs[0].name}" in output, output
+        rows = report(load_run(logs[0], velocities=False))
+        # each heard its own fleet only: it ends where the simulator of the same 8 s does
+        assert [r.final_formation_error for r in rows] == pytest.approx(simulated, abs=0.2), (rows, simulated)
