@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +21,10 @@ from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
 from fleet.log_columns import Columns, decode_columns
 from fleet.log_completeness import LogCompleteness, log_completeness
+from fleet.log_integrity import LogIntegrity, integrity_of
+from fleet.log_integrity import complete as complete_integrity
 from fleet.log_series import StoredSeries
-from fleet.logfile import LogRecord, read_config, read_stored_series, scan_log
+from fleet.logfile import LogRecord, check_chunks, read_config, read_stored_series, scan_log
 
 Array = NDArray[np.float64]
 
@@ -67,6 +69,7 @@ class RunLog:
     # what the log holds of what its senders numbered (logs read from their messages; None: a simulator's
     # stored series, whole by construction)
     completeness: LogCompleteness | None = None
+    integrity: LogIntegrity | None = None  # complete, cut or damaged, and what was lost (None: not checked)
     # the reference's state and the body-frame formation at the last sample times asked for: a simulator's
     # vehicles share their times, so they are made once, not once per vehicle (the state: 0.09 s of 1000);
     # only the last is kept, as a fleet up log's vehicles each have their own times
@@ -148,7 +151,11 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
     names = set(config.graph.vertex_names)
     columns = read_stored_series(path) if stored else None
     if columns is not None and set(columns.names) == names:
-        return run_from_series(config, columns, velocities)  # a simulator's log: its columns, no message decoded
+        run = run_from_series(config, columns, velocities)  # a simulator's log: its columns, no message decoded
+        # the columns are checked by their own CRC; the messages' state too, by the chunks' (a scan only if one fails)
+        whole = check_chunks(path)
+        integrity = complete_integrity(config, whole.last_ns) if whole is not None else integrity_of(scan_log(path), config)
+        return replace(run, integrity=integrity)
     # every message is scanned (the log's completeness counts them all); without velocities the commands
     # are not decoded (a third of a big log); refvel is kept for link reports
     found = scan_log(path)
@@ -210,7 +217,7 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
             command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
         series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured,
-                  completeness=log_completeness(found.topics, found.channel, found.data))
+                  completeness=log_completeness(found.topics, found.channel, found.data), integrity=integrity_of(found, config))
 
 
 def run_from_series(config: FleetConfig, stored: StoredSeries, velocities: bool = True) -> RunLog:

@@ -251,7 +251,26 @@ def sim(
 def _load(path: Path, velocities: bool = True):  # -> RunLog
     from fleet.analysis import load_run
 
-    return _reading(path, lambda: load_run(path, velocities=velocities))
+    run = _reading(path, lambda: load_run(path, velocities=velocities))
+    _warn_integrity(run.integrity, path)
+    return run
+
+
+def _warn_integrity(integrity, path: Path) -> None:  # integrity: LogIntegrity | None
+    """One warning where a log is cut or damaged, saying where."""
+    warning = integrity.warning(path) if integrity is not None else None
+    if warning is not None:
+        errors.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+
+
+def _integrity(path: Path):  # -> LogIntegrity
+    """The log's state, read apart from its contents (``fleet info``, ``fleet replay``)."""
+    from fleet.log_integrity import complete, integrity_of
+    from fleet.logfile import check_chunks, read_config, scan_log
+
+    config = _reading(path, lambda: read_config(path))
+    whole = _reading(path, lambda: check_chunks(path))
+    return complete(config, whole.last_ns) if whole is not None else _reading(path, lambda: integrity_of(scan_log(path), config))
 
 
 def _log_config(path: Path) -> FleetConfig:
@@ -448,10 +467,58 @@ def report(
             **({"log_completeness": run.completeness.as_dict()} if run.completeness is not None else {}),
             **({"closest_approach": [a.as_dict() for a in closest_approaches(run)]} if run.config.safety is not None else {}),
             **({"saturated_s": saturated_time(run)} if run.config.actuator_limits is not None else {}),
+            **({"integrity": run.integrity.as_dict()} if run.integrity is not None else {}),
             **({"safety_events": safety_events(run)} if run.config.safety is not None else {}),
         }, indent=2))
         return
     _print_report(run, str(log), show_all)
+
+
+@app.command()
+def info(
+    log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
+) -> None:
+    """What a log holds, as ros2 bag info and mcap info say: run, duration, time range, messages per topic, how the run
+    ended, and the log's integrity (complete, cut or damaged, with every range lost)."""
+    from fleet.log_integrity import how_it_ended, integrity_of
+    from fleet.logfile import read_config, scan_log
+
+    config = _reading(log, lambda: read_config(log))
+    found = _reading(log, lambda: scan_log(log))
+    integrity = integrity_of(found, config)
+    normal, ended = how_it_ended(found, config, integrity)
+    counts = np.bincount(found.channel, minlength=len(found.topics)) if len(found) else np.zeros(len(found.topics), dtype=int)
+    per_topic = dict(sorted(zip(found.topics, (int(c) for c in counts))))
+    first, last = (float(found.log_time.min()) / 1e9, float(found.log_time.max()) / 1e9) if len(found) else (None, None)
+    from bus import keys
+
+    kind = "fleet up" if keys.world_clock(config.run.name) in found.topics else "fleet sim"
+    if as_json:
+        typer.echo(json.dumps({
+            "log": str(log), "run": config.run.name, "kind": kind, "size_bytes": log.stat().st_size,
+            "duration_s": config.run.duration, "log_time_s": [first, last], "sim_time_s": [0.0 if first is not None else None, integrity.last_sim],
+            "messages": len(found), "topics": per_topic, "ended_normally": normal, "ended": ended,
+            "integrity": integrity.status, "integrity_detail": integrity.as_dict(),
+        }, indent=2))
+        return
+    console.print(f"[bold]{log}[/]: run '{config.run.name}' ({kind}), {log.stat().st_size / 1e6:.3g} MB", highlight=False)
+    console.print(f"duration {config.run.duration:g} s configured; log time {_span(first, last)}; "
+                  f"sim time to {integrity.last_sim:.4g} s" if integrity.last_sim is not None else "no message read", highlight=False)
+    console.print(f"ended: {'normally' if normal else 'NOT normally'}: {ended}", highlight=False)
+    verdict = {"complete": "[green]complete[/]", "cut": "[yellow]cut[/]", "damaged": "[red]damaged[/]"}[integrity.status]
+    console.print(f"integrity: {verdict}" + (f": {integrity.warning(log)}" if integrity.status != "complete" else ""), highlight=False,
+                  soft_wrap=True)
+    table = Table(title=f"{len(found)} messages on {len(per_topic)} topics")
+    table.add_column("topic")
+    table.add_column("messages", justify="right")
+    for topic, count in per_topic.items():
+        table.add_row(topic, str(count))
+    console.print(table)
+
+
+def _span(first: Optional[float], last: Optional[float]) -> str:
+    return "none" if first is None or last is None else f"{first:.4f}–{last:.4f} s ({last - first:.4g} s)"
 
 
 @app.command()
@@ -537,6 +604,7 @@ def replay(
     """Republish a log on the bus with its timing, or (--check) re-execute its decisions, or (--foxglove) serve it to Foxglove."""
     from fleet.replay import check, republish
 
+    _warn_integrity(_integrity(log), log)
     if foxglove is not None and not check_only:
         from agents.foxglove_view import serve_log
 
@@ -555,6 +623,8 @@ def replay(
 
     if check_only:
         results = _reading(log, lambda: check(log))
+        if not any(r.decisions for r in results):
+            raise _fail("no decision records in this log (a log of fleet sim has none): nothing to check")
         table = Table(title=f"replay --check {log}")
         for column in ("vehicle", "decisions", "re-executed", "waiting", "missing inputs", "max |Δv| [m/s]", "max |Δω| [rad/s]",
                        "max state gap", "modes"):
@@ -564,8 +634,6 @@ def replay(
                           f"{r.max_domega:.3g}", f"{r.max_state_gap:.3g}", ", ".join(f"{k} {v}" for k, v in sorted(r.modes.items())))
         console.print(table)
         worst = max((r.max_deviation for r in results), default=0.0)
-        if not any(r.decisions for r in results):
-            raise _fail("no decision records in this log (a log of fleet sim has none): nothing to check")
         missing = sum(r.missing_inputs for r in results)
         if worst > 1e-9:
             raise _fail(f"replay deviates: max {worst:.3g}", NEGATIVE)

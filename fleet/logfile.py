@@ -34,7 +34,7 @@ from bus.messages import MESSAGE_TYPES, Message, decode, json_schema, schema_nam
 from fleet.config import ConfigError, FleetConfig, parse_config
 from fleet.log_series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries
 from fleet.log_series import decode as decode_series
-from fleet.mcap_scan import Scan, ScanError, read_attachment, read_metadata, scan
+from fleet.mcap_scan import Integrity, Scan, ScanError, chunk_integrity, read_attachment, read_metadata, scan
 
 CONFIG_METADATA = "fleet.config"
 PROFILE = "fleet"
@@ -231,6 +231,12 @@ def read_stored_series(path: str | Path) -> StoredSeries | None:
         warnings.warn(f"{path}: {error}; reading its messages instead", LogWarning, stacklevel=2)
         return None
     return stored if stored.message_count == attachment.message_count else None
+
+
+def check_chunks(path: str | Path) -> Integrity | None:
+    """``complete`` where a finished log's every chunk matches its CRC (no record parsed); None: scan it to know."""
+    with open(path, "rb") as stream:
+        return chunk_integrity(stream.read())
 
 
 def scan_log(path: str | Path, wanted: Callable[[str], bool] | None = None) -> Scan:

@@ -7,9 +7,14 @@ scans the file once, in file order, parsing only the message records
 (``struct`` over the decompressed chunks), and leaves the time order to one
 stable sort of the log times, which yields the order mcap's merge yields.
 
-It reads finished files and files whose writer was killed alike: the scan
-stops at the data section's end or at a cut record, so everything before a
-cut is kept. Format: https://mcap.dev/spec (records, chunks, opcodes).
+It reads finished files and files whose writer was killed alike, and
+recovers what is intact of a damaged one, as ``mcap recover`` does: chunks
+are independent, so a chunk whose bytes fail (its CRC, its compression, its
+records) is skipped, counted from the message indexes that follow it, and the
+scan resynchronises at the next chunk that checks out. :class:`Integrity`
+says what it found: ``complete``, ``cut`` (the writer stopped: no data end)
+or ``damaged``, with every range lost. Format: https://mcap.dev/spec
+(records, chunks, opcodes).
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ from numpy.typing import NDArray
 MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
 _OP_ATTACHMENT, _OP_ATTACHMENT_INDEX, _OP_STATISTICS = 0x09, 0x0A, 0x0B
+_OP_MESSAGE_INDEX = 0x07
+_OPCODES = frozenset(range(0x01, 0x11))  # the spec's records; anything else at the top level is damage
+_COMPRESSIONS = ("zstd", "lz4", "")
 _RECORD = struct.Struct("<BQ")  # opcode, content length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHANNEL_ID = struct.Struct("<H")
@@ -39,6 +47,54 @@ _FOOTER = struct.Struct("<BQQQI")  # opcode, length (20), summary start, summary
 
 class ScanError(ValueError):
     """The bytes are not an MCAP file."""
+
+
+@dataclass(frozen=True)
+class LostRange:
+    """A stretch of a file that could not be read.
+
+    Attributes
+    ----------
+    after_ns, before_ns : int or None
+        Log times of the last message read before it and the first after it (None: none).
+    start_ns, end_ns : int or None
+        The lost chunk's own log-time range, where its header could be read.
+    messages : int or None
+        Messages lost, from the message indexes that follow a lost chunk (None: the file does not say).
+    offset : int
+        Byte offset where the damage starts.
+    reason : str
+    """
+
+    after_ns: int | None
+    before_ns: int | None
+    start_ns: int | None
+    end_ns: int | None
+    messages: int | None
+    offset: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class Integrity:
+    """What a scan found of a file's state.
+
+    Attributes
+    ----------
+    status : str
+        ``complete`` (the data section ended properly, nothing lost), ``cut`` (the writer stopped before its end,
+        nothing lost before that) or ``damaged`` (ranges lost).
+    lost : tuple of LostRange
+    ended : bool
+        Whether the data section's end was read (a file closed by its writer).
+    last_ns : int or None
+        Log time of the last message read.
+    """
+
+    status: str
+    lost: tuple[LostRange, ...] = ()
+    ended: bool = True
+    last_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -57,6 +113,8 @@ class Scan:
         The payloads.
     complete : bool
         Whether the data section ended properly (else the writer was cut off).
+    integrity : Integrity
+        What was lost, if anything.
     """
 
     topics: tuple[str, ...]
@@ -65,6 +123,7 @@ class Scan:
     publish_time: NDArray[np.int64]
     data: list[bytes]
     complete: bool
+    integrity: Integrity = Integrity("complete")
 
     def __len__(self) -> int:
         return len(self.data)
@@ -101,7 +160,7 @@ class _Collector:
             self.topics.append(topic)
 
     def parse(self, buffer: bytes, start: int, end: int) -> bool:
-        """Records of ``buffer[start:end]``; False if they were cut off (or the data section ended)."""
+        """The records inside a chunk, ``buffer[start:end]``; False if they were cut off."""
         keep, channel, log_time, publish_time, data = self.keep, self.channel, self.log_time, self.publish_time, self.data
         record, message = _RECORD.unpack_from, _MESSAGE.unpack_from
         position = start
@@ -121,20 +180,124 @@ class _Collector:
                     data.append(buffer[body + 22:position])
             elif opcode == _OP_CHANNEL:
                 self.add_channel(buffer, body)
-            elif opcode == _OP_CHUNK:
-                if not self._chunk(buffer, body, position):
-                    return False
-            elif opcode == _OP_DATA_END:
-                self.ended = True
-                return False
         return position == end
 
-    def _chunk(self, buffer: bytes, body: int, end: int) -> bool:
-        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(buffer, body)
-        compression, at = _string(buffer, body + _CHUNK_HEAD.size)
-        records_at = at + 8  # after the records' byte length
-        inner = _decompress(compression, buffer[records_at:end], size)
-        return self.parse(inner, 0, len(inner))
+    def parse_file(self, buffer: bytes) -> tuple[bool, list[LostRange]]:
+        """The data section from after the magic: whether it ended properly, and the ranges lost on the way."""
+        lost: list[LostRange] = []
+        position, end = 8, len(buffer)
+        while position + 9 <= end:
+            opcode, length = _RECORD.unpack_from(buffer, position)
+            body = position + 9
+            after = body + length
+            if opcode not in _OPCODES:
+                position = self._resync(buffer, position, lost, "unreadable bytes")
+                continue
+            if after > end:  # a record running past the end: cut there (or a damaged length)
+                if opcode == _OP_CHUNK and self._chunk_head(buffer, body) is None:
+                    position = self._resync(buffer, position, lost, "a damaged record length")
+                    continue
+                return False, lost
+            if opcode == _OP_CHUNK:
+                failure = self._chunk(buffer, body, after)
+                if failure:
+                    head = self._chunk_head(buffer, body)
+                    lost.append(self._lost(position, failure, head))
+                    position = self._skip_indexes(buffer, after, lost)
+                    continue
+            elif opcode == _OP_MESSAGE:
+                self.parse(buffer, position, after)
+            elif opcode == _OP_CHANNEL:
+                self.add_channel(buffer, body)
+            elif opcode == _OP_DATA_END:
+                self.ended = True
+                return True, lost
+            position = after
+        return False, lost
+
+    def _chunk_head(self, buffer: bytes, body: int) -> tuple[int, int, int, int, str, int] | None:
+        """``(start, end, size, crc, compression, records_at)`` of a chunk's header, or None if it is no chunk's."""
+        try:
+            start, stop, size, crc = _CHUNK_HEAD.unpack_from(buffer, body)
+            compression, at = _string(buffer, body + _CHUNK_HEAD.size)
+        except (struct.error, UnicodeDecodeError):
+            return None
+        if compression not in _COMPRESSIONS or start > stop or size > 1 << 34:
+            return None
+        return start, stop, size, crc, compression, at + 8  # the records after their byte length
+
+    def _chunk(self, buffer: bytes, body: int, end: int) -> str:
+        """Parse one chunk's records; the reason it could not be read ("" if it was)."""
+        head = self._chunk_head(buffer, body)
+        if head is None:
+            return "a damaged chunk header"
+        _start, _stop, size, crc, compression, records_at = head
+        try:
+            inner = _decompress(compression, buffer[records_at:end], size)
+        except (zstandard.ZstdError, RuntimeError, ValueError):
+            return "a chunk that does not decompress"
+        if len(inner) != size or (crc != 0 and zlib.crc32(inner) != crc):
+            return "a chunk whose CRC does not match"
+        marks = (len(self.channel), len(self.topics), dict(self.keep))
+        try:
+            if self.parse(inner, 0, len(inner)):
+                return ""
+        except (struct.error, UnicodeDecodeError):
+            pass
+        # undo what the chunk's records added: none of it is trusted
+        count, topics, keep = marks
+        for column in (self.channel, self.log_time, self.publish_time, self.data):
+            del column[count:]
+        del self.topics[topics:]
+        self.keep = keep
+        return "a chunk whose records do not parse"
+
+    def _lost(self, offset: int, reason: str, head: tuple[int, int, int, int, str, int] | None) -> LostRange:
+        after = self.log_time[-1] if self.log_time else None
+        return LostRange(after, None, head[0] if head else None, head[1] if head else None, None, offset, reason)
+
+    @staticmethod
+    def _count_indexes(buffer: bytes, position: int) -> tuple[int, int]:
+        """``(messages listed, offset after)`` of the message index records from `position` on."""
+        count = 0
+        while position + 9 <= len(buffer):
+            opcode, length = _RECORD.unpack_from(buffer, position)
+            if opcode != _OP_MESSAGE_INDEX or position + 9 + length > len(buffer):
+                break
+            (records,) = _U32.unpack_from(buffer, position + 9 + 2)  # after the channel id: the entries' byte length
+            count += records // 16  # (log time, offset) each
+            position += 9 + length
+        return count, position
+
+    def _skip_indexes(self, buffer: bytes, position: int, lost: list[LostRange]) -> int:
+        """Past the message indexes that follow a lost chunk, counting the messages they list."""
+        count, position = self._count_indexes(buffer, position)
+        if count:
+            last = lost[-1]
+            lost[-1] = LostRange(last.after_ns, last.before_ns, last.start_ns, last.end_ns, count, last.offset, last.reason)
+        return position
+
+    def _resync(self, buffer: bytes, position: int, lost: list[LostRange], reason: str) -> int:
+        """The offset of the next chunk after `position` that checks out (its CRC), the range before it lost;
+        the end of the buffer if there is none."""
+        lost.append(self._lost(position, reason, None))
+        search = position + 1
+        while True:
+            found = buffer.find(bytes([_OP_CHUNK]), search)
+            if found < 0 or found + 9 > len(buffer):
+                return len(buffer)
+            (length,) = _U64.unpack_from(buffer, found + 1)
+            body, after = found + 9, found + 9 + length
+            head = self._chunk_head(buffer, body) if after <= len(buffer) else None
+            if head is not None and head[3] != 0:  # only a chunk with a CRC is trusted as a place to resume
+                _start, _stop, size, crc, compression, records_at = head
+                try:
+                    inner = _decompress(compression, buffer[records_at:after], size)
+                except (zstandard.ZstdError, RuntimeError, ValueError):
+                    inner = b""
+                if len(inner) == size and zlib.crc32(inner) == crc:
+                    return found
+            search = found + 1
 
 
 def scan(buffer: bytes, wanted: Callable[[str], bool] | None = None) -> Scan:
@@ -148,13 +311,18 @@ def scan(buffer: bytes, wanted: Callable[[str], bool] | None = None) -> Scan:
     if buffer[:8] != MAGIC:
         raise ScanError("not an MCAP file (no magic)")
     collector = _Collector(wanted)
-    try:
-        # the data section: records up to DataEnd (a cut file: up to the cut)
-        collector.parse(buffer, 8, len(buffer))
-    except (struct.error, zstandard.ZstdError, RuntimeError, UnicodeDecodeError):
-        pass  # a damaged record ends the readable part, as a cut does
+    for channel_id, topic in _summary_channels(buffer):  # a finished file's channels: also those of a lost chunk
+        if channel_id not in collector.keep and (wanted is None or wanted(topic)):
+            collector.keep[channel_id] = len(collector.topics)
+            collector.topics.append(topic)
+    ended, lost = collector.parse_file(buffer)
     complete = collector.ended
     log_time = np.array(collector.log_time, dtype=np.int64)
+    if not collector.log_time and not ended and lost:
+        raise ScanError("nothing readable after MCAP's magic (damaged throughout, or not an MCAP file)")
+    lost = _bounded(lost, log_time)
+    status = "damaged" if lost else "complete" if ended else "cut"
+    integrity = Integrity(status, tuple(lost), ended, int(log_time.max()) if log_time.size else None)
     order = np.argsort(log_time, kind="stable")
     data = collector.data
     return Scan(
@@ -164,7 +332,44 @@ def scan(buffer: bytes, wanted: Callable[[str], bool] | None = None) -> Scan:
         publish_time=np.array(collector.publish_time, dtype=np.int64)[order],
         data=[data[i] for i in order.tolist()],
         complete=complete,
+        integrity=integrity,
     )
+
+
+def _bounded(lost: list[LostRange], log_time: NDArray[np.int64]) -> list[LostRange]:
+    """Each lost range with the first log time read after it (the messages are in file order: the next one read)."""
+    out = []
+    for item in lost:
+        after = item.after_ns if item.after_ns is not None else -1
+        later = log_time[log_time > (item.end_ns if item.end_ns is not None else after)]
+        out.append(LostRange(item.after_ns, int(later.min()) if later.size else None, item.start_ns, item.end_ns, item.messages,
+                             item.offset, item.reason))
+    return out
+
+
+def _summary_channels(buffer: bytes) -> list[tuple[int, str]]:
+    """``(id, topic)`` of the Channel records in a finished file's summary section (none if it has no footer)."""
+    tail = len(MAGIC) + _FOOTER.size
+    if len(buffer) < len(MAGIC) + tail or buffer[-len(MAGIC):] != MAGIC:
+        return []
+    opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(buffer, len(buffer) - tail)
+    footer_at = len(buffer) - tail
+    if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
+        return []
+    found = []
+    position, end = summary_start, summary_offset_start or footer_at
+    try:
+        while position + 9 <= end:
+            opcode, length = _RECORD.unpack_from(buffer, position)
+            body = position + 9
+            if opcode == _OP_CHANNEL:
+                (channel_id,) = _CHANNEL_ID.unpack_from(buffer, body)
+                topic, _ = _string(buffer, body + 4)
+                found.append((channel_id, topic))
+            position = body + length
+    except (struct.error, UnicodeDecodeError):
+        return []
+    return found
 
 
 def _string(buffer: bytes, at: int) -> tuple[str, int]:
@@ -179,6 +384,7 @@ def read_metadata(stream: IO[bytes], name: str) -> dict[str, str] | None:
     (chunks are not decompressed); a fleet log stores its config first, so
     this reads a few hundred bytes of any log, finished or cut.
     """
+    size = stream.seek(0, 2)
     stream.seek(0)
     if stream.read(8) != MAGIC:
         raise ScanError("not an MCAP file (no magic)")
@@ -189,6 +395,10 @@ def read_metadata(stream: IO[bytes], name: str) -> dict[str, str] | None:
         opcode, length = _RECORD.unpack(head)
         if opcode == _OP_DATA_END:
             return None
+        if opcode not in _OPCODES or stream.tell() + length > size:
+            if stream.tell() == 8 + 9:  # the very first record: nothing after the magic is MCAP
+                raise ScanError("nothing readable after MCAP's magic (damaged throughout, or not an MCAP file)")
+            return None  # damage, or a cut, before any config: no config to be had
         if opcode != _OP_METADATA:
             stream.seek(length, 1)
             continue
@@ -282,3 +492,47 @@ def read_attachment(stream: IO[bytes], name: str) -> StoredAttachment | None:
     if record_name != name or (crc != 0 and zlib.crc32(record[9:data_at + data_size]) != crc):
         raise ScanError(f"attachment {name!r}: damaged (its CRC does not match)")
     return StoredAttachment(record_name, media_type, log_time, data, message_count)
+
+
+_CHUNK_INDEX = struct.Struct("<QQQQ")  # message start time, end time, chunk start offset, chunk length
+
+
+def chunk_integrity(buffer: bytes) -> Integrity | None:
+    """``complete`` for a finished file whose every chunk (by its summary) decompresses and matches its CRC,
+    without parsing a record (fast); None otherwise (no summary, a cut file, a chunk that fails): scan it.
+    """
+    tail = len(MAGIC) + _FOOTER.size
+    if len(buffer) < len(MAGIC) + tail or buffer[-len(MAGIC):] != MAGIC:
+        return None
+    opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(buffer, len(buffer) - tail)
+    footer_at = len(buffer) - tail
+    if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
+        return None
+    chunks = []
+    position, end = summary_start, summary_offset_start or footer_at
+    try:
+        while position + 9 <= end:
+            opcode, length = _RECORD.unpack_from(buffer, position)
+            body = position + 9
+            if opcode == 0x08:  # ChunkIndex
+                chunks.append(_CHUNK_INDEX.unpack_from(buffer, body))
+            position = body + length
+    except struct.error:
+        return None
+    last = None
+    collector = _Collector(None)
+    for _start, stop, offset, length in sorted(chunks, key=lambda c: c[2]):
+        if not (offset + 9 <= len(buffer) and buffer[offset] == _OP_CHUNK and offset + length <= len(buffer)):
+            return None
+        head = collector._chunk_head(buffer, offset + 9)
+        if head is None:
+            return None
+        _s, _e, size, crc, compression, records_at = head
+        try:
+            inner = _decompress(compression, buffer[records_at:offset + length], size)
+        except (zstandard.ZstdError, RuntimeError, ValueError):
+            return None
+        if len(inner) != size or (crc != 0 and zlib.crc32(inner) != crc):
+            return None  # the details (which messages, the times read around the loss) come from a scan
+        last = stop if last is None else max(last, stop)
+    return Integrity("complete", (), True, last)
