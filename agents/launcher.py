@@ -201,6 +201,11 @@ def stop_all(children: list[Child], grace: float = STOP_GRACE) -> None:
             child.process.wait()  # type: ignore[union-attr]
 
 
+def _last_words(tail: str) -> str:
+    """': what it printed last', or nothing where it printed nothing (no dangling colon)."""
+    return f": {tail.strip()}" if tail.strip() else ""
+
+
 def _how(code: int) -> str:
     return f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
 
@@ -220,7 +225,7 @@ def _ending(children: list[Child], grace: float = END_GRACE) -> UpResult:
     failed = [c for c in children if c.process is not None and c.process.returncode not in (0, None) and c.name not in lingering
               and c.role != "router"]
     if failed:
-        lines = [f"process '{c.name}' ({c.role}) {_how(c.process.returncode)}: {c.tail(1)}" for c in failed]  # type: ignore[union-attr]
+        lines = [f"process '{c.name}' ({c.role}) {_how(c.process.returncode)}" + _last_words(c.tail(1)) for c in failed]  # type: ignore[union-attr]
         return UpResult(1, "\n".join(lines), children)
     note = f" ({', '.join(lingering)} did not end by themselves within {grace:g} s: stopped)" if lingering else ""
     return UpResult(0, "finished" + note, children)
@@ -278,7 +283,9 @@ def supervise(
                             f"({restarted[child.name]} of {restarts}), log {child.log_path}")
                     continue
                 stop_all(children)
-                return UpResult(1, f"process '{child.name}' ({child.role}) {_how(code)} before the end of the run:\n{child.tail()}", children)
+                tail = child.tail()
+                return UpResult(1, f"process '{child.name}' ({child.role}) {_how(code)} before the end of the run"
+                                + (f":\n{tail}" if tail.strip() else " (it printed nothing)"), children)
             if ended == len(children) and not due:
                 return _ending(children)
             if tick is not None:

@@ -144,7 +144,8 @@ def run_role(
                 if view is not None:
                     view.close()
                 code = 0 if stop.is_set() else 1
-                return RoleResult(code, f"{role}: never heard a world of run '{run}' within {start_timeout:g} s")
+                who = f"vehicle {vehicle_name}" if role == "vehicle" else role
+                return RoleResult(code, f"{who}: never heard a world of run '{run}' within {start_timeout:g} s")
         if role == "reference":
             agent = reference.ReferenceAgent(config, bus, clock, instance)
             ticks = agent.run(stop)

@@ -37,6 +37,7 @@ class BusSettings:
     connect: tuple[str, ...]
     multicast: bool = False
     zenoh_json: str | None = None  # a whole Zenoh config (a `fleet secrets` file, paths absolute): used as it is
+    connect_timeout: float = 15.0  # s a client keeps trying to reach its router before the session fails
 
     @property
     def secured(self) -> bool:

@@ -49,7 +49,7 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         config.insert_json5("transport/link/tx/queue/size/data", str(ROUTER_DATA_QUEUE_BATCHES))
     if settings.mode == "client":
         # keep trying for a while instead of failing when the router is not up yet
-        config.insert_json5("connect/timeout_ms", "15000")
+        config.insert_json5("connect/timeout_ms", str(int(settings.connect_timeout * 1000)))
     return config
 
 

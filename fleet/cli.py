@@ -712,7 +712,10 @@ def agent(
             settings = from_secrets(load(secrets_dir, str(vehicle) if role == "vehicle" and vehicle else
                                          (config.reference.name if role == "reference" else role)))
         else:
-            settings = _bus_options(config, role, hub, connect, listen, mode)
+            from dataclasses import replace
+
+            # a client gives up on its router within the start timeout, not Zenoh's own 15 s
+            settings = replace(_bus_options(config, role, hub, connect, listen, mode), connect_timeout=min(15.0, start_timeout))
         result = run_role(role, config, settings, vehicle, out, speed, duration, start_timeout, wait_for_recorder, instance,
                           clock_offset, foxglove_address, nice, rt_priority)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
@@ -958,11 +961,16 @@ def secrets_command(
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML)."),
     hub: str = typer.Option(..., "--hub", help="The endpoint clients reach the router at: tcp/HOST:PORT or tls/HOST:PORT."),
     out: Path = typer.Option(..., "--out", help="Folder to write (0700; every file 0600)."),
+    force: bool = typer.Option(False, "--force", help="Replace the credentials already in --out (every process then needs the new ones)."),
 ) -> None:
     """Credentials and a default-deny access-control list generated from the formation graph."""
     from fleet.secrets import SecretsError, processes, write_secrets
 
     config = _config(config_path)
+    _endpoint("--hub", hub)
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise _fail(f"--out {out}: already holds credentials; refusing to replace them (--force does, and every process then needs the "
+                    "new files)")
     try:
         written = write_secrets(config, hub, out)
     except SecretsError as error:

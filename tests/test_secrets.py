@@ -58,6 +58,18 @@ def test_secrets_are_private_random_and_never_printed(tmp_path: Path) -> None:
     assert Path(client["transport"]["link"]["tls"]["root_ca_certificate"]).is_absolute()
 
 
+def test_secrets_are_never_replaced_without_force_and_stay_out_of_git(tmp_path: Path) -> None:
+    folder, hub = _secrets(tmp_path)
+    before = (folder / "users.txt").read_bytes()
+    refused = CliRunner().invoke(app, ["secrets", str(TRIANGLE), "--hub", hub, "--out", str(folder)])
+    assert refused.exit_code == 2 and "refusing to replace them (--force" in " ".join(refused.output.split())
+    assert (folder / "users.txt").read_bytes() == before
+    forced = CliRunner().invoke(app, ["secrets", str(TRIANGLE), "--hub", hub, "--out", str(folder), "--force"])
+    assert forced.exit_code == 0 and (folder / "users.txt").read_bytes() != before
+    ignored = subprocess.run(["git", "check-ignore", "-q", "secrets/users.txt"], cwd=Path(__file__).parent.parent)
+    assert ignored.returncode == 0  # git add . does not commit a checkout's secrets/
+
+
 def test_the_list_is_default_deny_and_follows_the_graph() -> None:
     config = load_config(TRIANGLE)
     router_rights = rights(config)
