@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display on servers and CI
 
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 import numpy as np  # noqa: E402
 
 from fleet.analysis import RunLog, link_lost_intervals  # noqa: E402
@@ -19,13 +20,23 @@ SHAPE_INSTANTS = 5
 
 
 def _shape_instants(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """The start, then instants spread over the last lap (or the whole run if
-    the reference turns less than once), so the shapes do not pile up."""
+    """The start and instants spread evenly over the whole run, so that the shapes show the transient and the end
+    alike; on a path that turns a whole number of times between two of them, each is moved on by a tenth of the
+    spacing, so that no two shapes stand on the same place of a circle."""
+    instants = np.linspace(t[0], t[-1], SHAPE_INSTANTS + 1)
     turned = np.concatenate([[0.0], np.cumsum(np.abs(np.nan_to_num(omega[1:])) * np.diff(t))])
-    start = t[0]
-    if turned[-1] > 2 * np.pi:
-        start = t[int(np.searchsorted(turned, turned[-1] - 2 * np.pi * (1 - 1 / SHAPE_INSTANTS)))]
-    return np.concatenate([[t[0]], np.linspace(start, t[-1], SHAPE_INSTANTS)[int(start == t[0]):]])
+    angle = np.interp(instants, t, turned)
+    step = (t[-1] - t[0]) / SHAPE_INSTANTS
+    if turned[-1] < 2 * np.pi:  # less than a lap: no two instants can share a place
+        return instants
+    for k in range(1, len(instants) - 1):
+        for _ in range(9):  # at most nine tenths of the way to the next
+            others = np.delete(angle, k)
+            if np.abs((angle[k] - others + np.pi) % (2 * np.pi) - np.pi).min() >= 0.3:
+                break
+            instants[k] = min(instants[k] + 0.1 * step, t[-1])
+            angle[k] = np.interp(instants[k], t, turned)
+    return instants
 
 
 def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path:
@@ -35,7 +46,8 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     vehicles = run.vehicles[:max_vehicles_drawn]
     ref = run.series[run.reference]
     safety = config.safety
-    fig, axes = plt.subplots(3 if safety is not None else 2, 2, figsize=(13, 14 if safety is not None else 9.5))
+    # constrained: the figure's title and the panels' never overlap (tight_layout leaves the suptitle out)
+    fig, axes = plt.subplots(3 if safety is not None else 2, 2, figsize=(13, 14 if safety is not None else 9.5), layout="constrained")
     ax_traj, ax_err, ax_v, ax_w = axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]
     if safety is not None:
         _plot_distances(run, axes[2, 0], safety.min_distance)
@@ -64,8 +76,11 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
     ax_traj.set_xlabel("x [m]")
     ax_traj.set_ylabel("y [m]")
     ax_traj.set_title("trajectories and formation at %s s" % ", ".join(f"{t:.0f}" for t in instants))
-    if len(vehicles) <= 10:
-        ax_traj.legend(loc="best", fontsize=8)
+    if len(vehicles) <= 10:  # each vehicle's line and the marker its shapes use
+        handles = [Line2D([], [], color="k", lw=1.5, marker="o", label=f"reference {run.reference}")]
+        handles += [Line2D([], [], color=f"C{i % 10}", ls="--", lw=0.9, marker=MARKERS[i % len(MARKERS)], label=name)
+                    for i, name in enumerate(vehicles)]
+        ax_traj.legend(handles=handles, loc="best", fontsize=8)
     for name in vehicles:
         t, err = run.formation_error(name)
         ax_err.semilogy(t, np.maximum(err, 1e-12), lw=1, label=name if len(vehicles) <= 10 else None)
@@ -108,7 +123,6 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
         law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator"
         gains = f"c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}"
     fig.suptitle(f"{config.run.name}: {law}, {gains}")
-    fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
@@ -158,6 +172,7 @@ def plot_scene(run: RunLog, out: str | Path, at: float | None = None) -> Path:
             (lx, ly, _), (fx, fy, _) = builder.pose[leader], builder.pose[follower]
             ax.plot([lx, fx], [ly, fy], color="0.55", lw=1, alpha=0.8, zorder=1)
     length, width, _ = BODY_SIZE
+    labels: list[tuple[float, float]] = []
     for name, (x, y, theta) in builder.pose.items():
         color = palette[name]
         trail = np.array(builder.trails[name])
@@ -168,10 +183,13 @@ def plot_scene(run: RunLog, out: str | Path, at: float | None = None) -> Path:
         ax.add_patch(Polygon(np.array([x, y]) + corners @ np.array([[c, s], [-s, c]]), closed=True, color=color, zorder=4))
         ax.annotate("", xy=(x + 0.9 * c, y + 0.9 * s), xytext=(x, y), arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.5}, zorder=5)
         ax.text(x, y + 0.9, name, color=color, ha="center", fontsize=9, zorder=6)
+        labels.append((x, y + 1.6))  # the label's top, inside the view (a text does not widen the axes' limits)
         if name != run.reference:
             sx, sy, stheta = setpoint_of((x, y, theta), builder.error[name])
             ax.annotate("", xy=(sx + 0.9 * np.cos(stheta), sy + 0.9 * np.sin(stheta)), xytext=(sx, sy),
                         arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.5, "alpha": 0.35}, zorder=3)
+    ax.update_datalim(labels)
+    ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, color="0.3", lw=0.5)
     ax.set_xlabel("x [m] (world frame)")
