@@ -130,6 +130,7 @@ class VehicleAgent:
         self._mode = "track"
         self._world_seq = -1
         self._measured_at: float | None = None  # monotonic s of the latest own measurement
+        self._started_at: float | None = None  # monotonic s of the first: the run's start here
         # (t, pose, command) of the latest command sent: the heartbeat carries it to the live table
         self._commanded: tuple[float, tuple[float, float, float], tuple[float, float]] | None = None
         self._delayed: list[tuple[float, int, str, bytes, int]] = []  # (release, order, key, payload, arrival)
@@ -215,6 +216,8 @@ class VehicleAgent:
         if not isinstance(message, WorldPose):  # cannot happen: the receiver decodes its own kind
             return None
         self._measured_at = self.clock.monotonic()
+        if self._started_at is None:
+            self._started_at = self._measured_at  # the run's start, as this vehicle sees it
         if self.pending is not None:  # a newer measurement: act on the older one now
             self.decide()
         self.pending = message
@@ -233,11 +236,15 @@ class VehicleAgent:
             self._event("link_restored", leader, "heard again")
 
     def check_links(self) -> None:
-        """Declare leaders lost whose heartbeat and data have been silent too long."""
+        """Declare leaders lost whose heartbeat and data have been silent too long, counted from the run's start:
+        before the world's first measurement only heartbeats flow (a dropped one is no silence of the run)."""
+        if self._started_at is None:
+            return
         timeout = self.config.links.link_timeout / self.speed
         now = self.clock.monotonic()
         for leader, link in self.links.items():
-            silent = now - link.last_activity if link.last_activity is not None else None
+            heard = link.last_activity if link.last_activity is not None else None
+            silent = now - max(heard, self._started_at) if heard is not None else None
             if not link.lost and silent is not None and silent > timeout:
                 link.lost = True
                 policy = self.config.links.on_leader_lost

@@ -21,7 +21,7 @@ from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
 from fleet.log_columns import Columns, decode_columns
 from fleet.log_completeness import LogCompleteness, log_completeness
-from fleet.log_integrity import LogIntegrity, integrity_of
+from fleet.log_integrity import LogIntegrity, how_it_ended, integrity_of, sim_time, world_clock
 from fleet.log_integrity import complete as complete_integrity
 from fleet.log_series import StoredSeries
 from fleet.logfile import LogRecord, check_chunks, read_config, read_stored_series, scan_log
@@ -70,6 +70,8 @@ class RunLog:
     # stored series, whole by construction)
     completeness: LogCompleteness | None = None
     integrity: LogIntegrity | None = None  # complete, cut or damaged, and what was lost (None: not checked)
+    restarts: tuple[Restart, ...] = ()  # processes that came back as new incarnations (logs of fleet up)
+    ended: tuple[bool, str] | None = None  # whether the run ended normally, and how, in words (None: not known)
     # the reference's state and the body-frame formation at the last sample times asked for: a simulator's
     # vehicles share their times, so they are made once, not once per vehicle (the state: 0.09 s of 1000);
     # only the last is kept, as a fleet up log's vehicles each have their own times
@@ -216,8 +218,11 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
         else:
             command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
         series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
+    clock = world_clock(found, config)
+    integrity = integrity_of(found, config)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured,
-                  completeness=log_completeness(found.topics, found.channel, found.data), integrity=integrity_of(found, config))
+                  completeness=log_completeness(found.topics, found.channel, found.data), integrity=integrity,
+                  restarts=tally.restarts(lambda log_ns: sim_time(log_ns, clock)), ended=how_it_ended(found, config, integrity))
 
 
 def run_from_series(config: FleetConfig, stored: StoredSeries, velocities: bool = True) -> RunLog:
@@ -346,9 +351,14 @@ def csv_rows(run: RunLog) -> Iterator[tuple[float | str, ...]]:
 class LinkRow:
     """One leader topic as heard by one follower, over a whole log.
 
-    ``sent`` is what the recorder heard the leader publish; the rest is the
-    follower's final link report; ``longest_gap_s`` is the oldest leader
-    sample any of the follower's decisions had to use (simulated s).
+    ``sent`` is what the leader sent over the span the follower listened (its
+    link reports' accepted and lost, by sequence number, summed over the
+    follower's incarnations): messages before the follower first heard the
+    leader, after its last report, or while the follower itself was down
+    (a restart, reported apart) are no loss of the link.
+    ``sent_by_leader`` is what the recorder heard the leader publish up to the
+    follower's last report; ``longest_gap_s`` is the oldest leader sample any
+    of the follower's decisions had to use (simulated s).
     """
 
     leader: str
@@ -363,9 +373,29 @@ class LinkRow:
     longest_gap_s: float
     link_lost_events: int
     dropped: dict[str, int]
+    sent_by_leader: int = 0
 
     def as_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class Restart:
+    """A process of the run that came back as a new incarnation (a new ``boot``)."""
+
+    process: str
+    down_from: float  # s of log time: its old incarnation's last heartbeat
+    back_at: float  # s of log time: its new incarnation's first
+    down_from_t: float | None  # the same in simulated time (None: not known)
+    back_at_t: float | None
+
+    @property
+    def downtime(self) -> float:
+        """s of log time (wall) it was not heard."""
+        return self.back_at - self.down_from
+
+    def as_dict(self) -> dict[str, object]:
+        return {"process": self.process, "down_from_t": self.down_from_t, "back_at_t": self.back_at_t, "downtime_s": self.downtime}
 
 
 @dataclass(frozen=True)
@@ -390,7 +420,8 @@ class LinkTally:
         # (leader, topic) -> parts of (heard at ns, boot, seq), in log-time order
         self._sent_at: dict[tuple[str, str], list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]]] = {}
         self._samples: dict[str, list[tuple[NDArray[np.int64], NDArray[np.int64], Array]]] = {}  # leader -> (boot, seq, t)
-        self._reports: dict[str, tuple[LinkReport, int]] = {}  # follower -> latest report and when it was heard
+        self._reports: dict[str, dict[int, tuple[LinkReport, int]]] = {}  # follower -> boot -> latest report, when heard
+        self._beats: dict[str, dict[int, list[int]]] = {}  # process -> boot -> log times of its heartbeats
         self._lost_events: dict[tuple[str, str], int] = {}
         self._decisions: list[tuple[str, float, list[tuple[str, int, int]]]] = []
 
@@ -406,8 +437,9 @@ class LinkTally:
         m = record.message
         if record.kind == "heartbeat" and record.vehicle is not None:
             self.add_sent(record.vehicle, record.kind, np.array([record.log_time]), np.array([m.header.boot]), np.array([m.header.seq]))
+            self._beats.setdefault(record.vehicle, {}).setdefault(m.header.boot, []).append(record.log_time)
         elif isinstance(m, LinkReport) and record.vehicle is not None:
-            self._reports[record.vehicle] = (m, record.log_time)
+            self._reports.setdefault(record.vehicle, {})[m.header.boot] = (m, record.log_time)
         elif isinstance(m, Event) and m.what == "link_lost":
             key = (m.leader, m.vehicle)
             self._lost_events[key] = self._lost_events.get(key, 0) + 1
@@ -434,22 +466,37 @@ class LinkTally:
                 if sent is not None:
                     gaps[(leader, follower)] = max(gaps.get((leader, follower), 0.0), t - sent)
         rows = []
-        for follower, (report_msg, reported_at) in sorted(self._reports.items()):
-            for entry in report_msg.links:
-                # what the leader sent up to the follower's last report, from its sequence numbers
-                # (not the recorder's count, which misses what came before its routes were up)
-                total = _sent(self._sent_at.get((entry.leader, entry.topic), []), reported_at)
+        for follower, by_boot in sorted(self._reports.items()):
+            incarnations = [by_boot[boot] for boot in sorted(by_boot)]
+            reported_at = max(at for _report, at in incarnations)
+            latest = max(incarnations, key=lambda item: item[1])[0]
+            for entry in latest.links:
+                # the follower's own count over each of its incarnations: what it accepted, and the gaps in the
+                # leader's sequence numbers between what it heard
+                same = [e for report_msg, _at in incarnations for e in report_msg.links if (e.leader, e.topic) == (entry.leader, entry.topic)]
+                accepted, lost = sum(e.accepted for e in same), sum(e.lost for e in same)
+                injected = sum(e.injected_drops for e in same)
+                total = accepted + lost
                 pose = entry.topic == "pose"
                 rows.append(LinkRow(
-                    leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=entry.accepted,
-                    # clamped: a message can reach the follower a hair before the recorder
-                    lost_pct=max(0.0, 100.0 * (1.0 - entry.accepted / total)) if total else 0.0,
+                    leader=entry.leader, follower=follower, topic=entry.topic, sent=total, received=accepted,
+                    lost_pct=100.0 * lost / total if total else 0.0,
                     latency_p50_ms=entry.latency_p50_ms, latency_p95_ms=entry.latency_p95_ms, latency_max_ms=entry.latency_max_ms,
                     longest_gap_s=gaps.get((entry.leader, follower), 0.0) if pose else 0.0,
                     link_lost_events=self._lost_events.get((entry.leader, follower), 0) if pose else 0,
-                    dropped={**entry.dropped, **({"injected": entry.injected_drops} if entry.injected_drops else {})},
+                    dropped={**entry.dropped, **({"injected": injected} if injected else {})},
+                    sent_by_leader=_sent(self._sent_at.get((entry.leader, entry.topic), []), reported_at),
                 ))
         return tuple(rows)
+
+    def restarts(self, to_sim: Callable[[int], float | None]) -> tuple[Restart, ...]:
+        """Every process that came back as a new incarnation, with how long it was not heard."""
+        found = []
+        for process, by_boot in sorted(self._beats.items()):
+            spans = sorted((min(times), max(times)) for times in by_boot.values())
+            for (_first, last), (first, _end) in zip(spans, spans[1:]):
+                found.append(Restart(process, last / 1e9, first / 1e9, to_sim(last), to_sim(first)))
+        return tuple(sorted(found, key=lambda r: r.back_at))
 
 
 def _sent(parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]], until: int) -> int:

@@ -352,6 +352,12 @@ def _print_report(run, label: str, show_all: bool = False) -> None:  # run: RunL
     finished = [event for event in run.events if event.what == "finished" and not event.vehicle]
     if finished:  # a runtime's log: how the world kept its schedule
         console.print(_world_line(finished[-1].detail), highlight=False, soft_wrap=True)
+    if run.ended is not None and not run.ended[0]:
+        errors.print(f"[yellow]the run did not end normally:[/] {run.ended[1]}", highlight=False, soft_wrap=True)
+    for restart in run.restarts:
+        at = f"sim t {restart.down_from_t:.4g}–{restart.back_at_t:.4g} s" if restart.down_from_t is not None and restart.back_at_t is not None else ""
+        console.print(f"restart: {restart.process} was down {restart.downtime:.3g} s (wall) {at}, then came back as a new process; "
+                      "its links' loss counts only while it ran", highlight=False, soft_wrap=True)
     rows = run_report(run)
     columns = ("final [m]", "max last 10 % [m]", "final |(x_e, y_e)| [m]", "final |θ_e| [rad]")
     values = [(r.final_formation_error, r.max_formation_error_last_10pct, r.final_tracking_error, r.final_heading_error) for r in rows]
@@ -468,6 +474,8 @@ def report(
             **({"closest_approach": [a.as_dict() for a in closest_approaches(run)]} if run.config.safety is not None else {}),
             **({"saturated_s": saturated_time(run)} if run.config.actuator_limits is not None else {}),
             **({"integrity": run.integrity.as_dict()} if run.integrity is not None else {}),
+            **({"ended_normally": run.ended[0], "ended": run.ended[1]} if run.ended is not None else {}),
+            "restarts": [r.as_dict() for r in run.restarts],
             **({"safety_events": safety_events(run)} if run.config.safety is not None else {}),
         }, indent=2))
         return
@@ -694,6 +702,10 @@ def agent(
     from agents.process import run_role
 
     config = _with_fault_flags(_config(config_path), delay, jitter, drop, blackout)
+    try:  # every process knows the run's duration: the recorder logs the config that ran
+        config = config.with_duration(duration)
+    except ConfigError as error:
+        raise _fail(f"--duration: {error}") from None
     foxglove_address = _foxglove_address(foxglove) if foxglove is not None else None
     if speed <= 0:
         raise _fail(f"--speed must be > 0, got {speed}")

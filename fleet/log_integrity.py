@@ -85,7 +85,7 @@ class LogIntegrity:
         return f"{path} is damaged: {len(self.lost)} range{'s' if len(self.lost) > 1 else ''} lost, {spans}; the rest was read"
 
 
-def _clock(scan: Scan, config: FleetConfig) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
+def world_clock(scan: Scan, config: FleetConfig) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
     """``(log time ns, simulated t s)`` of the world's clock messages, sorted; None in a log without them (a simulator's)."""
     topic = keys.world_clock(config.run.name)
     if topic not in scan.topics:
@@ -105,7 +105,8 @@ def _clock(scan: Scan, config: FleetConfig) -> tuple[NDArray[np.int64], NDArray[
     return scan.log_time[rows][good], sim[good]
 
 
-def _to_sim(log_ns: int | None, clock: tuple[NDArray[np.int64], NDArray[np.float64]] | None) -> float | None:
+def sim_time(log_ns: int | None, clock: tuple[NDArray[np.int64], NDArray[np.float64]] | None) -> float | None:
+    """The simulated time of log time `log_ns`, by the world's clock messages (:func:`world_clock`; None: a simulator's log)."""
     if log_ns is None:
         return None
     if clock is None:
@@ -119,11 +120,11 @@ def _to_sim(log_ns: int | None, clock: tuple[NDArray[np.int64], NDArray[np.float
 def integrity_of(scan: Scan, config: FleetConfig) -> LogIntegrity:
     """The log's state from its scan, in the run's terms."""
     found: Integrity = scan.integrity
-    clock = _clock(scan, config)
+    clock = world_clock(scan, config)
     spans = tuple(LostSpan(None if r.after_ns is None else r.after_ns / 1e9, None if r.before_ns is None else r.before_ns / 1e9,
-                           _to_sim(r.after_ns, clock), _to_sim(r.before_ns, clock), r.messages, r.reason) for r in found.lost)
+                           sim_time(r.after_ns, clock), sim_time(r.before_ns, clock), r.messages, r.reason) for r in found.lost)
     last = found.last_ns
-    return LogIntegrity(found.status, spans, None if last is None else last / 1e9, _to_sim(last, clock), config.run.duration)
+    return LogIntegrity(found.status, spans, None if last is None else last / 1e9, sim_time(last, clock), config.run.duration)
 
 
 def complete(config: FleetConfig, last_ns: int | None) -> LogIntegrity:

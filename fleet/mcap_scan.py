@@ -193,11 +193,13 @@ class _Collector:
             if opcode not in _OPCODES:
                 position = self._resync(buffer, position, lost, "unreadable bytes")
                 continue
-            if after > end:  # a record running past the end: cut there (or a damaged length)
-                if opcode == _OP_CHUNK and self._chunk_head(buffer, body) is None:
-                    position = self._resync(buffer, position, lost, "a damaged record length")
-                    continue
-                return False, lost
+            if after > end:  # a record running past the end: cut there, unless a good chunk follows (a damaged length)
+                resume = self._next_chunk(buffer, position + 1)
+                if resume is None:
+                    return False, lost
+                lost.append(self._lost(position, "a damaged record length", None))
+                position = resume
+                continue
             if opcode == _OP_CHUNK:
                 failure = self._chunk(buffer, body, after)
                 if failure:
@@ -281,11 +283,15 @@ class _Collector:
         """The offset of the next chunk after `position` that checks out (its CRC), the range before it lost;
         the end of the buffer if there is none."""
         lost.append(self._lost(position, reason, None))
-        search = position + 1
+        resume = self._next_chunk(buffer, position + 1)
+        return len(buffer) if resume is None else resume
+
+    def _next_chunk(self, buffer: bytes, search: int) -> int | None:
+        """The offset of the first chunk at or after `search` that checks out against its CRC, or None."""
         while True:
             found = buffer.find(bytes([_OP_CHUNK]), search)
             if found < 0 or found + 9 > len(buffer):
-                return len(buffer)
+                return None
             (length,) = _U64.unpack_from(buffer, found + 1)
             body, after = found + 9, found + 9 + length
             head = self._chunk_head(buffer, body) if after <= len(buffer) else None

@@ -400,3 +400,25 @@ def test_a_reference_that_hears_only_the_worlds_last_clock_message_ends_without_
     assert reference.run(threading.Event()) == 0
     assert reference.ended == "the world finished the run"
     assert not _failed(reference.watch)
+
+
+def test_a_leader_silent_before_the_run_starts_is_not_declared_lost_and_one_silent_after_it_is() -> None:
+    """The wait before the start (heartbeats only, some dropped by a link's faults) is no silence of the run."""
+    config = _triangle()
+    network = MemoryBus()
+    clock = ManualClock()
+    agent = VehicleAgent(config, "v1", network.sibling(), clock)
+    events: list[dict] = []
+    network.sibling().subscribe(keys.event("triangle", "v1"), lambda key, payload: events.append(json.loads(payload)))
+    others, world = network.sibling(), network.sibling()
+    _feed_leaders(others, config, {"r": (0.0, -6.0, 0.0)}, 0, 0.0)  # r heard once, then silent
+    clock.advance(10 * config.links.link_timeout)  # a long start: the world waits for everyone's heartbeat
+    agent.check_links()
+    assert not [e for e in events if e["what"] == "link_lost"]
+    world.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1, []]))
+    clock.advance(0.5 * config.links.link_timeout)
+    agent.check_links()
+    assert not [e for e in events if e["what"] == "link_lost"]  # the run has run half a timeout: not yet
+    clock.advance(0.6 * config.links.link_timeout)
+    agent.check_links()
+    assert [e["leader"] for e in events if e["what"] == "link_lost"] == ["r"]  # silent a whole timeout of the run

@@ -97,6 +97,12 @@ def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_p
     assert max(final.values()) < 0.1  # re-converged
     doc = _report_json(out)
     assert next(r for r in doc["links"] if r["leader"] == "v1" and r["follower"] == "v3" and r["topic"] == "pose")["link_lost_events"] >= 1
+    # the restart is reported as one, with its downtime; the dead vehicle is no loss of the links it listens on
+    (restart,) = [r for r in doc["restarts"] if r["process"] == "v1"]
+    assert 0.5 < restart["downtime_s"] < 10.0 and restart["back_at_t"] > restart["down_from_t"], restart
+    into_v1 = next(r for r in doc["links"] if r["leader"] == "r" and r["follower"] == "v1" and r["topic"] == "pose")
+    assert into_v1["lost_pct"] < 5.0, into_v1
+    assert all(r["lost_pct"] < 5.0 for r in doc["links"] if r["topic"] == "heartbeat" and r["follower"] != "v3"), doc["links"]
 
 
 BAD_INPUTS = """

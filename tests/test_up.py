@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -206,3 +207,22 @@ def test_two_fleet_ups_of_the_readme_at_once_neither_given_a_hub_both_run_to_the
         rows = report(load_run(logs[0], velocities=False))
         # each heard its own fleet only: it ends where the simulator of the same 8 s does
         assert [r.final_formation_error for r in rows] == pytest.approx(simulated, abs=0.2), (rows, simulated)
+
+
+def test_a_run_stopped_by_ctrl_c_exits_130_and_its_report_says_it_was_stopped(tmp_path: Path) -> None:
+    config = tmp_path / "triangle.toml"
+    config.write_text(Path(TRIANGLE).read_text())
+    out = tmp_path / "stopped.mcap"
+    argv = fleet_argv("up", str(config), "--duration", "40", "--speed", "2", "--out", str(out), "-q")
+    # its own session, SIGINT at its default: a terminal's Ctrl-C reaches the whole foreground group
+    with launched(argv, str(config), start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)) as process:
+        assert wait_for(lambda: out.exists() and out.stat().st_size > 60_000, timeout=60)
+        os.killpg(process.pid, signal.SIGINT)
+        output, _ = process.communicate(timeout=60)
+    assert process.returncode == 130, output.decode(errors="replace")
+    report = subprocess.run(fleet_argv("report", str(out), "--json"), capture_output=True, text=True, timeout=60)
+    assert report.returncode == 0, report.stderr
+    doc = json.loads(report.stdout)
+    assert doc["ended_normally"] is False and doc["ended"].startswith("stopped at sim t") and "of 40 s" in doc["ended"], doc["ended"]
+    text = subprocess.run(fleet_argv("report", str(out)), capture_output=True, text=True, timeout=60)
+    assert "the run did not end normally: stopped at sim t" in " ".join((text.stdout + text.stderr).split())
