@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from rich.markup import escape
 from rich.table import Table
 
 from bus import keys
@@ -40,9 +41,12 @@ class StatusBoard:
     Heartbeats and the world clock count as they come.
     """
 
-    def __init__(self, config: FleetConfig, instance: int | None = None) -> None:
+    def __init__(self, config: FleetConfig, instance: int | None = None, processes: tuple[str, ...] = (), speed: float = 1.0) -> None:
         self.config = config
         self.instance = instance  # None: any (a subset of a run started elsewhere)
+        self.processes = processes  # the processes started here, for "4/6 processes up"
+        self.speed = speed
+        self.heard: set[str] = set()  # processes whose heartbeat came
         self.run = config.run.name
         graph = config.graph
         self._offsets = dict(zip(graph.vehicles, graph.formation_offsets().tolist()))
@@ -50,6 +54,7 @@ class StatusBoard:
         self._places: tuple[float, np.ndarray] | None = None  # the turning formation at the latest pose time: (t, (N, 2))
         self.vehicles = {name: VehicleStatus() for name in graph.vehicles}
         self.world_t = 0.0
+        self.world_started = False
         self.world_finished = False
         self._lock = threading.Lock()
         # a run has a few keys per process: parse each once (bounded, so that junk keys cannot grow it)
@@ -74,8 +79,11 @@ class StatusBoard:
         with self._lock:
             if isinstance(message, ClockMessage):
                 self.world_t = message.header.t
+                self.world_started = True
                 self.world_finished = self.world_finished or not message.running
                 return
+            if topic.vehicle:
+                self.heard.add(topic.vehicle)
             self._apply(topic.vehicle or "", message)
 
     def _apply(self, vehicle: str, message: object) -> None:
@@ -103,16 +111,74 @@ class StatusBoard:
         ox, oy = self._offsets[vehicle]
         return float(np.hypot(ref.x[0] + ox - x, ref.y[0] + oy - y))
 
-    def table(self) -> Table:
+    def progress(self) -> str:
+        """``t = 12.3 of 60 s, 24 s left`` once the world runs; ``4/6 processes up`` while the fleet starts."""
+        with self._lock:
+            started, t, heard = self.world_started, self.world_t, len(self.heard & set(self.processes))
+        duration = self.config.run.duration
+        if not started:
+            return f"starting: {heard}/{len(self.processes)} processes up" if self.processes else "waiting for the world"
+        left = max(0.0, duration - t) / self.speed
+        return f"t = {t:.1f} of {duration:g} s, {left:.0f} s left"
+
+    def status(self) -> dict[str, object]:
+        """The board as one JSON-ready record (``fleet up --json-status``)."""
+        with self._lock:
+            vehicles = {name: {"t": _finite(s.t), "formation_error": _finite(s.formation_error), "v": _finite(s.command[0]),
+                               "omega": _finite(s.command[1]), "leader_age": dict(s.leader_age), "status": s.status}
+                        for name, s in self.vehicles.items()}
+            started, t, heard = self.world_started, self.world_t, sorted(self.heard & set(self.processes))
+        return {"run": self.run, "started": started, "t": t, "duration": self.config.run.duration, "processes_up": heard,
+                "processes": list(self.processes), "vehicles": vehicles}
+
+    def status_line(self) -> str:
+        """One plain line of the board, for a log or a pipe: progress, then the worst formation error."""
+        with self._lock:
+            errors = [(s.formation_error, name) for name, s in self.vehicles.items() if np.isfinite(s.formation_error)]
+            waiting = [name for name, s in self.vehicles.items() if s.status.startswith("waiting")]
+        worst = f"; worst formation error {max(errors)[0]:.3g} m ({max(errors)[1]})" if errors else ""
+        return f"{self.run}: {self.progress()}{worst}" + (f"; waiting: {', '.join(waiting)}" if waiting else "")
+
+    # the table's columns, the first that a narrow console drops first (the values are never cut)
+    COLUMNS = ("vehicle", "host (pid)", "formation error [m]", "v [m/s]", "ω [rad/s]", "leader age [s]", "rx/s", "tx/s", "status")
+    DROP_ORDER = ("host (pid)", "tx/s", "rx/s", "leader age [s]", "v [m/s]", "ω [rad/s]")
+
+    def table(self, width: int | None = None) -> Table:
+        """The live table; within `width` columns of text, by dropping whole columns (:attr:`DROP_ORDER`)."""
         with self._lock:
             heard = [s.secured for s in self.vehicles.values() if s.host]
-        secured = "secured" if heard and all(heard) else ("NOT secured" if heard else "")
-        table = Table(title=f"{self.run}   t = {self.world_t:.1f} s   {secured}".rstrip())
-        for column in ("vehicle", "host (pid)", "formation error [m]", "v [m/s]", "ω [rad/s]", "leader age [s]", "rx/s", "tx/s", "status"):
-            table.add_column(column, justify="left" if column in ("vehicle", "host (pid)", "leader age [s]", "status") else "right")
-        with self._lock:
+            rows = []
             for name, s in self.vehicles.items():
                 ages = ", ".join(f"{lead} {age:.2f}" for lead, age in s.leader_age.items())
-                table.add_row(name, s.host, f"{s.formation_error:.4g}", f"{s.command[0]:.3f}", f"{s.command[1]:.3f}", ages,
-                              f"{s.rx_rate:.0f}", f"{s.tx_rate:.0f}", s.status)
+                rows.append({"vehicle": name, "host (pid)": s.host, "formation error [m]": _shown(s.formation_error, "{:.4g}"),
+                             "v [m/s]": _shown(s.command[0], "{:.3f}"), "ω [rad/s]": _shown(s.command[1], "{:.3f}"),
+                             "leader age [s]": ages, "rx/s": f"{s.rx_rate:.0f}", "tx/s": f"{s.tx_rate:.0f}", "status": s.status})
+        secured = "secured" if heard and all(heard) else ("NOT secured" if heard else "")
+        columns = list(self.COLUMNS)
+        if width is not None:
+            for dropped in self.DROP_ORDER:
+                if _table_width(columns, rows) <= width:
+                    break
+                columns.remove(dropped)
+        table = Table(title=f"{self.run}   {self.progress()}   {secured}".rstrip())
+        for column in columns:
+            table.add_column(escape(column), justify="left" if column in ("vehicle", "host (pid)", "leader age [s]", "status") else "right",
+                             no_wrap=True, overflow="ignore")
+        for row in rows:
+            table.add_row(*(row[column] for column in columns))
         return table
+
+
+def _shown(value: float, form: str) -> str:
+    """A figure, or a dash where there is none yet (never "nan")."""
+    return form.format(value) if np.isfinite(value) else "–"
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def _table_width(columns: list[str], rows: list[dict[str, str]]) -> int:
+    """The text width a rich table of these columns takes: each column's widest cell, padding and borders."""
+    widths = [max([len(column)] + [len(row[column]) for row in rows]) for column in columns]
+    return sum(widths) + 3 * len(widths) + 1

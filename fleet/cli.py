@@ -73,6 +73,22 @@ def _endpoint(flag: str, text: Optional[str]) -> Optional[str]:
 
 
 RUNS = "runs"  # where a run's log goes when --out is not given
+STATUS_EVERY = 5.0  # s between fleet up's status lines without a terminal
+
+
+def _every(seconds: float, action: Callable[[], None]) -> Callable[[], None]:
+    """A tick that runs `action` at once, then at most once every `seconds`."""
+    import time
+
+    last = [-float("inf")]
+
+    def tick() -> None:
+        now = time.monotonic()
+        if now - last[0] >= seconds:
+            last[0] = now
+            action()
+
+    return tick
 
 
 def _new_log(out: Optional[Path], config: FleetConfig, force: bool) -> Path:
@@ -784,6 +800,7 @@ def up(
     hub: Optional[str] = typer.Option(None, "--hub", help="Override bus.hub."),
     connect: list[str] = typer.Option([], "--connect", help="Extra endpoint every process connects to (repeatable)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No live table."),
+    json_status: bool = typer.Option(False, "--json-status", help=f"A JSON line of the run's status every few seconds ({'{'}run, t, processes_up, vehicles{'}'}), instead of the table."),
     delay: list[str] = typer.Option([], "--delay", help=DELAY_HELP),
     jitter: list[str] = typer.Option([], "--jitter", help=JITTER_HELP),
     drop: list[str] = typer.Option([], "--drop", help=DROP_HELP),
@@ -900,7 +917,7 @@ def up(
         run_lock = _refuse_conflicts(config, children, out, log_dir, hub)
     except LaunchRefused as error:
         raise _fail(str(error)) from None
-    board = StatusBoard(config, instance)
+    board = StatusBoard(config, instance, tuple(c.name for c in children if c.role != "router"), speed)
     watchers: list[ZenohBus] = []
 
     def watch() -> None:  # the launcher's own session, for the live table (after the router is up)
@@ -912,17 +929,22 @@ def up(
     console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); logs in {log_dir}/")
     try:
         done = lambda: board.world_finished  # noqa: E731 - a remote world's end, for subset runs
-        if quiet or not console.is_terminal:
+        if quiet:
             result = launch(children, world_done=done, after_router=watch, restarts=restart, say=errors.print)
+        elif json_status or not console.is_terminal:  # a log or a pipe: a status line every few seconds
+            result = launch(children, tick=_every(STATUS_EVERY, lambda: print(json.dumps(board.status()) if json_status else board.status_line(),
+                                                                                flush=True)),
+                            world_done=done, after_router=watch, restarts=restart, say=errors.print)
         else:
-            with Live(board.table(), console=console, refresh_per_second=4) as live:
-                result = launch(children, tick=lambda: live.update(board.table()), world_done=done, after_router=watch,
+            with Live(board.table(console.width), console=console, refresh_per_second=4) as live:
+                result = launch(children, tick=lambda: live.update(board.table(live.console.width)), world_done=done, after_router=watch,
                                 restarts=restart, say=live.console.print)
     finally:
         for watcher in watchers:
             watcher.close()
         run_lock.release()
-    console.print(board.table())
+    if not json_status:
+        console.print(board.table(console.width))
     if secrets_dir is not None:
         denied = _access_denials(log_dir)
         what = "; ".join(f"{user} {message} on {key} ({count})" for (user, message, key), count in sorted(denied.items())[:5])

@@ -94,3 +94,43 @@ def test_a_body_frame_formation_is_composed_at_the_time_each_heartbeat_carries()
     board.table()
     assert board.vehicles["v1"].formation_error == pytest.approx(5.0)
     assert board.vehicles["v2"].formation_error == pytest.approx(10.0) and board.vehicles["v2"].t == 7.5
+
+
+def _rendered(table, width: int) -> str:
+    from rich.console import Console
+
+    console = Console(width=width, record=True, file=open("/dev/null", "w"))
+    console.print(table)
+    return console.export_text()
+
+
+def test_progress_counts_the_processes_up_then_the_time_left_and_never_shows_nan() -> None:
+    config = parse_config(config_dict("triangle"))
+    board = StatusBoard(config, instance=RUN_INSTANCE, processes=("recorder", "r", "v1", "v2", "v3", "world"), speed=2.0)
+    assert board.progress() == "starting: 0/6 processes up"
+    board.on_message(keys.heartbeat(config.run.name, "v1"), _beat(config, "v1", 0.0, 0.0, 0.0, 0))
+    board.on_message(keys.heartbeat(config.run.name, "world"), encode(Heartbeat(
+        header=Header(sysid=0, compid=2, seq=0, stamp=0, t=0.0, instance=RUN_INSTANCE), role="world", status="waiting")))
+    assert board.progress() == "starting: 2/6 processes up"
+    text = _rendered(board.table(), 200)
+    assert "nan" not in text and "–" in text  # v2, v3 not heard yet: a dash
+    board.on_message(keys.world_clock(config.run.name), encode_fields("clock", 0, 2, 0, 0, 12.0, [2.0, True], instance=RUN_INSTANCE))
+    assert board.progress() == "t = 12.0 of 60 s, 24 s left"  # 48 simulated seconds at twice real time
+    status = board.status()
+    assert status["started"] and status["t"] == 12.0 and status["processes_up"] == ["v1", "world"]
+    assert status["vehicles"]["v2"]["formation_error"] is None  # JSON's null, not NaN
+    assert board.status_line().startswith("triangle: t = 12.0 of 60 s, 24 s left; worst formation error")
+
+
+def test_at_80_columns_the_table_drops_whole_columns_and_cuts_no_value() -> None:
+    board, config = _board()
+    run = config.run.name
+    for seq, name in enumerate(("v1", "v2", "v3")):
+        board.on_message(keys.heartbeat(run, name), _beat(config, name, 2.0, 2.653, 0.0, seq, command=(1.23456, -0.5)))
+    wide, narrow = _rendered(board.table(200), 200), _rendered(board.table(80), 80)
+    assert "rx/s" in wide and "host (pid)" in wide
+    assert "host (pid)" not in narrow and "rx/s" not in narrow  # dropped, not squeezed
+    assert max(len(line) for line in narrow.splitlines()) <= 80
+    for value in ("2.653", "1.235", "-0.500", "running", "v3"):  # every value shown whole
+        assert value in narrow, narrow
+    assert "…" not in narrow

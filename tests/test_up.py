@@ -226,3 +226,17 @@ def test_a_run_stopped_by_ctrl_c_exits_130_and_its_report_says_it_was_stopped(tm
     assert doc["ended_normally"] is False and doc["ended"].startswith("stopped at sim t") and "of 40 s" in doc["ended"], doc["ended"]
     text = subprocess.run(fleet_argv("report", str(out)), capture_output=True, text=True, timeout=60)
     assert "the run did not end normally: stopped at sim t" in " ".join((text.stdout + text.stderr).split())
+
+
+def test_without_a_terminal_fleet_up_prints_its_status_as_lines_and_json_status_as_json(tmp_path: Path) -> None:
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    argv = fleet_argv("up", TRIANGLE, "--duration", "12", "--speed", "2", "--out", str(tmp_path / "s.mcap"), "--hub", hub, "--json-status")
+    with launched(argv, hub) as process:
+        output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output.decode(errors="replace")
+    records = [json.loads(line) for line in output.decode().splitlines() if line.startswith("{")]
+    assert len(records) >= 2, output.decode()  # one every 5 s of wall time, the first at once
+    assert not records[0]["started"] or records[0]["t"] < 12.0
+    assert any(r["started"] and 0.0 < r["t"] <= 12.0 for r in records)
+    assert all(set(r["processes_up"]) <= set(r["processes"]) for r in records)
+    assert "NaN" not in output.decode()  # a value not known yet is null
