@@ -546,6 +546,36 @@ def _span(first: Optional[float], last: Optional[float]) -> str:
 
 
 @app.command()
+def logs(
+    run: Path = typer.Argument(..., metavar="RUN", help="A run's log (RUN.mcap) or its folder of process logs (RUN.logs)."),
+    names: list[str] = typer.Argument(None, metavar="[NAME]...", help="Only these processes (e.g. world v1)."),
+    follow_on: bool = typer.Option(False, "--follow", "-f", help="Keep printing lines as the processes write them (Ctrl-C ends)."),
+) -> None:
+    """The output of a run's processes, each line prefixed with its process's name (in colour on a terminal), as ros2 launch
+    shows it. fleet up writes them to RUN.logs/NAME.log."""
+    from fleet import process_logs
+
+    folder = process_logs.log_dir(run)
+    if not folder.is_dir():
+        raise _fail(f"{run}: no folder of process logs {folder} (fleet up writes one beside its log)")
+    found = process_logs.files(folder, tuple(names or ()))
+    if not found:
+        raise _fail(f"{folder}: no process log" + (f" of {', '.join(names)}" if names else ""))
+    width = max(len(process_logs.process_name(path)) for path in found)
+    colours = {process_logs.process_name(path): f"color({1 + k % 14})" for k, path in enumerate(found)}
+    source = process_logs.follow(folder, tuple(names or ())) if follow_on else process_logs.lines(folder, tuple(names or ()))
+    try:
+        for name, line in source:
+            prefix = f"[{name}]".ljust(width + 2)
+            if console.is_terminal:
+                console.print(f"[{colours.get(name, 'white')}]{escape(prefix)}[/] {escape(line)}", highlight=False, soft_wrap=True)
+            else:
+                typer.echo(f"{prefix} {line}")
+    except KeyboardInterrupt:
+        raise typer.Exit(0) from None
+
+
+@app.command()
 def export(
     log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
     csv_path: Path = typer.Option(..., "--csv", help="CSV file to write."),
@@ -926,7 +956,8 @@ def up(
         for key in board.subscriptions():
             watcher.subscribe(key, board.on_message)
 
-    console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); logs in {log_dir}/")
+    console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); their output in {log_dir}/ "
+                  f"(fleet logs {out} -f follows it, each line prefixed with its process)", highlight=False, soft_wrap=True)
     try:
         done = lambda: board.world_finished  # noqa: E731 - a remote world's end, for subset runs
         if quiet:
