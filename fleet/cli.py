@@ -654,8 +654,12 @@ def replay(
     hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint to listen on for agents (default: the log's bus.hub)."),
     foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT",
                                            help="Serve the log to Foxglove (WebSocket) at [HOST:]PORT instead of the bus."),
+    start: float = typer.Option(0.0, "--start", min=0.0, help="Republish from T seconds into the log (log time)."),
+    loop: bool = typer.Option(False, "--loop", help="Republish again from --start after the end, until Ctrl-C."),
 ) -> None:
-    """Republish a log on the bus with its timing, or (--check) re-execute its decisions, or (--foxglove) serve it to Foxglove."""
+    """Republish a log on the bus with its timing, or (--check) re-execute its decisions, or (--foxglove) serve it to Foxglove.
+
+    Republishing on a terminal, the space bar pauses and resumes, as ros2 bag play's does."""
     from fleet.replay import check, republish
 
     _warn_integrity(_integrity(log), log)
@@ -703,9 +707,18 @@ def replay(
     from bus.zenoh_bus import ZenohBus
 
     config = _log_config(log)
-    with ZenohBus(settings_for(config.bus, "world", hub=hub)) as bus:
-        count = republish(log, bus, speed, [t.strip() for t in topics.split(",")] if topics else ())
-    console.print(f"republished {count} messages from {log}")
+    from fleet.keyboard import space_toggles
+
+    try:
+        with ZenohBus(settings_for(config.bus, "world", hub=hub)) as bus, space_toggles(
+                lambda paused: errors.print("paused (space resumes)" if paused else "resumed", highlight=False)) as paused:
+            if paused.active:
+                errors.print("space pauses and resumes; Ctrl-C stops", highlight=False)
+            count = republish(log, bus, speed, [t.strip() for t in topics.split(",")] if topics else (), start=start, loop=loop,
+                              paused=paused)
+    except KeyboardInterrupt:
+        raise typer.Exit(130) from None
+    console.print(f"republished {count} messages from {log}" + (f" from {start:g} s on" if start else ""))
 
 
 def _bus_options(config: FleetConfig, role: str, hub: Optional[str], connect: list[str], listen: list[str], mode: Optional[str] = None):

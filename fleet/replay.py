@@ -125,31 +125,52 @@ def republish(
     topics: Iterable[str] = (),
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.monotonic,
+    start: float = 0.0,
+    loop: bool = False,
+    paused: Callable[[], bool] = lambda: False,
+    stop: Callable[[], bool] = lambda: False,
 ) -> int:
     """Publish the log's messages on `bus` with their recorded timing (log time), like
     ``ros2 bag play``; `topics` are key expressions (``*``, ``**``) to keep. Returns the count.
 
+    `start` skips the log's first seconds (log time from its first message); `loop` starts again at `start` after
+    the last message, until `stop()`; while `paused()` nothing is published and the log's clock stands still.
     The world's heartbeats always go along: agents started against the replay
     take the run's instance from them, and end with the replayed run.
     """
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
+    if not start >= 0:
+        raise ValueError(f"start must be >= 0, got {start}")
     patterns = list(topics)
     if patterns:
         patterns.append(keys.heartbeat(read_config(path).run.name, keys.WORLD))
-    start_log: int | None = None
-    start_wall = clock()
     count = 0
-    for topic, payload, log_time, _publish_time in iter_raw(path):
-        if keys.is_foxglove(topic):  # Foxglove's own channels are for Foxglove, not the bus (fleet replay --foxglove)
-            continue
-        if patterns and not any(key_matches(p, topic) for p in patterns):
-            continue
-        if start_log is None:
-            start_log = log_time
-        ahead = start_wall + (log_time - start_log) / 1e9 / speed - clock()
-        if ahead > 0:
-            sleep(ahead)
-        bus.publish(topic, payload)
-        count += 1
-    return count
+    while True:
+        first_log: int | None = None
+        start_log: int | None = None
+        start_wall = clock()
+        for topic, payload, log_time, _publish_time in iter_raw(path):
+            if keys.is_foxglove(topic):  # Foxglove's own channels are for Foxglove, not the bus (fleet replay --foxglove)
+                continue
+            if patterns and not any(key_matches(p, topic) for p in patterns):
+                continue
+            if first_log is None:
+                first_log = log_time
+            if log_time < first_log + start * 1e9:
+                continue
+            if start_log is None:
+                start_log = log_time
+            while paused() and not stop():  # the log's clock stands still: the wait shifts the schedule
+                held = clock()
+                sleep(0.05)
+                start_wall += clock() - held
+            if stop():
+                return count
+            ahead = start_wall + (log_time - start_log) / 1e9 / speed - clock()
+            if ahead > 0:
+                sleep(ahead)
+            bus.publish(topic, payload)
+            count += 1
+        if not loop or stop() or start_log is None:
+            return count
