@@ -31,8 +31,38 @@ def describe_open_error(error: Exception, settings: BusSettings) -> str:
 ACCESS_CONTROL_LOG = "zenoh::net::routing::interceptor::access_control=trace"
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _kept(line: str) -> bool:
+    """Of the access control's trace, what an operator reads: its denials (and the permission caching that tells
+    an evaluation from a message); every line of another level."""
+    return " TRACE " not in line or "is unauthorized to" in line or "caching permissions for" in line
+
+
+def _filter_output(fd: int, keep: Callable[[str], bool]) -> None:
+    """Pass what this process writes on `fd` (zenoh's Rust log writes on standard output) through `keep`, as plain text."""
+    read_end, write_end = os.pipe()
+    target = os.dup(fd)
+    os.dup2(write_end, fd)
+    os.close(write_end)
+
+    def pump() -> None:
+        with os.fdopen(read_end, "r", errors="replace") as lines, os.fdopen(target, "w") as out:
+            for line in lines:
+                plain = _ANSI.sub("", line)
+                if keep(plain):
+                    out.write(plain)
+                    out.flush()
+
+    threading.Thread(target=pump, name="log-filter", daemon=True).start()
+
+
 def log_access_denials() -> None:
-    """Log what a router's access control denies (to stderr, with its other decisions); RUST_LOG overrides."""
+    """Log what a router's access control denies, in plain text (its allowed decisions, most of its trace, are left
+    out); RUST_LOG overrides the level."""
+    if "RUST_LOG" not in os.environ:
+        _filter_output(1, _kept)
     zenoh.init_log_from_env_or(ACCESS_CONTROL_LOG)
 
 

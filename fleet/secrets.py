@@ -220,6 +220,10 @@ _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _CACHING = re.compile(r"(?P<thread>ThreadId\(\d+\)).*caching permissions for `(?P<key>[^`]*)`")
 _DENIED = re.compile(r"(?P<thread>ThreadId\(\d+\)).*Username\((?P<user>[^)]*)\).* is unauthorized to (?P<what>.+?) "
                      r"\((?P<flow>ingress|egress)\) on (?P<key>\S+)")
+# a later message of the same kind on the same key: the cached verdict, naming the session by its id alone
+_CACHED = re.compile(r"Using cached result: (?P<zid>[0-9a-f]+) is unauthorized to (?P<what>.+?) \((?P<flow>ingress|egress)\) on (?P<key>\S+)")
+_SESSION = re.compile(r": (?P<zid>[0-9a-f]+) on \S*Username\((?P<user>[^)]*)\)")
+_MESSAGES = ("Put", "Delete", "Query", "Reply")  # what a session sends; declarations (subscribers, tokens) are no message
 
 
 def denials(log_lines: list[str]) -> dict[tuple[str, str, str], int]:
@@ -232,8 +236,18 @@ def denials(log_lines: list[str]) -> dict[tuple[str, str, str], int]:
     """
     counts: dict[tuple[str, str, str], int] = {}
     caching: dict[str, str] = {}  # thread -> the key whose permissions it is caching
+    users: dict[str, str] = {}  # session id -> user, from the lines that name both
     for raw in log_lines:
         line = _ANSI.sub("", raw)
+        session = _SESSION.search(line)
+        if session is not None:
+            users[session.group("zid")] = session.group("user")
+        cached = _CACHED.search(line)
+        if cached is not None and "Username(" not in line:
+            if cached.group("flow") == "ingress" and cached.group("what") in _MESSAGES and cached.group("zid") in users:
+                what = (users[cached.group("zid")], cached.group("what"), cached.group("key"))
+                counts[what] = counts.get(what, 0) + 1
+            continue
         cache = _CACHING.search(line)
         if cache is not None:
             caching[cache.group("thread")] = cache.group("key")

@@ -102,8 +102,14 @@ def secured_router(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[t
             if "zenoh router listening on" in line or not line:
                 break
         assert "zenoh router listening on" in seen[-1], seen[-5:]
-        threading.Thread(target=router.stdout.read, daemon=True).start()  # keep its pipe drained
-        yield folder, hub, router
+        captured: list[bytes] = [line.encode() for line in seen]
+
+        def drain() -> None:  # keep its pipe drained, and what it logs for the test to read
+            for line in iter(router.stdout.readline, b""):  # type: ignore[union-attr]
+                captured.append(line)
+
+        threading.Thread(target=drain, daemon=True).start()
+        yield folder, hub, router, captured
 
 
 def _session(folder: Path, name: str):  # -> ZenohBus
@@ -116,7 +122,7 @@ def _session(folder: Path, name: str):  # -> ZenohBus
 def test_a_router_with_the_list_enforces_the_graph(secured_router) -> None:
     from bus.zenoh_bus import ZenohBus
 
-    folder, hub, router = secured_router
+    folder, hub, router, router_log = secured_router
     anonymous = json.loads(json.dumps(load(folder, "v2")))
     anonymous["transport"]["auth"] = {}
     wrong = json.loads(json.dumps(load(folder, "v2")))
@@ -158,6 +164,12 @@ def test_a_router_with_the_list_enforces_the_graph(secured_router) -> None:
         assert set(got["v2"]) <= {b"r", b"forged"}  # its leader, and its own puts (delivered locally): never v1's
         assert b"forged" not in got["v3"] and b"forged" not in got["recorder"]  # nothing of the forger crossed
         assert b"v1-cmd" in got["recorder"]  # the recorder records everything legitimate
+        # the router's log: plain text, the forger's puts among its denials, none of the allowed decisions
+        assert wait_for(lambda: any(b"is unauthorized to Put (ingress) on fleet/triangle/v1/pose" in line for line in list(router_log)),
+                        timeout=10)
+        text = b"".join(router_log).decode(errors="replace")
+        assert "\x1b[" not in text and " is authorized to " not in text
+        assert denials(text.splitlines()).get(("v2", "Put", "fleet/triangle/v1/pose"), 0) >= 1
     finally:
         for session in sessions.values():
             session.close()
