@@ -298,3 +298,41 @@ def test_the_worlds_line_says_what_to_do_about_late_ticks(detail: str, hinted: b
     line = _world_line(detail)
     assert line.startswith(f"world: {detail}")
     assert ("--world-rt-priority" in line) is hinted, line
+
+
+def test_a_lone_vehicle_names_itself_and_a_client_without_a_router_gives_up_within_its_start_timeout(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    from e2e import free_port
+
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    for mode, expected, code in (("peer", "vehicle v1: never heard a world of run 'triangle' within 3 s", 1),
+                                 ("client", f"cannot reach {hub}: no router or world answers there", 2)):
+        began = time.monotonic()
+        done = subprocess.run([sys.executable, "-m", "fleet", "agent", "vehicle", str(CONFIGS / "triangle.toml"), "--vehicle", "v1",
+                               "--mode", mode, "--hub", hub, "--start-timeout", "3"], capture_output=True, text=True, timeout=60)
+        took = time.monotonic() - began
+        assert done.returncode == code and expected in " ".join(done.stderr.split()), (mode, done.stderr)
+        assert took < 3.0 + 6.0, (mode, took)  # its start timeout and the start-up of a process, not Zenoh's own 15 s
+
+
+def test_replay_check_of_a_sim_log_says_why_and_prints_no_empty_table(tmp_path: Path) -> None:
+    log = tmp_path / "sim.mcap"
+    assert runner.invoke(app, ["sim", str(CONFIGS / "triangle.toml"), "--out", str(log), "-q", "--duration", "1"]).exit_code == 0
+    outcome = runner.invoke(app, ["replay", "--check", str(log)])
+    lines = [line for line in outcome.output.splitlines() if line.strip()]
+    assert outcome.exit_code == 2 and len(lines) == 1 and "no decision records" in lines[0], outcome.output
+
+
+def test_hub_with_secrets_is_refused(tmp_path: Path) -> None:
+    outcome = runner.invoke(app, ["up", str(CONFIGS / "triangle.toml"), "--secrets", str(tmp_path), "--hub", "tcp/127.0.0.1:7447"])
+    assert outcome.exit_code == 2 and "--hub tcp/127.0.0.1:7447: a run with --secrets goes through the router" in _flat(outcome.output)
+
+
+def test_a_process_that_died_silent_ends_its_line_without_a_dangling_colon() -> None:
+    from agents.launcher import _how, _last_words
+
+    assert f"process 'v1' (vehicle) {_how(-9)}" + _last_words("\n") == "process 'v1' (vehicle) was killed by signal 9"
+    assert _last_words("Traceback: boom\n") == ": Traceback: boom"
