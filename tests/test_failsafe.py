@@ -95,6 +95,8 @@ def test_vehicle_delays_injected_messages_and_declares_lost_links() -> None:
     assert "r" in agent.controller.leader_pose
     latency = agent.links["r"].receivers["pose"].last_latency_ms
     assert latency == pytest.approx(310.0, abs=1.0)
+    # the run starts (the world's first measurement): silence counts from here on
+    feeder.publish(keys.world_pose("triangle", "v1"), encode_fields("world_pose", 0, 2, 0, 0, 0.0, [-2.0, -4.0, 0.1, []]))
     clock.advance(1.2)
     agent.check_links()
     assert [e["what"] for e in events] == ["link_lost"] and events[0]["leader"] == "r"
