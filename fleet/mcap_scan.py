@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
 _OP_ATTACHMENT, _OP_ATTACHMENT_INDEX, _OP_STATISTICS = 0x09, 0x0A, 0x0B
-_OP_MESSAGE_INDEX = 0x07
+_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX = 0x07, 0x08
 _OPCODES = frozenset(range(0x01, 0x11))  # the spec's records; anything else at the top level is damage
 _COMPRESSIONS = ("zstd", "lz4", "")
 _RECORD = struct.Struct("<BQ")  # opcode, content length
@@ -139,6 +139,33 @@ def _decompress(compression: str, payload: bytes, size: int) -> bytes:
     raise ScanError(f"unsupported chunk compression {compression!r}")
 
 
+def _chunk_head(buffer: bytes, body: int) -> tuple[int, int, int, int, str, int] | None:
+    """``(start, end, size, crc, compression, records_at)`` of a chunk's header at `body`, or None if it is no chunk's."""
+    try:
+        start, stop, size, crc = _CHUNK_HEAD.unpack_from(buffer, body)
+        compression, at = _string(buffer, body + _CHUNK_HEAD.size)
+    except (struct.error, UnicodeDecodeError):
+        return None
+    if compression not in _COMPRESSIONS or start > stop or size > 1 << 34:
+        return None
+    return start, stop, size, crc, compression, at + 8  # the records after their byte length
+
+
+def _chunk_records(buffer: bytes, body: int, end: int) -> bytes | str:
+    """A chunk's records, decompressed and checked against its CRC; else the reason they cannot be had."""
+    head = _chunk_head(buffer, body)
+    if head is None:
+        return "a damaged chunk header"
+    _start, _stop, size, crc, compression, records_at = head
+    try:
+        inner = _decompress(compression, buffer[records_at:end], size)
+    except (zstandard.ZstdError, RuntimeError, ValueError, ScanError):
+        return "a chunk that does not decompress"
+    if len(inner) != size or (crc != 0 and zlib.crc32(inner) != crc):
+        return "a chunk whose CRC does not match"
+    return inner
+
+
 class _Collector:
     """Message records as they are parsed, kept only for wanted topics."""
 
@@ -203,7 +230,7 @@ class _Collector:
             if opcode == _OP_CHUNK:
                 failure = self._chunk(buffer, body, after)
                 if failure:
-                    head = self._chunk_head(buffer, body)
+                    head = _chunk_head(buffer, body)
                     lost.append(self._lost(position, failure, head))
                     position = self._skip_indexes(buffer, after, lost)
                     continue
@@ -217,29 +244,11 @@ class _Collector:
             position = after
         return False, lost
 
-    def _chunk_head(self, buffer: bytes, body: int) -> tuple[int, int, int, int, str, int] | None:
-        """``(start, end, size, crc, compression, records_at)`` of a chunk's header, or None if it is no chunk's."""
-        try:
-            start, stop, size, crc = _CHUNK_HEAD.unpack_from(buffer, body)
-            compression, at = _string(buffer, body + _CHUNK_HEAD.size)
-        except (struct.error, UnicodeDecodeError):
-            return None
-        if compression not in _COMPRESSIONS or start > stop or size > 1 << 34:
-            return None
-        return start, stop, size, crc, compression, at + 8  # the records after their byte length
-
     def _chunk(self, buffer: bytes, body: int, end: int) -> str:
         """Parse one chunk's records; the reason it could not be read ("" if it was)."""
-        head = self._chunk_head(buffer, body)
-        if head is None:
-            return "a damaged chunk header"
-        _start, _stop, size, crc, compression, records_at = head
-        try:
-            inner = _decompress(compression, buffer[records_at:end], size)
-        except (zstandard.ZstdError, RuntimeError, ValueError):
-            return "a chunk that does not decompress"
-        if len(inner) != size or (crc != 0 and zlib.crc32(inner) != crc):
-            return "a chunk whose CRC does not match"
+        inner = _chunk_records(buffer, body, end)
+        if isinstance(inner, str):
+            return inner
         marks = (len(self.channel), len(self.topics), dict(self.keep))
         try:
             if self.parse(inner, 0, len(inner)):
@@ -293,16 +302,11 @@ class _Collector:
             if found < 0 or found + 9 > len(buffer):
                 return None
             (length,) = _U64.unpack_from(buffer, found + 1)
-            body, after = found + 9, found + 9 + length
-            head = self._chunk_head(buffer, body) if after <= len(buffer) else None
-            if head is not None and head[3] != 0:  # only a chunk with a CRC is trusted as a place to resume
-                _start, _stop, size, crc, compression, records_at = head
-                try:
-                    inner = _decompress(compression, buffer[records_at:after], size)
-                except (zstandard.ZstdError, RuntimeError, ValueError):
-                    inner = b""
-                if len(inner) == size and zlib.crc32(inner) == crc:
-                    return found
+            after = found + 9 + length
+            head = _chunk_head(buffer, found + 9) if after <= len(buffer) else None
+            # only a chunk with a CRC is trusted as a place to resume
+            if head is not None and head[3] != 0 and not isinstance(_chunk_records(buffer, found + 9, after), str):
+                return found
             search = found + 1
 
 
@@ -353,26 +357,37 @@ def _bounded(lost: list[LostRange], log_time: NDArray[np.int64]) -> list[LostRan
     return out
 
 
-def _summary_channels(buffer: bytes) -> list[tuple[int, str]]:
-    """``(id, topic)`` of the Channel records in a finished file's summary section (none if it has no footer)."""
+def _summary_records(buffer: bytes) -> list[tuple[int, int]] | None:
+    """``(opcode, body offset)`` of every record in a finished file's summary section; None if it has no readable footer
+    or summary (a cut file)."""
     tail = len(MAGIC) + _FOOTER.size
     if len(buffer) < len(MAGIC) + tail or buffer[-len(MAGIC):] != MAGIC:
-        return []
+        return None
     opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(buffer, len(buffer) - tail)
     footer_at = len(buffer) - tail
     if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
-        return []
-    found = []
+        return None
+    records = []
     position, end = summary_start, summary_offset_start or footer_at
     try:
         while position + 9 <= end:
             opcode, length = _RECORD.unpack_from(buffer, position)
-            body = position + 9
+            records.append((opcode, position + 9))
+            position += 9 + length
+    except struct.error:
+        return None
+    return records
+
+
+def _summary_channels(buffer: bytes) -> list[tuple[int, str]]:
+    """``(id, topic)`` of the Channel records in a finished file's summary section (none if it has no footer)."""
+    found = []
+    try:
+        for opcode, body in _summary_records(buffer) or []:
             if opcode == _OP_CHANNEL:
                 (channel_id,) = _CHANNEL_ID.unpack_from(buffer, body)
                 topic, _ = _string(buffer, body + 4)
                 found.append((channel_id, topic))
-            position = body + length
     except (struct.error, UnicodeDecodeError):
         return []
     return found
@@ -507,38 +522,18 @@ def chunk_integrity(buffer: bytes) -> Integrity | None:
     """``complete`` for a finished file whose every chunk (by its summary) decompresses and matches its CRC,
     without parsing a record (fast); None otherwise (no summary, a cut file, a chunk that fails): scan it.
     """
-    tail = len(MAGIC) + _FOOTER.size
-    if len(buffer) < len(MAGIC) + tail or buffer[-len(MAGIC):] != MAGIC:
+    records = _summary_records(buffer)
+    if records is None:
         return None
-    opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(buffer, len(buffer) - tail)
-    footer_at = len(buffer) - tail
-    if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
-        return None
-    chunks = []
-    position, end = summary_start, summary_offset_start or footer_at
     try:
-        while position + 9 <= end:
-            opcode, length = _RECORD.unpack_from(buffer, position)
-            body = position + 9
-            if opcode == 0x08:  # ChunkIndex
-                chunks.append(_CHUNK_INDEX.unpack_from(buffer, body))
-            position = body + length
+        chunks = [_CHUNK_INDEX.unpack_from(buffer, body) for opcode, body in records if opcode == _OP_CHUNK_INDEX]
     except struct.error:
         return None
     last = None
-    collector = _Collector(None)
     for _start, stop, offset, length in sorted(chunks, key=lambda c: c[2]):
         if not (offset + 9 <= len(buffer) and buffer[offset] == _OP_CHUNK and offset + length <= len(buffer)):
             return None
-        head = collector._chunk_head(buffer, offset + 9)
-        if head is None:
-            return None
-        _s, _e, size, crc, compression, records_at = head
-        try:
-            inner = _decompress(compression, buffer[records_at:offset + length], size)
-        except (zstandard.ZstdError, RuntimeError, ValueError):
-            return None
-        if len(inner) != size or (crc != 0 and zlib.crc32(inner) != crc):
+        if isinstance(_chunk_records(buffer, offset + 9, offset + length), str):
             return None  # the details (which messages, the times read around the loss) come from a scan
         last = stop if last is None else max(last, stop)
     return Integrity("complete", (), True, last)
