@@ -21,7 +21,7 @@ from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
 from fleet.log_columns import Columns, decode_columns
 from fleet.log_completeness import LogCompleteness, log_completeness
-from fleet.log_integrity import LogIntegrity, how_it_ended, integrity_of, sim_time, world_clock
+from fleet.log_integrity import LogIntegrity, how_it_ended, integrity_of, integrity_with_clock, sim_time, world_clock
 from fleet.log_integrity import complete as complete_integrity
 from fleet.log_series import StoredSeries
 from fleet.logfile import LogRecord, check_chunks, read_config, read_stored_series, scan_log
@@ -219,7 +219,7 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
             command = _velocity_as_of(t, per_kind.get("cmd"), velocity_rows.get("cmd", {}).get(vertex_index))
         series[name] = Series(t, pose.values[order, 0:3], pose.values[order, 3:6], command, refvel)
     clock = world_clock(found, config)
-    integrity = integrity_of(found, config)
+    integrity = integrity_with_clock(found, config, clock)
     return RunLog(config, series, tuple(sorted(events, key=lambda e: e.header.t)), tally.rows(), secured,
                   completeness=log_completeness(found.topics, found.channel, found.data), integrity=integrity,
                   restarts=tally.restarts(lambda log_ns: sim_time(log_ns, clock)), ended=how_it_ended(found, config, integrity))

@@ -119,8 +119,12 @@ def sim_time(log_ns: int | None, clock: tuple[NDArray[np.int64], NDArray[np.floa
 
 def integrity_of(scan: Scan, config: FleetConfig) -> LogIntegrity:
     """The log's state from its scan, in the run's terms."""
+    return integrity_with_clock(scan, config, world_clock(scan, config))
+
+
+def integrity_with_clock(scan: Scan, config: FleetConfig, clock: tuple[NDArray[np.int64], NDArray[np.float64]] | None) -> LogIntegrity:
+    """:func:`integrity_of`, the world's clock (:func:`world_clock` of the same scan) already at hand."""
     found: Integrity = scan.integrity
-    clock = world_clock(scan, config)
     spans = tuple(LostSpan(None if r.after_ns is None else r.after_ns / 1e9, None if r.before_ns is None else r.before_ns / 1e9,
                            sim_time(r.after_ns, clock), sim_time(r.before_ns, clock), r.messages, r.reason) for r in found.lost)
     last = found.last_ns
