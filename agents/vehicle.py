@@ -44,7 +44,8 @@ from bus.faults import LinkFaults
 from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Heartbeat, Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
-from fleet.core.safety import StallWatch, stall_detail
+from fleet.core.limits import saturation_event
+from fleet.core.safety import CLEARED_EVENT, INFEASIBLE_EVENT, StallWatch, stall_detail
 
 
 @dataclass
@@ -353,10 +354,10 @@ class VehicleAgent:
         """Events where the saturation, the filter's feasibility or a stall changes (the simulator logs the same)."""
         if decision.saturated != self._saturated:
             self._saturated = decision.saturated
-            self._event("saturated" if decision.saturated else "unsaturated", "", "the law's command " + (
-                "is beyond the actuator limits" if decision.saturated else "is within the limits again"))
+            what, detail = saturation_event(decision.saturated)
+            self._event(what, "", detail)
         if decision.infeasible and not self._infeasible:
-            self._event("safety_infeasible", "", "no command within the limits keeps every neighbour clear: the least violating taken")
+            self._event(INFEASIBLE_EVENT[0], "", INFEASIBLE_EVENT[1])
         self._infeasible = decision.infeasible
         if self._stalls is not None:
             error = math.hypot(decision.error[0], decision.error[1])
@@ -364,7 +365,7 @@ class VehicleAgent:
             if stalled.size:
                 self._event("safety_stalled", "", stall_detail(self._stalls, float(self._stalls.best[0])))
             if clear.size:
-                self._event("safety_cleared", "", "closing on its place again")
+                self._event(CLEARED_EVENT[0], "", CLEARED_EVENT[1])
 
     def beat(self) -> None:
         status = ("running" if self._mode == "track" else self._mode) if self.controller.ready else (

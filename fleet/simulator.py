@@ -29,9 +29,9 @@ from fleet.config import FleetConfig
 from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
 from fleet.core.estimators import chain_plan
 from fleet.core.kinematics import integrate_unicycle
-from fleet.core.limits import plant_velocity
+from fleet.core.limits import plant_velocity, saturation_event
 from fleet.core.reference import ReferenceState
-from fleet.core.safety import StallWatch, sense, stall_detail
+from fleet.core.safety import CLEARED_EVENT, INFEASIBLE_EVENT, StallWatch, sense, stall_detail
 from fleet.sim_links import LinkEvent, SimulatedLinks
 
 Array = NDArray[np.float64]
@@ -290,14 +290,11 @@ class Simulation:
         if decided.saturated is not None:
             self.saturated_time[vehicles] += np.where(decided.saturated, self.period, 0.0)
             for i in vehicles[decided.saturated != self._saturated[vehicles]].tolist():
-                what = "unsaturated" if self._saturated[i] else "saturated"
-                self._own_events.append(LinkEvent(t, names[i], "", what, "the law's command " + (
-                    "is within the limits again" if self._saturated[i] else "is beyond the actuator limits")))
+                self._own_events.append(LinkEvent(t, names[i], "", *saturation_event(not self._saturated[i])))
             self._saturated[vehicles] = decided.saturated
         if decided.infeasible is not None:
             for i in vehicles[decided.infeasible & ~self._infeasible[vehicles]].tolist():
-                self._own_events.append(LinkEvent(t, names[i], "", "safety_infeasible",
-                                                  "no command within the limits keeps every neighbour clear: the least violating taken"))
+                self._own_events.append(LinkEvent(t, names[i], "", *INFEASIBLE_EVENT))
             self._infeasible[vehicles] = decided.infeasible
         if self._stalls is not None and decided.filtered is not None:
             error = np.hypot(decided.error[:, 0], decided.error[:, 1])
@@ -305,7 +302,7 @@ class Simulation:
             for i in stalled.tolist():
                 self._own_events.append(LinkEvent(t, names[i], "", "safety_stalled", stall_detail(self._stalls, self._stalls.best[i])))
             for i in clear.tolist():
-                self._own_events.append(LinkEvent(t, names[i], "", "safety_cleared", "closing on its place again"))
+                self._own_events.append(LinkEvent(t, names[i], "", *CLEARED_EVENT))
 
     def snapshot(self) -> Snapshot:
         """The current instant (decides first if this is a control tick not yet decided)."""

@@ -161,3 +161,10 @@ def plant_velocity(applied: Array, command: Array, limits: ActuatorLimits, dt: f
     """
     low, high = command_box(limits, applied, dt)
     return clip_between(command, low, high)
+
+
+def saturation_event(saturated: bool) -> tuple[str, str]:
+    """``(what, detail)`` of the event a vehicle logs when its saturation changes to `saturated`."""
+    if saturated:
+        return "saturated", "the law's command is beyond the actuator limits"
+    return "unsaturated", "the law's command is within the limits again"

@@ -416,6 +416,11 @@ class StallWatch:
         return rows[now & ~was], rows[was & ~now]
 
 
+# (what, detail) of the filter's events that need no figure
+INFEASIBLE_EVENT = ("safety_infeasible", "no command within the limits keeps every neighbour clear: the least violating taken")
+CLEARED_EVENT = ("safety_cleared", "closing on its place again")
+
+
 def stall_detail(watch: StallWatch, best: float) -> str:
     """The text of a ``safety_stalled`` event."""
     return (f"the safety filter has kept it {best:.2f} m or more from its place for {watch.window:g} s "
