@@ -244,7 +244,7 @@ class VehicleAgent:
         timeout = self.config.links.link_timeout / self.speed
         now = self.clock.monotonic()
         for leader, link in self.links.items():
-            heard = link.last_activity if link.last_activity is not None else None
+            heard = link.last_activity
             silent = now - max(heard, self._started_at) if heard is not None else None
             if not link.lost and silent is not None and silent > timeout:
                 link.lost = True

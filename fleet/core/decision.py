@@ -393,15 +393,15 @@ def decide_commands(
     filtering = safety is not None and neighbours is not None
     if limits is not None or filtering:
         previous = np.zeros((n, 2)) if previous_command is None else previous_command
-        low = high = None
+        low = high = clipped = None
         if limits is not None:
             low, high = command_box(limits, previous, period)
-            saturated = ((command < low) | (command > high)).any(axis=1)
-        if filtering:
+            clipped, saturated = saturate(command, low, high)
+        if filtering:  # the filter chooses within the box, from the law's own command
             result = safety_filter(pose, command, neighbours, safety, previous, low, high)  # type: ignore[arg-type]
             command, filtered, infeasible = result.command, result.changed, result.infeasible
         else:
-            command, _ = saturate(command, low, high)  # type: ignore[arg-type]
+            command = clipped
     return Commands(mode, error, command, estimate, leader_refvel, all_tracking,  # all TRACK: no mode was set
                     saturated, filtered, infeasible)
 
