@@ -177,6 +177,7 @@ class _Collector:
         self.log_time: list[int] = []
         self.publish_time: list[int] = []
         self.data: list[bytes] = []
+        self.seen: list[int] = []  # the log time of every message read, of any topic (the integrity's times)
         self.ended = False  # the data section's end (DataEnd) was reached
 
     def add_channel(self, buffer: bytes, start: int) -> None:
@@ -189,6 +190,7 @@ class _Collector:
     def parse(self, buffer: bytes, start: int, end: int) -> bool:
         """The records inside a chunk, ``buffer[start:end]``; False if they were cut off."""
         keep, channel, log_time, publish_time, data = self.keep, self.channel, self.log_time, self.publish_time, self.data
+        seen = self.seen
         record, message = _RECORD.unpack_from, _MESSAGE.unpack_from
         position = start
         while position + 9 <= end:
@@ -199,6 +201,7 @@ class _Collector:
                 return False
             if opcode == _OP_MESSAGE:
                 channel_id, _seq, logged, published = message(buffer, body)
+                seen.append(logged)
                 index = keep.get(channel_id)
                 if index is not None:
                     channel.append(index)
@@ -249,22 +252,23 @@ class _Collector:
         inner = _chunk_records(buffer, body, end)
         if isinstance(inner, str):
             return inner
-        marks = (len(self.channel), len(self.topics), dict(self.keep))
+        marks = (len(self.channel), len(self.seen), len(self.topics), dict(self.keep))
         try:
             if self.parse(inner, 0, len(inner)):
                 return ""
         except (struct.error, UnicodeDecodeError):
             pass
         # undo what the chunk's records added: none of it is trusted
-        count, topics, keep = marks
+        count, seen, topics, keep = marks
         for column in (self.channel, self.log_time, self.publish_time, self.data):
             del column[count:]
+        del self.seen[seen:]
         del self.topics[topics:]
         self.keep = keep
         return "a chunk whose records do not parse"
 
     def _lost(self, offset: int, reason: str, head: tuple[int, int, int, int, str, int] | None) -> LostRange:
-        after = self.log_time[-1] if self.log_time else None
+        after = self.seen[-1] if self.seen else None
         return LostRange(after, None, head[0] if head else None, head[1] if head else None, None, offset, reason)
 
     @staticmethod
@@ -328,11 +332,12 @@ def scan(buffer: bytes, wanted: Callable[[str], bool] | None = None) -> Scan:
     ended, lost = collector.parse_file(buffer)
     complete = collector.ended
     log_time = np.array(collector.log_time, dtype=np.int64)
-    if not collector.log_time and not ended and lost:
+    if not collector.seen and not ended and lost:
         raise ScanError("nothing readable after MCAP's magic (damaged throughout, or not an MCAP file)")
-    lost = _bounded(lost, log_time)
+    seen = np.array(collector.seen, dtype=np.int64)  # every topic's, whatever `wanted` keeps
+    lost = _bounded(lost, seen)
     status = "damaged" if lost else "complete" if ended else "cut"
-    integrity = Integrity(status, tuple(lost), ended, int(log_time.max()) if log_time.size else None)
+    integrity = Integrity(status, tuple(lost), ended, int(seen.max()) if seen.size else None)
     order = np.argsort(log_time, kind="stable")
     data = collector.data
     return Scan(
