@@ -156,7 +156,7 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
         run = run_from_series(config, columns, velocities)  # a simulator's log: its columns, no message decoded
         # the columns are checked by their own CRC; the messages' state too, by the chunks' (a scan only if one fails)
         whole = check_chunks(path)
-        integrity = complete_integrity(config, whole.last_ns) if whole is not None else integrity_of(scan_log(path), config)
+        integrity = complete_integrity(config, whole.last_ns, simulated=True) if whole is not None else integrity_of(scan_log(path), config)
         return replace(run, integrity=integrity)
     # every message is scanned (the log's completeness counts them all); without velocities the commands
     # are not decoded (a third of a big log); refvel is kept for link reports

@@ -286,7 +286,7 @@ def _integrity(path: Path):  # -> LogIntegrity
 
     config = _reading(path, lambda: read_config(path))
     whole = _reading(path, lambda: check_chunks(path))
-    return complete(config, whole.last_ns) if whole is not None else _reading(path, lambda: integrity_of(scan_log(path), config))
+    return complete(config, whole.last_ns, simulated=False) if whole is not None else _reading(path, lambda: integrity_of(scan_log(path), config))
 
 
 def _log_config(path: Path) -> FleetConfig:

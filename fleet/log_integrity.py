@@ -131,10 +131,11 @@ def integrity_with_clock(scan: Scan, config: FleetConfig, clock: tuple[NDArray[n
     return LogIntegrity(found.status, spans, None if last is None else last / 1e9, sim_time(last, clock), config.run.duration)
 
 
-def complete(config: FleetConfig, last_ns: int | None) -> LogIntegrity:
-    """A log found whole (:func:`fleet.mcap_scan.chunk_integrity`), its messages not read."""
-    return LogIntegrity(COMPLETE, (), None if last_ns is None else last_ns / 1e9, None if last_ns is None else last_ns / 1e9,
-                        config.run.duration)
+def complete(config: FleetConfig, last_ns: int | None, simulated: bool) -> LogIntegrity:
+    """A log found whole (:func:`fleet.mcap_scan.chunk_integrity`), its messages not read. `simulated`: its log times
+    are simulated time (a simulator's log); else its last simulated time is not known without its messages."""
+    last = None if last_ns is None else last_ns / 1e9
+    return LogIntegrity(COMPLETE, (), last, last if simulated else None, config.run.duration)
 
 
 def how_it_ended(scan: Scan, config: FleetConfig, integrity: LogIntegrity) -> tuple[bool, str]:
@@ -144,8 +145,9 @@ def how_it_ended(scan: Scan, config: FleetConfig, integrity: LogIntegrity) -> tu
     duration: stopped, by Ctrl-C or a signal). A simulator's log: its last instant is the run's duration.
     """
     if integrity.status == CUT:
-        return False, f"cut at sim t {integrity.last_sim:.4g} s: its writer stopped (killed, or the disk full)" if integrity.last_sim is not None \
-            else "cut before any message"
+        if integrity.last_sim is None:
+            return False, "cut before any message"
+        return False, f"cut at sim t {integrity.last_sim:.4g} s: its writer stopped (killed, or the disk full)"
     topic = keys.world_event(config.run.name)
     finished_t = None
     if topic in scan.topics:
