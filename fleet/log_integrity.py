@@ -159,13 +159,17 @@ def how_it_ended(scan: Scan, config: FleetConfig, integrity: LogIntegrity) -> tu
                     finished_t = decode_header(payload).t
                 except ValueError:
                     continue
-        if finished_t is None:
-            return False, "the world never announced the end of the run"
-    else:
+    unheard = topic in scan.topics and finished_t is None  # a runtime's log without the world's end (its recorder stopped first)
+    if finished_t is None:
         finished_t = integrity.last_sim
     if finished_t is None:
         return False, "no message read"
     period = config.run.control_period
+    if unheard:
+        if finished_t + period + 1e-9 < config.run.duration:
+            return False, (f"stopped at sim t {finished_t:.4g} s of {config.run.duration:g} s (Ctrl-C, a signal, or a process lost; "
+                           "the world's end was not recorded)")
+        return False, "the world never announced the end of the run"
     if finished_t + period + 1e-9 < config.run.duration:
         return False, f"stopped at sim t {finished_t:.4g} s of {config.run.duration:g} s (Ctrl-C, a signal, or a process lost)"
     return True, f"ended at sim t {finished_t:.4g} s, as configured"
