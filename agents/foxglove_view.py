@@ -8,7 +8,7 @@ foxglove-sdk's WebSocket server (not a hand-made one):
 - every fleet topic as it is, JSON with the message's JSON Schema (the log's
   channels);
 - ten times a second, the frames and the 3D scene in Foxglove's own schemas,
-  JSON with Foxglove's JSON Schemas (:mod:`fleet.foxglove_scene`), from the
+  JSON with Foxglove's JSON Schemas (:mod:`fleet.foxglove.scene`), from the
   latest poses.
 
 It hears only what its clients take: a fleet topic is subscribed on the bus
@@ -37,9 +37,9 @@ from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.messages import header_instance
-from fleet.chunked_log import foxglove_channel, json_channel
+from fleet.log.writer import foxglove_channel, json_channel
 from fleet.config import FleetConfig
-from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
+from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -223,7 +223,7 @@ def serve_log(path: str | Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PO
     """
     from mcap.reader import make_reader
 
-    from fleet.logfile import iter_raw
+    from fleet.log.reader import iter_raw
 
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")

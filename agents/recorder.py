@@ -3,13 +3,13 @@
 Subscribes to ``fleet/{run}/**`` and writes each payload unchanged, with
 ``log_time`` = its arrival (wall ns); the sender's stamp and seq are in the
 payload's header. It writes through foxglove-sdk's Rust MCAP writer
-(:class:`fleet.chunked_log.ChunkedLogWriter`, zstd chunks) and closes a chunk
+(:class:`fleet.log.writer.ChunkedLogWriter`, zstd chunks) and closes a chunk
 every ``flush_period`` seconds, so a SIGKILL loses at most about that much;
 SIGINT/SIGTERM finalize the log, and so
 does the end of the run (the world's ``finished``), after :data:`LINGER` s for
 the last messages. Only messages of its own run instance are written.
 Ten times a second it also writes the fleet's frames and 3D scene in
-Foxglove's own schemas (:mod:`fleet.foxglove_scene`) from the latest poses.
+Foxglove's own schemas (:mod:`fleet.foxglove.scene`) from the latest poses.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from bus.clock import Clock
 from bus.link import Sender
 from bus.messages import COMPID_RECORDER, RECORDER_SYSID, instance_test
 from fleet.config import FleetConfig
-from fleet.chunked_log import ChunkedLogWriter
-from fleet.foxglove_scene import SCENE_PERIOD, SceneBuilder
+from fleet.log.writer import ChunkedLogWriter
+from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
 
 ROUTES_KEPT = 1 << 16  # keys whose parse the recorder keeps (a run has a few per process)
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports

@@ -3,7 +3,7 @@
 Subscriptions (one per topic, never a wildcard over the fleet): its own
 world pose, and each leader's ``pose``, ``refvel`` and ``heartbeat``. On
 every measurement of its own pose it decides with
-:class:`agents.controller.VehicleController` and publishes ``cmd`` (first),
+:class:`fleet.sim.controller.VehicleController` and publishes ``cmd`` (first),
 ``pose`` (with its errors and velocities), ``refvel`` and a ``decision``
 record of what it used. It decides as soon as every leader's sample of the
 measurement's instant has arrived, or after ``run.leader_wait`` at the latest
@@ -36,7 +36,7 @@ import numpy as np
 
 from agents.alarm import Alarm
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
-from agents.controller import Decision, VehicleController
+from fleet.sim.controller import Decision, VehicleController
 from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock

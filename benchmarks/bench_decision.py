@@ -18,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from agents.controller import VehicleController
+from fleet.sim.controller import VehicleController
 from bus.messages import Header, Pose, RefVel, WorldPose
 from fleet.config import load_config
 from fleet.core.one_follower import handles

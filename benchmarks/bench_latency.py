@@ -42,8 +42,8 @@ from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime, zenoh_config
 from fleet.config import parse_config
-from fleet.foxglove_layout import layout_topics
-from fleet.generate import dump_toml
+from fleet.foxglove.layout import layout_topics
+from fleet.deploy.generate import dump_toml
 
 import null_vehicle  # beside this file (the script's folder is on sys.path)
 

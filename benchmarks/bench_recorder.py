@@ -30,8 +30,8 @@ from pathlib import Path
 from bus.messages import encode_fields
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime
-from fleet.generate import dump_toml, tree_config_data
-from fleet.logfile import iter_records
+from fleet.deploy.generate import dump_toml, tree_config_data
+from fleet.log.reader import iter_records
 
 from bench_latency import cpu_seconds  # beside this file (the script's folder is on sys.path)
 

@@ -37,9 +37,9 @@ import numpy as np
 from bus.zenoh_bus import use_fleet_runtime
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.generate import dump_toml, tree_config_data
-from fleet.logfile import iter_records
-from fleet.simulator import Simulation
+from fleet.deploy.generate import dump_toml, tree_config_data
+from fleet.log.reader import iter_records
+from fleet.sim.simulator import Simulation
 
 import null_vehicle  # beside this file (the script's folder is on sys.path)
 

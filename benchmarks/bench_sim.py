@@ -31,11 +31,11 @@ import time
 import numpy as np
 
 from fleet.analysis import load_run
-from fleet.chunked_log import ChunkedLogWriter
+from fleet.log.writer import ChunkedLogWriter
 from fleet.config import FleetConfig, parse_config
-from fleet.generate import dump_toml, tree_config_data
-from fleet.sim_log import SnapshotLogger, simulate_to_log
-from fleet.simulator import Simulation, Snapshot
+from fleet.deploy.generate import dump_toml, tree_config_data
+from fleet.sim.to_log import SnapshotLogger, simulate_to_log
+from fleet.sim.simulator import Simulation, Snapshot
 
 from fused_step import fused_run  # beside this file (the script's folder is on sys.path)
 

@@ -32,8 +32,8 @@ import numpy as np  # noqa: E402
 
 from fleet.analysis import load_run, report  # noqa: E402
 from fleet.config import parse_config  # noqa: E402
-from fleet.generate import dump_toml, tree_config_data  # noqa: E402
-from fleet.simulator import Simulation  # noqa: E402
+from fleet.deploy.generate import dump_toml, tree_config_data  # noqa: E402
+from fleet.sim.simulator import Simulation  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DELAYS_MS = (0, 50, 100, 200, 500)

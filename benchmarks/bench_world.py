@@ -36,7 +36,7 @@ from bus.memory import MemoryBus
 from bus.messages import COMPID_CONTROLLER, decode, encode_fields
 from fleet.config import FleetConfig, parse_config
 from fleet.core.kinematics import integrate_unicycle
-from fleet.generate import tree_config_data
+from fleet.deploy.generate import tree_config_data
 from agents.world import WorldAgent
 
 STEPS = 5  # world steps a control period (dt = 0.01 s, 20 Hz control)

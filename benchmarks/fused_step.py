@@ -2,10 +2,10 @@
 
 Not product code. It is what the simulator's loop costs in numpy once everything a general
 pipeline carries is dropped: one control tick a step, every vehicle with a single leader,
-on a tree numbered level by level (as :func:`fleet.generate.tree_config` numbers it), the
+on a tree numbered level by level (as :func:`fleet.deploy.generate.tree_config` numbers it), the
 consensus law (15) with the diffusive coupling, the feedforward estimator, no faults, no
 safety filter, no failsafe modes, no command rates, no log (nor atan2's -pi taken to pi). It makes the same moves as
-:class:`fleet.simulator.Simulation` on such a fleet (the core's error coordinates fused as in
+:class:`fleet.sim.simulator.Simulation` on such a fleet (the core's error coordinates fused as in
 :func:`fleet.core.formation.tracking_errors`, the exact arc of
 :func:`fleet.core.kinematics.integrate_unicycle`), and a test holds its trajectory to the
 simulator's, so what it measures is that loop and nothing less.

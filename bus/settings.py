@@ -46,7 +46,7 @@ class BusSettings:
 
 
 def from_secrets(data: dict) -> BusSettings:
-    """Settings that open a session with a `fleet secrets` config (see :func:`fleet.secrets.load`)."""
+    """Settings that open a session with a `fleet secrets` config (see :func:`fleet.deploy.secrets.load`)."""
     import json
 
     return BusSettings(str(data.get("mode", "client")), tuple(data.get("listen", {}).get("endpoints", [])),

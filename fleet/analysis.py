@@ -19,12 +19,12 @@ from bus import keys
 from bus.messages import DecisionRecord, Event, Heartbeat, LinkReport, decode
 from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
-from fleet.log_columns import Columns, decode_columns
-from fleet.log_completeness import LogCompleteness, log_completeness
-from fleet.log_integrity import LogIntegrity, how_it_ended, integrity_of, integrity_with_clock, sim_time, world_clock
-from fleet.log_integrity import complete as complete_integrity
-from fleet.log_series import StoredSeries
-from fleet.logfile import LogRecord, check_chunks, read_config, read_stored_series, scan_log
+from fleet.log.columns import Columns, decode_columns
+from fleet.log.completeness import LogCompleteness, log_completeness
+from fleet.log.integrity import LogIntegrity, how_it_ended, integrity_of, integrity_with_clock, sim_time, world_clock
+from fleet.log.integrity import complete as complete_integrity
+from fleet.log.series import StoredSeries
+from fleet.log.reader import LogRecord, check_chunks, read_config, read_stored_series, scan_log
 
 Array = NDArray[np.float64]
 
@@ -134,7 +134,7 @@ _SERIES_KINDS = ("pose", "cmd", "refvel")
 def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> RunLog:
     """Read a fleet log into per-vehicle :class:`Series`, in one pass over the file.
 
-    A simulator's log also stores its series as columns (:mod:`fleet.log_series`):
+    A simulator's log also stores its series as columns (:mod:`fleet.log.series`):
     those are read instead of the messages, the same numbers.
 
     Parameters

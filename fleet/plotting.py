@@ -147,13 +147,13 @@ def _plot_distances(run: RunLog, ax: plt.Axes, min_distance: float, pairs: int =
 def plot_scene(run: RunLog, out: str | Path, at: float | None = None) -> Path:
     """What Foxglove's 3D panel shows of `run` at time `at` (default: the end), seen from above.
 
-    Drawn from the same :class:`fleet.foxglove_scene.SceneBuilder` state that
+    Drawn from the same :class:`fleet.foxglove.scene.SceneBuilder` state that
     the log's ``foxglove.SceneUpdate`` messages are made of: bodies in their
     frames, setpoint ghosts, trails, and the graph's edges.
     """
     from matplotlib.patches import Polygon
 
-    from fleet.foxglove_scene import BODY_SIZE, SceneBuilder, setpoint_of
+    from fleet.foxglove.scene import BODY_SIZE, SceneBuilder, setpoint_of
 
     out = Path(out)
     builder = SceneBuilder(run.config)

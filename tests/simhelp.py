@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from fleet.config import parse_config
-from fleet.simulator import Simulation, Snapshot
+from fleet.sim.simulator import Simulation, Snapshot
 
 
 def run(data: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, list[Snapshot]]:

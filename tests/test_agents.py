@@ -12,7 +12,7 @@ from conftest import config_dict
 from e2e import wait_for
 
 from agents.common import Inbox
-from agents.controller import VehicleController
+from fleet.sim.controller import VehicleController
 from agents.vehicle import VehicleAgent
 from agents.world import WorldAgent
 from bus import keys
@@ -20,7 +20,7 @@ from bus.clock import ManualClock
 from bus.memory import MemoryBus
 from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
 from fleet.config import parse_config
-from fleet.simulator import Simulation
+from fleet.sim.simulator import Simulation
 
 
 def _header(sysid: int, seq: int, t: float) -> Header:

@@ -10,7 +10,7 @@ from bus import keys
 from bus.messages import encode_fields
 from fleet.analysis import RunLog, Series, _sent, load_run
 from fleet.config import parse_config
-from fleet.logfile import LogWriter
+from fleet.log.reader import LogWriter
 
 
 def _parts(heard: list[tuple[int, int, int]]) -> list:

@@ -232,7 +232,7 @@ def test_what_a_new_user_hits_first(tmp_path: Path) -> None:
 
 
 def test_a_log_being_written_is_never_opened_for_writing_again(tmp_path: Path) -> None:
-    from fleet.logfile import LogLocked, LogWriter
+    from fleet.log.reader import LogLocked, LogWriter
 
     log = tmp_path / "run.mcap"
     with LogWriter(log) as writer:
@@ -254,7 +254,7 @@ def test_check_names_kanayamas_law_and_its_condition() -> None:
 
 
 def test_a_big_fleets_report_is_a_summary_and_all_gives_every_row(tmp_path: Path) -> None:
-    from fleet.generate import dump_toml, tree_config_data
+    from fleet.deploy.generate import dump_toml, tree_config_data
 
     config = tmp_path / "tree30.toml"
     config.write_text(dump_toml(tree_config_data(30, duration=4.0, dt=0.01, log_rate=2.0)))
@@ -293,7 +293,7 @@ def test_a_log_command_names_what_it_got_instead_of_a_log(argv: list[str], tmp_p
     ("t = 30 s, late ticks 2 of 601", True),  # a log of before the lag was in it
 ])
 def test_the_worlds_line_says_what_to_do_about_late_ticks(detail: str, hinted: bool) -> None:
-    from fleet.cli import _world_line
+    from fleet.cli.commands import _world_line
 
     line = _world_line(detail)
     assert line.startswith(f"world: {detail}")

@@ -9,7 +9,7 @@ from conftest import CONFIGS, ROOT, config_dict
 from typer.testing import CliRunner
 
 from fleet.cli import app
-from fleet.compose import compose_services
+from fleet.deploy.compose import compose_services
 from fleet.config import load_config, parse_config
 
 runner = CliRunner()

@@ -20,9 +20,9 @@ from conftest import ROOT
 
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.generate import dump_toml
-from fleet.replay import check
-from fleet.simulator import Simulation
+from fleet.deploy.generate import dump_toml
+from fleet.sim.replay import check
+from fleet.sim.simulator import Simulation
 
 pytestmark = pytest.mark.slow
 BASE_IMAGE = "localhost/fleet-base:bookworm"

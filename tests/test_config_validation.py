@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from fleet.cli import app
 from fleet.config import ConfigError, load_config, parse_config
-from fleet.generate import dump_toml
+from fleet.deploy.generate import dump_toml
 
 runner = CliRunner()
 

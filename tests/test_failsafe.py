@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import config_dict
 
-from agents.controller import VehicleController
+from fleet.sim.controller import VehicleController
 from agents.vehicle import VehicleAgent
 from bus import keys
 from bus.clock import ManualClock

@@ -26,9 +26,9 @@ from agents.process import VIEW_NICENESS
 from bus import keys
 from fleet.cli import app
 from fleet.config import parse_config
-from fleet.foxglove_schemas import SUPPORTED, json_schema, json_schema_bytes
-from fleet.generate import dump_toml
-from fleet.sim_log import simulate_to_log
+from fleet.foxglove.schemas import SUPPORTED, json_schema, json_schema_bytes
+from fleet.deploy.generate import dump_toml
+from fleet.sim.to_log import simulate_to_log
 
 OFFICIAL = {name: json_schema_bytes(name) for name in ("foxglove.FrameTransforms", "foxglove.SceneUpdate")}
 # Foxglove's published JSON Schemas: `npm pack @foxglove/schemas@2.1.0 --pack-destination ~/.cache/fleet` (.ci/run does)
@@ -259,7 +259,7 @@ def test_a_secured_run_is_served_live_through_the_routers_access_control(tmp_pat
 def test_the_shipped_layout_is_the_triangles_and_names_only_real_topics(tmp_path: Path) -> None:
     import re
 
-    from fleet.foxglove_layout import layout_json
+    from fleet.foxglove.layout import layout_json
 
     config = parse_config(config_dict("triangle"))
     shipped = (Path(__file__).parent.parent / "docs" / "foxglove-layout.json").read_text()
@@ -291,8 +291,8 @@ def test_fleet_plot_scene_draws_what_the_3d_panel_shows(tmp_path: Path) -> None:
 
 
 def test_the_scene_ignores_what_is_not_a_pose_and_caps_big_fleets() -> None:
-    from fleet.foxglove_scene import SCENE_MAX_VEHICLES, SceneBuilder
-    from fleet.generate import tree_config
+    from fleet.foxglove.scene import SCENE_MAX_VEHICLES, SceneBuilder
+    from fleet.deploy.generate import tree_config
 
     builder = SceneBuilder(parse_config(config_dict("triangle")))
     for junk in (b"junk", b"{}", b'{"x": 1, "y": 2, "theta": "a", "xe": 0, "ye": 0, "thetae": 0}',

@@ -8,8 +8,8 @@ from conftest import benchmark_module
 
 from fleet.config import parse_config
 from fleet.core.error_coordinates import wrap_angle
-from fleet.generate import tree_config, tree_config_data
-from fleet.simulator import Simulation
+from fleet.deploy.generate import tree_config, tree_config_data
+from fleet.sim.simulator import Simulation
 
 
 @pytest.fixture(scope="module")

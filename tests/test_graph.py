@@ -70,7 +70,7 @@ def test_depths_of_a_large_binary_tree_listed_leaves_first() -> None:
 
 def test_formation_offsets_of_a_big_tree_are_one_pass_and_match_the_definition() -> None:
     """o_i = sum_k S_ki (o_k - d_ki), checked edge by edge on a generated 300-vehicle tree."""
-    from fleet.generate import tree_config
+    from fleet.deploy.generate import tree_config
 
     graph = tree_config(300).graph
     offsets = graph.formation_offsets()

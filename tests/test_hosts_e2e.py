@@ -20,10 +20,10 @@ from bus import keys
 from bus.messages import Event
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.generate import dump_toml
-from fleet.logfile import iter_records
-from fleet.replay import check
-from fleet.simulator import Simulation
+from fleet.deploy.generate import dump_toml
+from fleet.log.reader import iter_records
+from fleet.sim.replay import check
+from fleet.sim.simulator import Simulation
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(bool(unavailable()), reason=unavailable() or "test hosts available")]
 PORT = 7447

@@ -20,9 +20,9 @@ from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
 
 from bus.messages import LinkReport
 from fleet.analysis import load_run, report
-from fleet.generate import dump_toml
-from fleet.logfile import iter_records
-from fleet.replay import check
+from fleet.deploy.generate import dump_toml
+from fleet.log.reader import iter_records
+from fleet.sim.replay import check
 
 pytestmark = pytest.mark.slow
 TRIANGLE = str(CONFIGS / "triangle.toml")

@@ -17,8 +17,8 @@ from agents.world import WorldAgent
 from fleet.cli import app
 from fleet.config import ConfigError, parse_config
 from fleet.core.limits import ActuatorLimits, command_box, plant_velocity, saturate
-from fleet.generate import dump_toml
-from fleet.simulator import Simulation
+from fleet.deploy.generate import dump_toml
+from fleet.sim.simulator import Simulation
 
 LIMITS = {"v_max": 2.8, "omega_max": 0.45, "accel_max": 1.0, "alpha_max": 1.0}  # the triangle needs 2.4 m/s, 0.4 rad/s
 

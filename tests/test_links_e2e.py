@@ -18,8 +18,8 @@ from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentio
 from bus import keys
 from bus.messages import Event, Heartbeat, LinkReport
 from fleet.analysis import load_run, report
-from fleet.generate import dump_toml
-from fleet.logfile import iter_records
+from fleet.deploy.generate import dump_toml
+from fleet.log.reader import iter_records
 
 pytestmark = pytest.mark.slow
 

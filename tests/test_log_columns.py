@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from bus.messages import COMPID_CONTROLLER, MESSAGE_TYPES, encode_fields
-from fleet import log_columns
-from fleet.log_columns import FIELDS, decode_columns
+from fleet.log import columns as log_columns
+from fleet.log.columns import FIELDS, decode_columns
 
 
 def _payloads(kind: str, count: int) -> list[bytes]:

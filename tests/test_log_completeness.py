@@ -14,9 +14,9 @@ from bus.messages import encode_fields
 from fleet.analysis import load_run
 from fleet.cli import app
 from fleet.config import parse_config
-from fleet.log_completeness import log_completeness
-from fleet.logfile import LogWriter
-from fleet.sim_log import simulate_to_log
+from fleet.log.completeness import log_completeness
+from fleet.log.reader import LogWriter
+from fleet.sim.to_log import simulate_to_log
 
 
 def _pose(sysid: int, seq: int, boot: int = 0) -> bytes:

@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from fleet.analysis import load_run
 from fleet.cli import app
-from fleet.logfile import scan_log
-from fleet.mcap_scan import MAGIC
+from fleet.log.reader import scan_log
+from fleet.log.scan import MAGIC
 
 runner = CliRunner()
 

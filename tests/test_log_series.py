@@ -14,10 +14,10 @@ from mcap.writer import Writer
 from fleet import analysis
 from fleet.analysis import RunLog, load_run, report
 from fleet.config import parse_config
-from fleet.log_series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries, decode
-from fleet.logfile import LogWarning, read_stored_series
-from fleet.mcap_scan import read_attachment
-from fleet.sim_log import simulate_to_log
+from fleet.log.series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries, decode
+from fleet.log.reader import LogWarning, read_stored_series
+from fleet.log.scan import read_attachment
+from fleet.sim.to_log import simulate_to_log
 
 
 def _simulated(tmp_path: Path, name: str = "triangle", faults: bool = False, duration: float = 12.0) -> Path:
@@ -162,7 +162,7 @@ def test_a_simulator_logs_the_bytes_encode_fields_makes(tmp_path: Path) -> None:
     from bus import keys
     from bus.messages import MESSAGE_TYPES, encode_fields
     from bus.messages import decode as decode_message
-    from fleet.logfile import iter_raw
+    from fleet.log.reader import iter_raw
 
     path = _simulated(tmp_path, duration=3.0)
     checked = 0

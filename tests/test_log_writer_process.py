@@ -16,10 +16,10 @@ from conftest import config_dict, diverging_config_dict
 from mcap.reader import make_reader
 
 from fleet.config import parse_config
-from fleet.log_writer_process import LogWriterDied, LogWriterProcess
-from fleet.logfile import LogLocked, open_exclusive
-from fleet.sim_log import WRITER_PROCESS_ABOVE, logged_messages, simulate_to_log
-from fleet.simulator import Simulation, SimulationDiverged
+from fleet.sim.writer_process import LogWriterDied, LogWriterProcess
+from fleet.log.reader import LogLocked, open_exclusive
+from fleet.sim.to_log import WRITER_PROCESS_ABOVE, logged_messages, simulate_to_log
+from fleet.sim.simulator import Simulation, SimulationDiverged
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -133,9 +133,9 @@ def test_a_killed_child_is_reported_not_waited_for(tmp_path: Path) -> None:
 KILLED_PARENT = """
 import sys
 from fleet.config import parse_config
-from fleet.generate import tree_config_data
-from fleet.log_writer_process import LogWriterProcess
-from fleet.simulator import Simulation
+from fleet.deploy.generate import tree_config_data
+from fleet.sim.writer_process import LogWriterProcess
+from fleet.sim.simulator import Simulation
 config = parse_config(tree_config_data(200, duration=1000.0, dt=0.01, log_rate=20.0))
 writer = LogWriterProcess(config, sys.argv[1])
 said = False
@@ -177,8 +177,8 @@ def test_a_killed_parent_leaves_a_finished_file_and_no_child(tmp_path: Path) -> 
 FRESH_CONFIG = """
 import sys
 from fleet.config import parse_config
-from fleet.generate import tree_config_data
-from fleet.sim_log import simulate_to_log
+from fleet.deploy.generate import tree_config_data
+from fleet.sim.to_log import simulate_to_log
 kept = simulate_to_log(parse_config(tree_config_data(1000, duration=0.05, log_rate=20.0)), sys.argv[1], writer_process=True)
 print(len(kept.run.series))
 """
@@ -209,7 +209,7 @@ def test_long_runs_take_the_writer_process_by_default() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("when", ["child started", "chunks written"])
 def test_ctrl_c_in_fleet_sim_finishes_the_log_and_leaves_no_child(tmp_path: Path, when: str) -> None:
-    from fleet.generate import dump_toml, tree_config_data
+    from fleet.deploy.generate import dump_toml, tree_config_data
 
     config_path, path = tmp_path / "tree.toml", tmp_path / "run.mcap"
     config_path.write_text(dump_toml(tree_config_data(300, duration=1000.0, dt=0.01, log_rate=10.0)))

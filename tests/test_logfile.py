@@ -15,8 +15,8 @@ from bus import keys
 from bus.messages import MESSAGE_TYPES, Command, Header, Pose, decode, encode_fields
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.logfile import LogError, LogWriter, iter_records, read_config
-from fleet.sim_log import simulate_to_log
+from fleet.log.reader import LogError, LogWriter, iter_records, read_config
+from fleet.sim.to_log import simulate_to_log
 
 
 def _short(name: str, duration: float = 2.0):
@@ -149,8 +149,8 @@ def test_the_run_fleet_sim_reports_from_memory_is_the_one_in_its_log(tmp_path: P
 
 
 def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path: Path) -> None:
-    from fleet.chunked_log import ChunkedLogWriter
-    from fleet.logfile import LogLocked
+    from fleet.log.writer import ChunkedLogWriter
+    from fleet.log.reader import LogLocked
 
     path = tmp_path / "run.mcap"
     with ChunkedLogWriter(path) as writer:
@@ -169,7 +169,7 @@ def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path:
 
 
 def test_the_chunked_writer_compresses_at_its_level(tmp_path: Path) -> None:
-    from fleet.chunked_log import ChunkedLogWriter
+    from fleet.log.writer import ChunkedLogWriter
 
     rng = np.random.default_rng(0)
     sizes = {}
@@ -186,7 +186,7 @@ def test_the_chunked_writer_compresses_at_its_level(tmp_path: Path) -> None:
 
 
 def test_the_chunked_writer_closes_a_chunk_at_its_size(tmp_path: Path) -> None:
-    from fleet.chunked_log import ChunkedLogWriter
+    from fleet.log.writer import ChunkedLogWriter
 
     payload = encode_fields("cmd", 1, 1, 0, 5, 0.5, [1.0, 0.0])
     sizes = {}
@@ -204,7 +204,7 @@ def test_the_chunked_writer_closes_a_chunk_at_its_size(tmp_path: Path) -> None:
 
 
 def test_the_linear_scan_gives_what_mcaps_reader_gives(tmp_path: Path) -> None:
-    from fleet.mcap_scan import scan
+    from fleet.log.scan import scan
 
     path = tmp_path / "sim.mcap"
     simulate_to_log(_short("triangle", duration=5.0), path)

@@ -159,7 +159,7 @@ def test_encode_rows_names_what_is_wrong() -> None:
 
 
 def test_seq_and_boot_are_read_where_every_encoder_writes_them() -> None:
-    """HEADER_SEQ_BOOT (what fleet.log_completeness reads) against the models' own encoder, encode_fields and
+    """HEADER_SEQ_BOOT (what fleet.log.completeness reads) against the models' own encoder, encode_fields and
     encode_rows, at the widest numbers a header takes (19-digit stamps and boots, a negative time)."""
     from bus.messages import HEADER_BYTES, HEADER_SEQ_BOOT, Event, Header, encode, encode_rows
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import tomllib
 
-from agents.controller import Decision, VehicleController
+from fleet.sim.controller import Decision, VehicleController
 from bus.messages import Header, Pose, RefVel, WorldPose
 from fleet.config import parse_config
 from fleet.core.one_follower import PoseSample, RefvelSample, decide_one, follower_edges, handles

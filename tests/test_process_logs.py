@@ -6,7 +6,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from fleet import process_logs
+from fleet.log import process_logs
 from fleet.cli import app
 
 

@@ -19,7 +19,7 @@ from bus.memory import MemoryBus
 from bus.messages import WORLD_SYSID, encode_fields
 from fleet.analysis import load_run
 from fleet.config import parse_config
-from fleet.logfile import iter_records, read_config
+from fleet.log.reader import iter_records, read_config
 
 
 def _record(path: Path, messages: int, finish: bool, sizes: list[int] | None = None) -> RecorderAgent:

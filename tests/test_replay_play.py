@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from bus.memory import MemoryBus
 from fleet.cli import app
-from fleet.logfile import iter_raw
-from fleet.replay import republish
+from fleet.log.reader import iter_raw
+from fleet.sim.replay import republish
 
 
 class FakeTime:

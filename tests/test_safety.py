@@ -20,8 +20,8 @@ from fleet.checking import check_config
 from fleet.cli import app
 from fleet.config import ConfigError, parse_config
 from fleet.core.safety import Neighbours, SafetyParams, safety_filter, sense
-from fleet.generate import dump_toml
-from fleet.replay import check
+from fleet.deploy.generate import dump_toml
+from fleet.sim.replay import check
 
 SWAP = CONFIGS / "swap_safety.toml"
 

@@ -24,8 +24,8 @@ from bus.settings import from_secrets
 from fleet.analysis import load_run, report
 from fleet.cli import app
 from fleet.config import load_config
-from fleet.secrets import Rights, denials, load, processes, rights
-from fleet.simulator import Simulation
+from fleet.deploy.secrets import Rights, denials, load, processes, rights
+from fleet.sim.simulator import Simulation
 
 TRIANGLE = CONFIGS / "triangle.toml"
 

@@ -17,8 +17,8 @@ from bus.messages import Event, encode_fields
 from fleet.cli import app
 from fleet.config import FaultConfig, parse_config
 from fleet.core.links import FaultParams, fates, stream_key
-from fleet.logfile import iter_records
-from fleet.simulator import Simulation
+from fleet.log.reader import iter_records
+from fleet.sim.simulator import Simulation
 
 
 def _triangle(duration: float = 30.0, faults: list[dict[str, Any]] | None = None, links: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -115,7 +115,7 @@ def test_a_stopped_follower_restarts_its_estimate_from_its_leaders() -> None:
 
 def test_sim_log_has_the_link_events_and_report_and_plot_read_them(tmp_path: Path) -> None:
     config = tmp_path / "faulted.toml"
-    from fleet.generate import dump_toml
+    from fleet.deploy.generate import dump_toml
 
     config.write_text(dump_toml(_triangle(30.0, [{"link": "v1->v3", "blackout": [[10.0, 15.0]]}], {"link_timeout": 1.0})))
     out = tmp_path / "run.mcap"

@@ -9,7 +9,7 @@ from continuous_reference import simulate as continuous
 from simhelp import run
 
 from fleet.config import parse_config
-from fleet.simulator import Simulation, SimulationDiverged
+from fleet.sim.simulator import Simulation, SimulationDiverged
 
 
 def test_example1_converges_below_a_millimetre() -> None:

@@ -19,9 +19,9 @@ from bus import keys
 from bus.messages import Heartbeat
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.logfile import iter_records
-from fleet.replay import check
-from fleet.simulator import Simulation
+from fleet.log.reader import iter_records
+from fleet.sim.replay import check
+from fleet.sim.simulator import Simulation
 
 pytestmark = pytest.mark.slow
 TRIANGLE = str(CONFIGS / "triangle.toml")

@@ -10,7 +10,7 @@ arrive in time.
 
 With ``[[faults]]``, or with the setpoint feedforward (body-frame formations:
 a follower needs its leaders' commands of the instant, so levels decide in
-turn), the samples go through :class:`fleet.sim_links.SimulatedLinks`:
+turn), the samples go through :class:`fleet.sim.links.SimulatedLinks`:
 the runtime's delays, jitter, drops and blackouts, in simulated time and with
 the same draws; the failsafes (``[links]``) then act as they do in the
 runtime. It hands a :class:`Snapshot` to a caller-supplied sink every
@@ -32,7 +32,7 @@ from fleet.core.kinematics import integrate_unicycle
 from fleet.core.limits import plant_velocity, saturation_event
 from fleet.core.reference import ReferenceState
 from fleet.core.safety import CLEARED_EVENT, INFEASIBLE_EVENT, StallWatch, sense, stall_detail
-from fleet.sim_links import LinkEvent, SimulatedLinks
+from fleet.sim.links import LinkEvent, SimulatedLinks
 
 Array = NDArray[np.float64]
 

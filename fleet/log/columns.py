@@ -9,7 +9,7 @@ exactly the model's keys, numbers of the right type and range, finite
 floats. What passes is what :func:`bus.messages.decode` would accept; if
 any payload fails the checks, the whole batch is decoded message by message
 through the models instead (the same result, slower), and invalid messages
-are dropped, as :func:`fleet.logfile.iter_records` drops them.
+are dropped, as :func:`fleet.log.reader.iter_records` drops them.
 """
 
 from __future__ import annotations

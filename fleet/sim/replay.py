@@ -13,11 +13,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agents.controller import VehicleController
+from fleet.sim.controller import VehicleController
 from bus import keys
 from bus.base import Bus, key_matches
 from bus.messages import DecisionRecord, Message, Pose, RefVel, WorldPose
-from fleet.logfile import iter_raw, iter_records, read_config
+from fleet.log.reader import iter_raw, iter_records, read_config
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Writes the simulator's snapshots as bus messages into a fleet log.
 
 The in-process simulator publishes nothing; this turns each logged
-:class:`~fleet.simulator.Snapshot` into exactly the messages the distributed
+:class:`~fleet.sim.simulator.Snapshot` into exactly the messages the distributed
 agents would put on the bus (pose, refvel, cmd per vehicle; pose and refvel
 of the reference), so ``fleet report/export/plot`` read both kinds of run.
 Under faults it also writes the events a vehicle would: ``link_lost``,
@@ -21,12 +21,12 @@ from bus.messages import COMPID_CONTROLLER, encode_fields, encode_rows
 from fleet.analysis import RunLog, run_from_series
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
-from fleet.chunked_log import ChunkedLogWriter
-from fleet.foxglove_scene import SceneBuilder
-from fleet.log_series import ATTACHMENT, MEDIA_TYPE, StoredSeries
-from fleet.log_writer_process import LogWriterProcess
-from fleet.logfile import LogWriter
-from fleet.simulator import Simulation, Snapshot
+from fleet.log.writer import ChunkedLogWriter
+from fleet.foxglove.scene import SceneBuilder
+from fleet.log.series import ATTACHMENT, MEDIA_TYPE, StoredSeries
+from fleet.sim.writer_process import LogWriterProcess
+from fleet.log.reader import LogWriter
+from fleet.sim.simulator import Simulation, Snapshot
 
 
 class SnapshotLogger:
@@ -123,7 +123,7 @@ class SnapshotLogger:
         )
 
     def attach_series(self) -> StoredSeries:
-        """Store the run's columns in the log (:mod:`fleet.log_series`) and return them: call last, when every
+        """Store the run's columns in the log (:mod:`fleet.log.series`) and return them: call last, when every
         message is written. :func:`fleet.analysis.run_from_series` of them is what
         :func:`fleet.analysis.load_run` reads back from the file (the same numbers)."""
         stamp = int(round(self._snapshots[-1].t * 1e9)) if self._snapshots else 0
@@ -140,7 +140,7 @@ class LoggedSimulation:
     run: RunLog
 
 
-# Messages a run logs above which a second process writes them (:mod:`fleet.log_writer_process`). Measured, 100 s
+# Messages a run logs above which a second process writes them (:mod:`fleet.sim.writer_process`). Measured, 100 s
 # of a tree at dt = 0.01 and 1 Hz, two runs each: N = 30 (9 100 messages) 2.68 and 2.71 s inline against 2.61 and
 # 2.79 s; N = 100 (30 300) 3.70 and 3.65 against 2.99 and 2.83; N = 1000 (303 200) 6.96 and 7.27 against 5.60 and 5.71
 WRITER_PROCESS_ABOVE = 15_000
@@ -160,15 +160,15 @@ def simulate_to_log(
     """Run `config` in-process and write its log to `out`.
 
     The MCAP goes through foxglove-sdk's Rust writer
-    (:class:`~fleet.chunked_log.ChunkedLogWriter`). The log is finalized
+    (:class:`~fleet.log.writer.ChunkedLogWriter`). The log is finalized
     also when the run diverges (then
-    :class:`~fleet.simulator.SimulationDiverged` propagates after closing).
+    :class:`~fleet.sim.simulator.SimulationDiverged` propagates after closing).
 
     Parameters
     ----------
     writer_process : bool, optional
         Encode and write the messages in a second process, beside the
-        stepping (:class:`~fleet.log_writer_process.LogWriterProcess`; the
+        stepping (:class:`~fleet.sim.writer_process.LogWriterProcess`; the
         same file). Default: when the run logs more than
         :data:`WRITER_PROCESS_ABOVE` messages.
     """

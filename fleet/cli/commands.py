@@ -23,7 +23,7 @@ from rich.table import Table
 
 from fleet.config import ConfigError, FleetConfig, load_config
 from fleet.core.control import Coupling
-from fleet.logfile import LogError
+from fleet.log.reader import LogError
 
 # plain click help: typer's rich panels label every flag "<bool>", as if it took a value
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -105,7 +105,7 @@ def _new_log(out: Optional[Path], config: FleetConfig, force: bool) -> Path:
             out, k = folder / f"{config.run.name}-{stamp}-{k}.mcap", k + 1
         return out
     _writable("--out", out)
-    from fleet.logfile import check_not_locked
+    from fleet.log.reader import check_not_locked
 
     try:
         check_not_locked(out)  # a run writing it now: that, not --force, is the answer
@@ -219,9 +219,9 @@ def sim(
 ) -> None:
     """Run the closed loop in-process (deterministic) and write an MCAP log."""
     from fleet.checking import check_config
-    from fleet.log_writer_process import LogWriterDied
-    from fleet.sim_log import simulate_to_log
-    from fleet.simulator import SimulationDiverged
+    from fleet.sim.writer_process import LogWriterDied
+    from fleet.sim.to_log import simulate_to_log
+    from fleet.sim.simulator import SimulationDiverged
 
     config = _config(config_path)
     try:
@@ -281,8 +281,8 @@ def _warn_integrity(integrity, path: Path) -> None:  # integrity: LogIntegrity |
 
 def _integrity(path: Path):  # -> LogIntegrity
     """The log's state, read apart from its contents (``fleet info``, ``fleet replay``)."""
-    from fleet.log_integrity import complete, integrity_of
-    from fleet.logfile import check_chunks, read_config, scan_log
+    from fleet.log.integrity import complete, integrity_of
+    from fleet.log.reader import check_chunks, read_config, scan_log
 
     config = _reading(path, lambda: read_config(path))
     whole = _reading(path, lambda: check_chunks(path))
@@ -290,7 +290,7 @@ def _integrity(path: Path):  # -> LogIntegrity
 
 
 def _log_config(path: Path) -> FleetConfig:
-    from fleet.logfile import read_config
+    from fleet.log.reader import read_config
 
     return _reading(path, lambda: read_config(path))
 
@@ -505,8 +505,8 @@ def info(
 ) -> None:
     """What a log holds, as ros2 bag info and mcap info say: run, duration, time range, messages per topic, how the run
     ended, and the log's integrity (complete, cut or damaged, with every range lost)."""
-    from fleet.log_integrity import how_it_ended, integrity_of
-    from fleet.logfile import read_config, scan_log
+    from fleet.log.integrity import how_it_ended, integrity_of
+    from fleet.log.reader import read_config, scan_log
 
     config = _reading(log, lambda: read_config(log))
     found = _reading(log, lambda: scan_log(log))
@@ -553,7 +553,7 @@ def logs(
 ) -> None:
     """The output of a run's processes, each line prefixed with its process's name (in colour on a terminal), as ros2 launch
     shows it. fleet up writes them to RUN.logs/NAME.log."""
-    from fleet import process_logs
+    from fleet.log import process_logs
 
     folder = process_logs.log_dir(run)
     if not folder.is_dir():
@@ -623,7 +623,7 @@ def foxglove_layout(
     out: Path = typer.Option(Path("foxglove-layout.json"), "--out", "-o", help="Layout file to write."),
 ) -> None:
     """A Foxglove layout for this config's runs: the 3D panel, error, latency and loss plots (import it in Foxglove)."""
-    from fleet.foxglove_layout import layout_json
+    from fleet.foxglove.layout import layout_json
 
     _writable("--out", out)
     out.write_text(layout_json(_config(config_path)))
@@ -660,7 +660,7 @@ def replay(
     """Republish a log on the bus with its timing, or (--check) re-execute its decisions, or (--foxglove) serve it to Foxglove.
 
     Republishing on a terminal, the space bar pauses and resumes, as ros2 bag play's does."""
-    from fleet.replay import check, republish
+    from fleet.sim.replay import check, republish
 
     _warn_integrity(_integrity(log), log)
     if foxglove is not None and not check_only:
@@ -707,7 +707,7 @@ def replay(
     from bus.zenoh_bus import ZenohBus
 
     config = _log_config(log)
-    from fleet.keyboard import space_toggles
+    from fleet.cli.keyboard import space_toggles
 
     try:
         with ZenohBus(settings_for(config.bus, "world", hub=hub)) as bus, space_toggles(
@@ -773,12 +773,12 @@ def agent(
     if instance is not None and instance <= 0:
         raise _fail(f"--instance must be > 0, got {instance}")
     from bus.base import BusError
-    from fleet.logfile import LogLocked
+    from fleet.log.reader import LogLocked
 
     try:
         if secrets_dir is not None:
             from bus.settings import from_secrets
-            from fleet.secrets import load
+            from fleet.deploy.secrets import load
 
             settings = from_secrets(load(secrets_dir, str(vehicle) if role == "vehicle" and vehicle else
                                          (config.reference.name if role == "reference" else role)))
@@ -820,7 +820,7 @@ def router(
     settings = settings_for(config.bus if config is not None else BusConfig(), "router", listen=listen, hub=hub)
     if secrets_dir is not None:
         from bus.settings import from_secrets
-        from fleet.secrets import ROUTER_FILE, SecretsError, load
+        from fleet.deploy.secrets import ROUTER_FILE, SecretsError, load
 
         try:
             settings = from_secrets(load(secrets_dir, ROUTER_FILE.removesuffix(".json5")))
@@ -880,7 +880,7 @@ def up(
     watcher_settings = None
     if secrets_dir is not None:  # through the router of the secrets folder, each process with its own file
         from bus.settings import from_secrets
-        from fleet.secrets import SecretsError, load, processes
+        from fleet.deploy.secrets import SecretsError, load, processes
 
         try:
             for name in processes(config):
@@ -1005,7 +1005,7 @@ def up(
 
 def _access_denials(log_dir: Path) -> dict[tuple[str, str, str], int]:
     """Messages the router's access control denied, from its logs (`fleet router --secrets` logs them)."""
-    from fleet.secrets import denials
+    from fleet.deploy.secrets import denials
 
     counts: dict[tuple[str, str, str], int] = {}
     for path in sorted(log_dir.glob("router*.log")):
@@ -1018,7 +1018,7 @@ def _refuse_conflicts(config: FleetConfig, children, out: Path, log_dir: Path, h
     """Refuse, before anything starts, a run that would harm another: its log, its folder or its port taken."""
     from agents.launcher import LaunchRefused, RunDirLock
     from bus.settings import listen_conflict
-    from fleet.logfile import LogLocked, check_not_locked
+    from fleet.log.reader import LogLocked, check_not_locked
 
     roles = {c.role for c in children}
     if "recorder" in roles:
@@ -1042,7 +1042,7 @@ def secrets_command(
     force: bool = typer.Option(False, "--force", help="Replace the credentials already in --out (every process then needs the new ones)."),
 ) -> None:
     """Credentials and a default-deny access-control list generated from the formation graph."""
-    from fleet.secrets import SecretsError, processes, write_secrets
+    from fleet.deploy.secrets import SecretsError, processes, write_secrets
 
     config = _config(config_path)
     _endpoint("--hub", hub)
@@ -1064,7 +1064,7 @@ def compose(
     secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder made for --hub tcp/router:7447 (or tls/): each service gets its own files as compose secrets."),
 ) -> None:
     """A docker-compose file running CONFIG as one service per process plus a Zenoh router."""
-    from fleet.compose import compose_yaml
+    from fleet.deploy.compose import compose_yaml
 
     config = _config(config_path)
     if secrets_dir is not None and not (secrets_dir / "router.json5").exists():

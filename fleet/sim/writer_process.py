@@ -1,14 +1,14 @@
 """The simulator's log written by a second process, beside the stepping.
 
 At N = 1000 a logged instant is 3 002 messages to encode, file and write
-(:class:`fleet.sim_log.SnapshotLogger`): about a third of ``fleet sim``'s
+(:class:`fleet.sim.to_log.SnapshotLogger`): about a third of ``fleet sim``'s
 time, on one core while the other idles. :class:`LogWriterProcess` hands each
-:class:`~fleet.simulator.Snapshot` (its arrays: about 100 kB at N = 1000, not
+:class:`~fleet.sim.simulator.Snapshot` (its arrays: about 100 kB at N = 1000, not
 its 3 002 messages) over a pipe to a child process, which runs that very
-logger into a :class:`~fleet.chunked_log.ChunkedLogWriter`. The file is the
+logger into a :class:`~fleet.log.writer.ChunkedLogWriter`. The file is the
 same, byte for byte; a test holds it.
 
-The child is a new interpreter, ``python -m fleet.log_writer_process FD``
+The child is a new interpreter, ``python -m fleet.sim.writer_process FD``
 (no fork of a process that may hold threads, the progress bar's; and unlike
 multiprocessing's ``spawn``, no re-import of the caller's main script), given
 one end of a socket pair. It imports while the parent builds its simulation;
@@ -29,11 +29,11 @@ import threading
 from multiprocessing.connection import Connection, Pipe
 from pathlib import Path
 
-from fleet.chunked_log import ChunkedLogWriter
+from fleet.log.writer import ChunkedLogWriter
 from fleet.config import FleetConfig
-from fleet.log_series import StoredSeries
-from fleet.logfile import check_not_locked
-from fleet.simulator import Snapshot
+from fleet.log.series import StoredSeries
+from fleet.log.reader import check_not_locked
+from fleet.sim.simulator import Snapshot
 
 READY, FAILED, DONE = "ready", "failed", "done"  # child -> parent
 SNAPSHOT, FINISH = "snapshot", "finish"  # parent -> child; closing the pipe: close the file without the series
@@ -47,7 +47,7 @@ class LogWriterDied(RuntimeError):
 def serve(connection: Connection) -> None:
     """The child: take the config and the path, open the log, then log each snapshot sent until told to
     finish (or the pipe closes)."""
-    from fleet.sim_log import SnapshotLogger  # here: fleet.sim_log imports this module
+    from fleet.sim.to_log import SnapshotLogger  # here: fleet.sim.to_log imports this module
 
     try:
         config, out = connection.recv()
@@ -107,7 +107,7 @@ def _send_quietly(connection: Connection, payload: bytes) -> None:
 class LogWriterProcess:
     """A simulator sink whose snapshots are logged to `out` by a child process.
 
-    Call it with each snapshot (as :class:`fleet.sim_log.SnapshotLogger`),
+    Call it with each snapshot (as :class:`fleet.sim.to_log.SnapshotLogger`),
     then :meth:`finish` to attach the series and close the file, or
     :meth:`close` to close it without them. A failure of the child (the file
     locked by another run, a full disk) is raised in the parent at the next
@@ -231,7 +231,7 @@ class LogWriterProcess:
 
 
 def main(argv: list[str]) -> int:
-    """``python -m fleet.log_writer_process FD``: serve the connection on inherited descriptor FD."""
+    """``python -m fleet.sim.writer_process FD``: serve the connection on inherited descriptor FD."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # an interrupt is the parent's to handle: it closes the pipe
     serve(Connection(int(argv[1])))
     return 0

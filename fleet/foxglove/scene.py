@@ -3,7 +3,7 @@
 :class:`SceneBuilder` turns the latest pose of every vehicle and of the
 reference (with the errors each published) into two messages of Foxglove's
 well-known schemas, JSON-encoded with Foxglove's JSON Schemas
-(:mod:`fleet.foxglove_schemas`):
+(:mod:`fleet.foxglove.schemas`):
 
 - ``foxglove.FrameTransforms``: a frame per vehicle and for the reference,
   named after them, child of the ``world`` frame (z up, theta about z);

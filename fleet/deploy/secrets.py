@@ -155,7 +155,7 @@ def write_secrets(config: FleetConfig, hub: str, out: Path) -> list[Path]:
     link: dict[str, Any] = {}
     client_link: dict[str, Any] = {}
     if tls:
-        from fleet.tls import make_ca_and_server_cert
+        from fleet.deploy.tls import make_ca_and_server_cert
 
         ca_pem, key_pem, cert_pem = make_ca_and_server_cert(host)
         for name, data in ((CA_FILE, ca_pem), (ROUTER_KEY_FILE, key_pem), (ROUTER_CERT_FILE, cert_pem)):

@@ -1,6 +1,6 @@
 """What a log says of its own state: complete, cut or damaged, and every range lost, in log and simulated time.
 
-:mod:`fleet.mcap_scan` finds the lost ranges in the file's bytes and the log times around them. Here they are put
+:mod:`fleet.log.scan` finds the lost ranges in the file's bytes and the log times around them. Here they are put
 in the run's terms: simulated time (a simulator's log stamps messages with it; a runtime's log maps its log times
 to the world's clock messages), and one warning sentence that ``report``, ``export``, ``plot`` and ``replay`` print.
 """
@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from bus import keys
 from bus.messages import decode_header
 from fleet.config import FleetConfig
-from fleet.mcap_scan import Integrity, Scan
+from fleet.log.scan import Integrity, Scan
 
 COMPLETE, CUT, DAMAGED = "complete", "cut", "damaged"
 
@@ -132,7 +132,7 @@ def integrity_with_clock(scan: Scan, config: FleetConfig, clock: tuple[NDArray[n
 
 
 def complete(config: FleetConfig, last_ns: int | None, simulated: bool) -> LogIntegrity:
-    """A log found whole (:func:`fleet.mcap_scan.chunk_integrity`), its messages not read. `simulated`: its log times
+    """A log found whole (:func:`fleet.log.scan.chunk_integrity`), its messages not read. `simulated`: its log times
     are simulated time (a simulator's log); else its last simulated time is not known without its messages."""
     last = None if last_ns is None else last_ns / 1e9
     return LogIntegrity(COMPLETE, (), last, last if simulated else None, config.run.duration)

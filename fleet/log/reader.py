@@ -6,12 +6,12 @@
 - ``log_time`` is when the message was received (the simulator: its ``t``);
   the sender's stamp and seq are in each message's header. Runs and
   ``fleet sim`` write through foxglove-sdk's Rust writer
-  (:mod:`fleet.chunked_log`), whose ``publish_time`` is the log time; the
+  (:mod:`fleet.log.writer`), whose ``publish_time`` is the log time; the
   :class:`LogWriter` here (mcap's Python writer) writes any binary stream.
-- Readers go through one linear scan of the file (:mod:`fleet.mcap_scan`);
+- Readers go through one linear scan of the file (:mod:`fleet.log.scan`);
   a simulator's log also stores its series as columns, an attachment read
   instead of the messages where it is evidently the file's
-  (:mod:`fleet.log_series`, :func:`read_stored_series`).
+  (:mod:`fleet.log.series`, :func:`read_stored_series`).
 - The run's config is stored as metadata ``fleet.config`` (JSON), so a log
   alone is enough for ``fleet report``, ``export`` and ``plot``.
 """
@@ -32,9 +32,9 @@ from mcap.writer import CompressionType, Writer
 from bus import keys
 from bus.messages import MESSAGE_TYPES, Message, decode, json_schema, schema_name
 from fleet.config import ConfigError, FleetConfig, parse_config
-from fleet.log_series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries
-from fleet.log_series import decode as decode_series
-from fleet.mcap_scan import Integrity, Scan, ScanError, chunk_integrity, read_attachment, read_metadata, scan
+from fleet.log.series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries
+from fleet.log.series import decode as decode_series
+from fleet.log.scan import Integrity, Scan, ScanError, chunk_integrity, read_attachment, read_metadata, scan
 
 CONFIG_METADATA = "fleet.config"
 PROFILE = "fleet"
@@ -210,7 +210,7 @@ def read_config(path: str | Path) -> FleetConfig:
 
 
 def read_stored_series(path: str | Path) -> StoredSeries | None:
-    """The series a simulator stored in its log (:mod:`fleet.log_series`), if they are evidently this file's.
+    """The series a simulator stored in its log (:mod:`fleet.log.series`), if they are evidently this file's.
 
     None when the log has none (a run's, a cut one), when they are not of
     this fleet's format, or when the file holds another number of messages
@@ -241,7 +241,7 @@ def check_chunks(path: str | Path) -> Integrity | None:
 
 def scan_log(path: str | Path, wanted: Callable[[str], bool] | None = None) -> Scan:
     """All messages of a log on the topics `wanted` accepts, in log-time order
-    (a truncated log: up to the cut), in one pass (:mod:`fleet.mcap_scan`)."""
+    (a truncated log: up to the cut), in one pass (:mod:`fleet.log.scan`)."""
     with open(path, "rb") as stream:
         buffer = stream.read()
     try:

@@ -5,9 +5,9 @@ writes): mcap's Python writer costs about 2.8 us a message unchunked, this one
 about 1.2 us with zstd chunks, and its files are about a tenth of the size.
 Each :meth:`ChunkedLogWriter.flush` closes the open chunk and hands it to the
 operating system, so a SIGKILL loses at most what came since the last flush;
-readers (:mod:`fleet.mcap_scan`) read such a cut file up to its last chunk.
+readers (:mod:`fleet.log.scan`) read such a cut file up to its last chunk.
 
-The file is the fleet log format of :mod:`fleet.logfile` (the same topics,
+The file is the fleet log format of :mod:`fleet.log.reader` (the same topics,
 schemas and config metadata), except that MCAP's ``publish_time`` is the log
 time and ``sequence`` the writer's count: the sender's stamp and seq are in
 each message's header.
@@ -24,8 +24,8 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from bus import keys
 from bus.messages import MESSAGE_TYPES, json_schema, schema_name
 from fleet.config import FleetConfig
-from fleet.foxglove_schemas import json_schema_bytes
-from fleet.logfile import CONFIG_METADATA, PROFILE, open_exclusive
+from fleet.foxglove.schemas import json_schema_bytes
+from fleet.log.reader import CONFIG_METADATA, PROFILE, open_exclusive
 
 if TYPE_CHECKING:
     from foxglove._foxglove_py import BaseChannel  # what a Channel's `base` is
@@ -60,13 +60,13 @@ def foxglove_channel(context: foxglove.Context, topic: str) -> foxglove.Channel:
 class ChunkedLogWriter:
     """Writes fleet messages to an MCAP file at `path`, locked while it is written.
 
-    Same interface as :class:`fleet.logfile.LogWriter` (``add_config``,
+    Same interface as :class:`fleet.log.reader.LogWriter` (``add_config``,
     ``write_raw``, ``flush``, ``close``, ``count``).
 
     Parameters
     ----------
     path : path
-        Where to write (truncated; refused with :class:`fleet.logfile.LogLocked`
+        Where to write (truncated; refused with :class:`fleet.log.reader.LogLocked`
         if another writer holds it).
     compression : {"zstd", "lz4", "none"}
         Chunk compression.
@@ -122,7 +122,7 @@ class ChunkedLogWriter:
         self.count += 1
 
     def write_foxglove(self, topic: str, payload: bytes, log_time: int) -> None:
-        """Write a JSON-encoded message of Foxglove's own schemas (:mod:`fleet.foxglove_scene`) on a Foxglove-schema topic."""
+        """Write a JSON-encoded message of Foxglove's own schemas (:mod:`fleet.foxglove.scene`) on a Foxglove-schema topic."""
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._channels[topic] = foxglove_channel(self._context, topic)

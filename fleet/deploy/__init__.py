@@ -1,0 +1,1 @@
+"""Deployment: docker-compose files, generated fleets, credentials and TLS."""

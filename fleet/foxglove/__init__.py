@@ -1,0 +1,1 @@
+"""Foxglove: the scene messages, their JSON Schemas, and the layout."""
