@@ -37,9 +37,9 @@ from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.messages import header_instance
-from fleet.log.writer import foxglove_channel, json_channel
 from fleet.config import FleetConfig
 from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
+from fleet.log.writer import foxglove_channel, json_channel
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -221,21 +221,16 @@ def serve_log(path: str | Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PO
     `on_started(port)` is called once the server listens (the port is the one
     bound, for ``port = 0``).
     """
-    from mcap.reader import make_reader
-
-    from fleet.log.reader import iter_raw
+    from fleet.log.reader import LogReader
 
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
-    with open(path, "rb") as stream:
-        summary = make_reader(stream).get_summary()
-    if summary is None:
-        raise ValueError(f"{path}: no summary section (a log cut short, e.g. by a killed recorder): its channels' schemas are unknown")
+    log = LogReader(path)
     context = foxglove.Context()
     channels = {}
-    for channel in summary.channels.values():
-        schema = summary.schemas.get(channel.schema_id)
-        fox_schema = foxglove.Schema(name=schema.name, encoding=schema.encoding, data=schema.data) if schema is not None else None
+    for channel in log.channels():  # LogError (a ValueError) for a log without a summary
+        fox_schema = (foxglove.Schema(name=channel.schema_name, encoding=channel.schema_encoding, data=channel.schema_data)
+                      if channel.schema_name else None)
         channels[channel.topic] = foxglove.Channel(channel.topic, message_encoding=channel.message_encoding, schema=fox_schema,
                                                    context=context)
     server = foxglove.start_server(name=f"fleet replay {Path(path).name}", host=host, port=port, context=context)
@@ -245,7 +240,7 @@ def serve_log(path: str | Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PO
     start_log: int | None = None
     start_wall = time.monotonic()
     try:
-        for topic, payload, log_time, _publish_time in iter_raw(path):
+        for topic, payload, log_time, _publish_time in log.raw():
             channel = channels.get(topic)
             if channel is None:
                 continue

@@ -101,6 +101,9 @@ class Child:
         return "\n".join(text[-lines:])
 
 
+RESOLVED_CONFIG = "config.toml"  # the run's resolved config, in its process logs' folder
+
+
 @dataclass
 class UpResult:
     """How ``fleet up`` ended."""
@@ -116,17 +119,18 @@ def plan(
     out: Path,
     log_dir: Path,
     speed: float,
-    duration: float | None,
-    hub: str | None,
     only: set[str] | None,
     connect: tuple[str, ...] = (),
-    extra: tuple[str, ...] = (),
     instance: int | None = None,
     start_timeout: float | None = None,
     secrets: Path | None = None,
     foxglove: str | None = None,
 ) -> list[Child]:
     """The processes to start, in start order. `only` holds roles and/or vehicle names.
+
+    `config_path` is the run's resolved config (:func:`write_resolved`):
+    every process reads the config that runs, the command line's flags
+    (duration, faults, hub) applied once, by the launcher.
 
     With `foxglove` (``HOST:PORT``) a ``foxglove`` process serves the run live
     to Foxglove (:mod:`agents.foxglove_view`).
@@ -137,14 +141,11 @@ def plan(
     included, connects with its own file from it.
     """
     base = [sys.executable, "-m", "fleet", "agent"]
-    common = ["--speed", repr(speed)] + (["--duration", repr(duration)] if duration is not None else [])
+    common = ["--speed", repr(speed)]
     if instance is not None:
         common += ["--instance", str(instance)]
-    if hub:
-        common += ["--hub", hub]
     for endpoint in connect:
         common += ["--connect", endpoint]
-    common += list(extra)  # e.g. fault flags, which every process must know (the recorder logs them)
     if secrets is not None:
         common += ["--secrets", str(secrets)]
     children: list[Child] = []
@@ -154,7 +155,7 @@ def plan(
             children.append(Child(name, role, base + [role, str(config_path)] + extra + common, log_dir / f"{name}.log"))
 
     if config.bus.mode == "client":
-        router = [sys.executable, "-m", "fleet", "router", str(config_path)] + (["--hub", hub] if hub else [])
+        router = [sys.executable, "-m", "fleet", "router", str(config_path)]
         if instance is not None:
             router += ["--instance", str(instance)]
         if secrets is not None:
@@ -176,6 +177,20 @@ def plan(
     recording = any(c.role == "recorder" for c in children)
     add("world", "world", start_timeout_arg + (["--wait-for-recorder"] if recording else []))
     return children
+
+
+def write_resolved(config: FleetConfig, log_dir: Path) -> Path:
+    """Write the run's resolved config (every flag applied) as TOML into `log_dir`, for the run's processes; its path.
+
+    It reads back as `config` itself (every field, defaults included: a child needs nothing else).
+    """
+    import tomli_w
+
+    log_dir.mkdir(parents=True, exist_ok=True)
+    path = log_dir / RESOLVED_CONFIG
+    path.write_text("# the run's config as the launcher resolved it (fleet up's flags applied): what its processes run\n"
+                    + tomli_w.dumps(config.model_dump(mode="json", exclude_none=True)))
+    return path
 
 
 def start(child: Child, parent: ParentPipe | None = None) -> None:

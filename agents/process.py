@@ -12,18 +12,26 @@ hears (the world makes one up), so two runs of the same name never mix.
 from __future__ import annotations
 
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from agents import recorder, reference, vehicle, world
 from agents.common import FINISHED, RunWatch, Stop, die_with_launcher, stop_on_signals
-from agents.scheduling import check_nice, check_rt_priority, lower_priority, realtime_threads, use_realtime
+from agents.scheduling import (
+    check_nice,
+    check_rt_priority,
+    lower_priority,
+    realtime_threads,
+    use_realtime,
+)
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock, SystemClock
 from bus.messages import WORLD_SYSID, Heartbeat, decode
-from bus.settings import BusSettings
 from fleet.config import FleetConfig
+from fleet.core.plant import Plant
+from fleet.log import LogWriter
 
 ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
 VIEW_NICENESS = 10  # the foxglove process's nice increment
@@ -67,14 +75,33 @@ def adopt_instance(bus: Bus, run: str, clock: Clock, stop: Stop, timeout: float)
 ROLE_CALLBACKS = {"vehicle": "transport", "recorder": "queue"}
 
 
+@dataclass(frozen=True)
+class ProcessParts:
+    """What a process is made of, built for it by :mod:`fleet.wiring` from the run's config.
+
+    Attributes
+    ----------
+    open_bus : callable
+        ``open_bus(callbacks)`` opens a session on the run's transport, its
+        subscribers' callbacks run as `callbacks` says (see :data:`ROLE_CALLBACKS`).
+    plant : Plant
+        What the world moves the vehicles with.
+    open_log : callable
+        ``open_log(path)``: the recorder's log writer at `path`.
+    """
+
+    open_bus: Callable[[str], Bus]
+    plant: Plant
+    open_log: Callable[[str | Path], LogWriter]
+
+
 def run_role(
     role: str,
     config: FleetConfig,
-    settings: BusSettings,
+    parts: ProcessParts,
     vehicle_name: str | None = None,
     out: str | Path = "run.mcap",
     speed: float = 1.0,
-    duration: float | None = None,
     start_timeout: float = 30.0,
     wait_for_recorder: bool = False,
     instance: int | None = None,
@@ -83,7 +110,7 @@ def run_role(
     nice: int = 0,
     rt_priority: int = 0,
 ) -> RoleResult:
-    """Open the bus, run `role` until the run ends or a signal stops it.
+    """Open the bus, run `role` until the run ends (``run.duration`` of `config`) or a signal stops it.
 
     `nice` (0 to 19) lowers this process's CPU priority by that much, before
     any thread starts: ``fleet up --vehicle-nice`` gives it to the vehicles, so
@@ -112,13 +139,11 @@ def run_role(
         use_realtime(rt_priority)  # before the bus opens: Zenoh's threads inherit it
     stop = stop_on_signals()
     die_with_launcher()
-    from bus.zenoh_bus import ZenohBus  # only processes that talk load zenoh
-
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree
     run = config.run.name
-    with ZenohBus(settings, callbacks=ROLE_CALLBACKS.get(role, "thread")) as bus:
+    with parts.open_bus(ROLE_CALLBACKS.get(role, "thread")) as bus:
         if role == "world":
-            stats = world.run(config, bus, clock, stop, speed=speed, duration=duration, start_timeout=start_timeout,
+            stats = world.run(config, bus, clock, parts.plant, stop, speed=speed, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
             if rt_priority:
@@ -130,7 +155,9 @@ def run_role(
             return RoleResult(0, summary)
         view = None
         if role == "foxglove":
-            from agents import foxglove_view  # only this process serves Foxglove: the others never load the SDK's server
+            from agents import (
+                foxglove_view,  # only this process serves Foxglove: the others never load the SDK's server
+            )
 
             host, port = foxglove_address if foxglove_address is not None else (foxglove_view.DEFAULT_HOST, foxglove_view.DEFAULT_PORT)
             # listening before the run starts, at full priority (on a loaded machine a niced start can miss a short
@@ -156,7 +183,7 @@ def run_role(
             shown = foxglove_view.run(config, bus, clock, stop, instance=instance, view=view)
             return RoleResult(0, f"foxglove: served {shown.served} messages and {shown.scenes} scenes at ws://{host}:{view.port}")
         if role == "recorder":
-            rec = recorder.RecorderAgent(config, bus, clock, out, instance=instance)
+            rec = recorder.RecorderAgent(config, bus, clock, parts.open_log(out), instance=instance)
             stats = rec.run(stop)
             return RoleResult(0, f"recorder: {stats.written} messages to {out} ({rec.ended or 'stopped'})")
         car = vehicle.VehicleAgent(config, str(vehicle_name), bus, clock, speed, instance)

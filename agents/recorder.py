@@ -2,8 +2,8 @@
 
 Subscribes to ``fleet/{run}/**`` and writes each payload unchanged, with
 ``log_time`` = its arrival (wall ns); the sender's stamp and seq are in the
-payload's header. It writes through foxglove-sdk's Rust MCAP writer
-(:class:`fleet.log.writer.ChunkedLogWriter`, zstd chunks) and closes a chunk
+payload's header. It writes through the log writer it is given (the run's:
+:class:`fleet.log.writer.McapLogWriter`, zstd chunks) and closes a chunk
 every ``flush_period`` seconds, so a SIGKILL loses at most about that much;
 SIGINT/SIGTERM finalize the log, and so
 does the end of the run (the world's ``finished``), after :data:`LINGER` s for
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from pathlib import Path
 
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater
 from bus import keys
@@ -25,8 +24,8 @@ from bus.clock import Clock
 from bus.link import Sender
 from bus.messages import COMPID_RECORDER, RECORDER_SYSID, instance_test
 from fleet.config import FleetConfig
-from fleet.log.writer import ChunkedLogWriter
 from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
+from fleet.log import LogWriter
 
 ROUTES_KEPT = 1 << 16  # keys whose parse the recorder keeps (a run has a few per process)
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
@@ -50,17 +49,17 @@ class RecorderStats:
 
 
 class RecorderAgent:
-    """Writes what it hears to `out` over an injected bus and clock."""
+    """Writes what it hears to an injected log writer, over an injected bus and clock (it closes the writer)."""
 
     def __init__(
-        self, config: FleetConfig, bus: Bus, clock: Clock, out: str | Path, flush_period: float = 0.5, instance: int = 0
+        self, config: FleetConfig, bus: Bus, clock: Clock, writer: LogWriter, flush_period: float = 0.5, instance: int = 0
     ) -> None:
         self.config = config
         self.instance = instance
         self.bus = bus
         self.clock = clock
         self.flush_period = flush_period
-        self.writer = ChunkedLogWriter(out)
+        self.writer = writer
         self.writer.add_config(config)
         self.writer.flush()
         # a run has a few keys per process: each parsed once into what filing it needs (bounded, so that junk
@@ -188,6 +187,6 @@ class RecorderAgent:
                 self.writer.close()
 
 
-def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, out: str | Path, instance: int = 0) -> RecorderStats:
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, writer: LogWriter, instance: int = 0) -> RecorderStats:
     """Record until `stop` is set or the run ends, then finalize the log."""
-    return RecorderAgent(config, bus, clock, out, instance=instance).run(stop)
+    return RecorderAgent(config, bus, clock, writer, instance=instance).run(stop)

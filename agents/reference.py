@@ -12,7 +12,8 @@ from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver, Sender
-from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Clock as ClockMessage
+from bus.messages import COMPID_CONTROLLER, WORLD_SYSID
+from bus.messages import Clock as ClockMessage
 from fleet.config import FleetConfig
 
 

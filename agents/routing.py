@@ -5,27 +5,26 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from agents.common import RunWatch, die_with_launcher, stop_on_signals
+from bus.base import Bus
 from bus.clock import SystemClock
-from bus.settings import BusSettings
 from fleet.config import FleetConfig
 
 LINGER = 2.0  # s the router stays up after the run ended, so that everyone hears the end through it
 
 
 def run_router(
-    settings: BusSettings, config: FleetConfig | None = None, instance: int | None = None,
+    open_bus: Callable[[], Bus], listen: tuple[str, ...], config: FleetConfig | None = None, instance: int | None = None,
     say: Callable[[str], None] = print,
 ) -> None:
-    """Route until SIGINT/SIGTERM, or, given `config`, until :data:`LINGER` s after its run ended."""
+    """Route until SIGINT/SIGTERM, or, given `config`, until :data:`LINGER` s after its run ended.
+
+    `open_bus()` opens the router's session (:func:`fleet.wiring.open_bus`), listening on `listen`.
+    """
     stop = stop_on_signals()
     die_with_launcher()
-    from bus.zenoh_bus import ZenohBus, log_access_denials  # only processes that talk load zenoh
-
-    if settings.secured:
-        log_access_denials()  # what the access-control list stops, where the operator looks: the router's log
     clock = SystemClock()
-    with ZenohBus(settings) as bus:
-        say(f"zenoh router listening on {', '.join(settings.listen)}")
+    with open_bus() as bus:
+        say(f"zenoh router listening on {', '.join(listen)}")
         if config is None:
             while not stop.wait(1.0):
                 pass

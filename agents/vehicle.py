@@ -36,16 +36,23 @@ import numpy as np
 
 from agents.alarm import Alarm
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
-from fleet.sim.controller import Decision, VehicleController
 from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock
 from bus.faults import LinkFaults
 from bus.link import LinkPublisher, LinkReceiver, Sender
-from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, Heartbeat, Pose, RefVel, WorldPose
+from bus.messages import (
+    COMPID_CONTROLLER,
+    WORLD_SYSID,
+    Heartbeat,
+    Pose,
+    RefVel,
+    WorldPose,
+)
 from fleet.config import FleetConfig
 from fleet.core.limits import saturation_event
 from fleet.core.safety import CLEARED_EVENT, INFEASIBLE_EVENT, StallWatch, stall_detail
+from fleet.sim.controller import Decision, VehicleController
 
 
 @dataclass
@@ -108,7 +115,7 @@ class VehicleAgent:
                 receiver = LinkReceiver(key, kind, sysids[leader], future_tolerance_ns=future, instance=instance)
                 self.receivers[key] = (receiver, leader)
                 link.receivers[kind] = receiver
-                faults = LinkFaults(config.faults, leader, name, kind)
+                faults = LinkFaults(config.link_faults(leader, name), leader, name, kind)
                 if faults:
                     self.faults[key] = faults
             self.links[leader] = link

@@ -1,10 +1,9 @@
 """The world process: integrates every vehicle's kinematics, paced to the wall clock.
 
 Every ``dt`` it advances all vehicles with their latest commands (zero-order
-hold) using the core's exact unicycle step; with ``[limits]`` each vehicle's
-velocities follow its command no faster than its limits allow, as a plant's
-do (:func:`fleet.core.limits.plant_velocity`, the simulator's own step); every control period it publishes
-the clock and each vehicle's measured pose. A vehicle whose latest command is
+hold) through its injected plant (:class:`fleet.core.plant.Plant`, the
+simulator's own: unicycles within their actuator limits); every control
+period it publishes the clock and each vehicle's measured pose. A vehicle whose latest command is
 older than ``run.command_timeout`` (simulated) is stopped (v = omega = 0) and
 an event says so; it resumes when fresh commands come back. A command is as
 old as the measurement it answers (its header ``t``, the pose's): a vehicle
@@ -27,8 +26,7 @@ from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver, RowPublisher, Sender
 from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat, decode
 from fleet.config import FleetConfig
-from fleet.core.kinematics import integrate_unicycle
-from fleet.core.limits import plant_velocity
+from fleet.core.plant import Plant, PlantState
 from fleet.core.safety import sense
 
 
@@ -49,16 +47,14 @@ class WorldStats:
 class WorldAgent:
     """The world over an injected bus and clock."""
 
-    def __init__(
-        self, config: FleetConfig, bus: Bus, clock: Clock, speed: float = 1.0, duration: float | None = None, instance: int = 0
-    ) -> None:
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, plant: Plant, speed: float = 1.0, instance: int = 0) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
         self.config = config
         self.bus = bus
         self.clock = clock
         self.speed = speed
-        self.duration = config.run.duration if duration is None else duration
+        self.duration = config.run.duration
         run = config.run.name
         self.names = config.graph.vehicles
         self.pose = np.array([v.pose for v in config.vehicles], dtype=float)
@@ -82,7 +78,7 @@ class WorldAgent:
         bus.subscribe(keys.heartbeats(run), self._on_heartbeat)
         sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
         self._safety = config.safety.params if config.safety is not None else None
-        self._limits = config.actuator_limits
+        self.plant = plant
         self.applied = np.zeros((len(self.names), 2))  # the velocities each vehicle moves with
         self._sysid_column = np.array([config.sysids[name] for name in self.names], dtype=float)
         self.pose_out = RowPublisher(bus, [keys.world_pose(run, name) for name in self.names], "world_pose", sender, clock)
@@ -164,14 +160,14 @@ class WorldAgent:
             self._event(self.names[index], "command_timeout", f"no command on a measurement of the last {timeout:g} s: stopped")
         command = np.where(self.stopped[:, None], 0.0, self.command)
         dt = self.config.run.dt
-        self.applied = command if self._limits is None else plant_velocity(self.applied, command, self._limits, dt)
-        self.pose = integrate_unicycle(self.pose, self.applied[:, 0], self.applied[:, 1], dt)
+        self.pose, self.applied = self.plant.step(PlantState(self.pose, self.applied), command, dt)
 
     def publish(self) -> None:
         """Publish the clock and every measured pose at the current time."""
         self.clock_out.send_message({"speed": self.speed, "running": True}, self.t)
         sensed = self._sensed()
-        self.pose_out.send(self.t, [pose + [seen] for pose, seen in zip(self.pose.tolist(), sensed)])
+        measured = self.plant.measure(PlantState(self.pose, self.applied))
+        self.pose_out.send(self.t, [pose + [seen] for pose, seen in zip(measured.tolist(), sensed)])
         self.heart.rates.tx += 1 + len(self.names)
 
     def _sensed(self) -> list[list[list[float]]]:
@@ -179,8 +175,8 @@ class WorldAgent:
         sensed: list[list[list[float]]] = [[] for _ in self.names]
         if self._safety is None:
             return sensed
-        moving = np.where(self.stopped[:, None], 0.0, self.command) if self._limits is None else self.applied
-        seen = sense(self.pose, moving, self._safety.sensing_range)
+        moving = self.plant.moving(PlantState(self.pose, self.applied), np.where(self.stopped[:, None], 0.0, self.command))
+        seen = sense(self.plant.measure(PlantState(self.pose, self.applied)), moving, self._safety.sensing_range)
         rows = np.concatenate([seen.offset, seen.heading[:, None], seen.speed, self._sysid_column[seen.other][:, None]], axis=1).tolist()
         for owner, row in zip(seen.owner.tolist(), rows):
             sensed[owner].append(row)
@@ -234,8 +230,7 @@ class WorldAgent:
         self.stats.never_heard = silent
 
 
-def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, speed: float = 1.0,
-        duration: float | None = None, start_timeout: float = 30.0, wait_for_recorder: bool = False,
-        instance: int = 0) -> WorldStats:
-    """Run the world until the duration is reached or `stop` is set."""
-    return WorldAgent(config, bus, clock, speed, duration, instance).run(stop, start_timeout, wait_for_recorder)
+def run(config: FleetConfig, bus: Bus, clock: Clock, plant: Plant, stop: Stop, speed: float = 1.0, start_timeout: float = 30.0,
+        wait_for_recorder: bool = False, instance: int = 0) -> WorldStats:
+    """Run the world until ``run.duration`` is reached or `stop` is set."""
+    return WorldAgent(config, bus, clock, plant, speed, instance).run(stop, start_timeout, wait_for_recorder)

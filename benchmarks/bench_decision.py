@@ -18,10 +18,10 @@ import json
 import time
 from pathlib import Path
 
-from fleet.sim.controller import VehicleController
 from bus.messages import Header, Pose, RefVel, WorldPose
 from fleet.config import load_config
 from fleet.core.one_follower import handles
+from fleet.sim.controller import VehicleController
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 

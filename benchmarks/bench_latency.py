@@ -32,6 +32,7 @@ import threading
 import time
 from pathlib import Path
 
+import null_vehicle  # beside this file (the script's folder is on sys.path)
 import numpy as np
 import zenoh  # the raw baseline only; fleet itself talks through bus/
 
@@ -42,10 +43,8 @@ from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime, zenoh_config
 from fleet.config import parse_config
-from fleet.foxglove.layout import layout_topics
 from fleet.deploy.generate import dump_toml
-
-import null_vehicle  # beside this file (the script's folder is on sys.path)
+from fleet.foxglove.layout import layout_topics
 
 PONGER = """
 import json, sys, threading, zenoh

@@ -27,13 +27,15 @@ import threading
 import time
 from pathlib import Path
 
+from bench_latency import (
+    cpu_seconds,  # beside this file (the script's folder is on sys.path)
+)
+
 from bus.messages import encode_fields
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime
 from fleet.deploy.generate import dump_toml, tree_config_data
-from fleet.log.reader import iter_records
-
-from bench_latency import cpu_seconds  # beside this file (the script's folder is on sys.path)
+from fleet.log.reader import LogReader
 
 TOPICS = 20
 
@@ -85,7 +87,7 @@ def one_rate(rate: int, seconds: float, tmp: Path, kill_after: float | None = No
             publish_s = time.perf_counter() - start
             if kill_after is not None:
                 recorder.wait(timeout=30)
-                written = sum(1 for r in iter_records(out) if r.kind == "pose")  # the cut file, up to its last chunk
+                written = sum(1 for r in LogReader(out).records() if r.kind == "pose")  # the cut file, up to its last chunk
                 return {"rate_target": rate, "published_per_s": count / publish_s, "written": written, "sent": count,
                         "lost": count - written, "lost_s": (count - written) / rate, "killed_after_s": publish_s}
             time.sleep(1.0)
@@ -97,7 +99,7 @@ def one_rate(rate: int, seconds: float, tmp: Path, kill_after: float | None = No
         finally:
             if recorder.poll() is None:
                 recorder.kill()
-    written = sum(1 for r in iter_records(out) if r.kind == "pose")
+    written = sum(1 for r in LogReader(out).records() if r.kind == "pose")
     return {
         "rate_target": rate,
         "published_per_s": count / publish_s,

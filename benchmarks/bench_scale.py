@@ -32,16 +32,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import null_vehicle  # beside this file (the script's folder is on sys.path)
 import numpy as np
 
 from bus.zenoh_bus import use_fleet_runtime
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.deploy.generate import dump_toml, tree_config_data
-from fleet.log.reader import iter_records
+from fleet.log.reader import LogReader
 from fleet.sim.simulator import Simulation
-
-import null_vehicle  # beside this file (the script's folder is on sys.path)
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -92,7 +91,7 @@ def logged_pct(out: Path) -> float:
     """Percent of the messages sent that the log holds: per topic and sender incarnation, the records over
     the highest sequence number seen + 1 (each publisher numbers its messages 0, 1, 2, ...)."""
     seqs: dict[tuple[str, int], list[int]] = {}
-    for record in iter_records(out):
+    for record in LogReader(out).records():
         header = getattr(record.message, "header", None)
         if header is not None:
             seqs.setdefault((record.topic, header.boot), []).append(header.seq)

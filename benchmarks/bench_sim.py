@@ -29,15 +29,17 @@ import tempfile
 import time
 
 import numpy as np
+from fused_step import (
+    fused_run,  # beside this file (the script's folder is on sys.path)
+)
 
 from fleet.analysis import load_run
-from fleet.log.writer import ChunkedLogWriter
 from fleet.config import FleetConfig, parse_config
 from fleet.deploy.generate import dump_toml, tree_config_data
-from fleet.sim.to_log import SnapshotLogger, simulate_to_log
+from fleet.log.writer import McapLogWriter
 from fleet.sim.simulator import Simulation, Snapshot
-
-from fused_step import fused_run  # beside this file (the script's folder is on sys.path)
+from fleet.sim.snapshot_log import SnapshotLogger
+from fleet.sim.to_log import simulate_to_log
 
 
 def bare_unicycle_loop(n: int, steps: int, dt: float) -> float:
@@ -76,7 +78,7 @@ def log_writing_alone(config: FleetConfig, snapshots: list[Snapshot], path: str)
     """Seconds to write a run's log from its `snapshots`, in this process, without stepping: what the
     log's second process does beside the stepping, so a lower bound of ``fleet sim`` however fast it steps."""
     start = time.perf_counter()
-    with ChunkedLogWriter(path) as writer:
+    with McapLogWriter(path) as writer:
         writer.add_config(config)
         logger = SnapshotLogger(writer, config)
         for snapshot in snapshots:

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 
+from agents.world import WorldAgent
 from bus import keys
 from bus.clock import SystemClock
 from bus.link import LinkPublisher
@@ -36,8 +37,8 @@ from bus.memory import MemoryBus
 from bus.messages import COMPID_CONTROLLER, decode, encode_fields
 from fleet.config import FleetConfig, parse_config
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.plant import UnicyclePlant
 from fleet.deploy.generate import tree_config_data
-from agents.world import WorldAgent
 
 STEPS = 5  # world steps a control period (dt = 0.01 s, 20 Hz control)
 INSTANCE = 7
@@ -60,7 +61,7 @@ def commands(config: FleetConfig, period: int, clock: SystemClock, boot: int) ->
 
 def world_round(config: FleetConfig, periods: int, clock: SystemClock) -> float:
     """Seconds of the world's own work a control period (its inputs made beforehand, outside the timing)."""
-    world = WorldAgent(config, SilentBus(), clock, instance=INSTANCE)
+    world = WorldAgent(config, SilentBus(), clock, UnicyclePlant(config.actuator_limits), instance=INSTANCE)
     boot = clock.wall_ns()
     n = len(config.graph.vehicles)
     share = -(-n // STEPS)
@@ -101,7 +102,7 @@ def baseline_round(config: FleetConfig, periods: int, clock: SystemClock) -> flo
 
 def publishers_round(config: FleetConfig, periods: int, clock: SystemClock) -> tuple[float, float]:
     """Seconds a publication of every pose: one publisher per vehicle, and the world's own (one call)."""
-    world = WorldAgent(config, SilentBus(), clock, instance=INSTANCE)
+    world = WorldAgent(config, SilentBus(), clock, UnicyclePlant(config.actuator_limits), instance=INSTANCE)
     run = config.run.name
     one_each = [LinkPublisher(world.bus, keys.world_pose(run, name), "world_pose", world.pose_out.sender, clock)
                 for name in config.graph.vehicles]

@@ -26,14 +26,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from bench_sim import (
+    bare_unicycle_loop,  # beside this file (the script's folder is on sys.path)
+)
+from fused_step import fused_inputs, fused_run
 from numpy.typing import NDArray
 
 from fleet.config import FleetConfig, parse_config
 from fleet.core.error_coordinates import wrap_angle
 from fleet.deploy.generate import tree_config_data
-
-from bench_sim import bare_unicycle_loop  # beside this file (the script's folder is on sys.path)
-from fused_step import fused_inputs, fused_run
 
 HERE = Path(__file__).resolve().parent
 Loop = Callable[..., None]

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from fleet.config import FleetConfig
 from fleet.core.control import Coupling
 from fleet.core.estimators import Estimator
+from fleet.core.laws import PAPER
 from fleet.core.reference import ReferenceState
 
 _TWO_PI = 2.0 * np.pi
@@ -96,7 +97,7 @@ def fused_inputs(config: FleetConfig) -> FusedInputs:
     """
     graph = config.graph
     n, edges, law = graph.n_vehicles, graph.arrays, config.law
-    if not (law.law == "consensus" and law.tracking == "paper" and law.feedforward == "estimate"
+    if not (law.law == "consensus" and law.tracking is PAPER and law.feedforward == "estimate"
             and law.coupling is Coupling.DIFFUSIVE and law.estimator is Estimator.FEEDFORWARD):
         raise ValueError("the fused step covers the consensus law (15), diffusive coupling, with the feedforward estimator")
     if config.faults or config.safety is not None or config.run.control_every != 1:

@@ -28,15 +28,15 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-WORLD = "world"
-RECORDER = "recorder"
-FOXGLOVE = "foxglove"  # the live view's process (its credentials, its log)
-LAUNCHER = "launcher"  # `fleet up` itself (its credentials: what the live table hears)
-ROUTER = "router"  # the Zenoh router `fleet up` starts (its log, its restarts)
-# names of processes other than vehicles: a vehicle so named would share their credentials, log and restarts
-RESERVED_NAMES = (WORLD, RECORDER, FOXGLOVE, LAUNCHER, ROUTER)
+# the process names, re-exported: a key is built as keys.pose(run, keys.WORLD)
+from fleet.core.names import FOXGLOVE as FOXGLOVE
+from fleet.core.names import LAUNCHER as LAUNCHER
+from fleet.core.names import NAME_PATTERN, RESERVED_NAMES
+from fleet.core.names import RECORDER as RECORDER
+from fleet.core.names import ROUTER as ROUTER
+from fleet.core.names import WORLD as WORLD
+
 VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat", "link", "event", "decision")
-NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
 _NAME = re.compile(NAME_PATTERN)
 
 

@@ -26,7 +26,15 @@ from pydantic import ValidationError
 from bus.base import Bus
 from bus.clock import Clock
 from bus.latency import LatencyHistogram
-from bus.messages import MESSAGE_TYPES, ROW_KINDS, Header, Message, decode, encode_fields, encode_rows
+from bus.messages import (
+    MESSAGE_TYPES,
+    ROW_KINDS,
+    Header,
+    Message,
+    decode,
+    encode_fields,
+    encode_rows,
+)
 
 MAX_PAYLOAD = 64 * 1024  # bytes; larger payloads are dropped unparsed
 

@@ -7,8 +7,6 @@ import re
 import socket
 from dataclasses import dataclass
 
-from fleet.config import BusConfig
-
 # Batches a router's data queue holds on each link (Zenoh's default: 2). Under congestion a message waits 1 ms for
 # room and is then dropped: at N = 100 through a router on two cores (bench_scale.py, 2026-12-18) the log held
 # 84.3-88.9 % of what was sent in four runs and 56-164 world ticks were late; with 8 batches 99.9-100.0 % in five
@@ -51,39 +49,6 @@ def from_secrets(data: dict) -> BusSettings:
 
     return BusSettings(str(data.get("mode", "client")), tuple(data.get("listen", {}).get("endpoints", [])),
                        tuple(data.get("connect", {}).get("endpoints", [])), False, json.dumps(data))
-
-
-def settings_for(
-    bus: BusConfig,
-    role: str,
-    connect: list[str] | tuple[str, ...] = (),
-    listen: list[str] | tuple[str, ...] = (),
-    hub: str | None = None,
-) -> BusSettings:
-    """Settings of a process of `role` under a config's ``[bus]`` table.
-
-    Command-line ``connect``/``listen`` endpoints are added to the config's;
-    ``hub`` overrides ``bus.hub``.
-
-    - router: listens on the hub.
-    - peer mode: the world listens on the hub; the others listen on an
-      ephemeral port and connect to the hub (gossip builds the mesh). The
-      port is on loopback for a loopback hub (nothing leaves the host), on
-      every interface otherwise: peers on other hosts must reach it, since
-      Zenoh peers do not relay between each other.
-    - client mode: everyone connects to the hub, where a router runs.
-    """
-    hub = hub or bus.hub
-    extra_connect = tuple(bus.connect) + tuple(connect)
-    extra_listen = tuple(bus.listen) + tuple(listen)
-    if role == "router":
-        return BusSettings("router", (hub,) + extra_listen, extra_connect, bus.multicast)
-    if bus.mode == "client":
-        return BusSettings("client", (), (hub,) + extra_connect, bus.multicast)
-    if role == "world":
-        return BusSettings("peer", (hub,) + extra_listen, extra_connect, bus.multicast)
-    ephemeral = EPHEMERAL_LOOPBACK if is_loopback(hub) else EPHEMERAL_ANY
-    return BusSettings("peer", extra_listen or (ephemeral,), (hub,) + extra_connect, bus.multicast)
 
 
 def is_loopback(endpoint: str) -> bool:

@@ -21,10 +21,17 @@ from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
 from fleet.log.columns import Columns, decode_columns
 from fleet.log.completeness import LogCompleteness, log_completeness
-from fleet.log.integrity import LogIntegrity, how_it_ended, integrity_of, integrity_with_clock, sim_time, world_clock
+from fleet.log.integrity import (
+    LogIntegrity,
+    how_it_ended,
+    integrity_of,
+    integrity_with_clock,
+    sim_time,
+    world_clock,
+)
 from fleet.log.integrity import complete as complete_integrity
+from fleet.log.reader import LogReader, LogRecord
 from fleet.log.series import StoredSeries
-from fleet.log.reader import LogRecord, check_chunks, read_config, read_stored_series, scan_log
 
 Array = NDArray[np.float64]
 
@@ -149,18 +156,19 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
         Use a simulator's stored series where the log has them (False: always
         the messages).
     """
-    config = read_config(path)
+    log = LogReader(path)
+    config = log.config()
     names = set(config.graph.vertex_names)
-    columns = read_stored_series(path) if stored else None
+    columns = log.stored_series() if stored else None
     if columns is not None and set(columns.names) == names:
         run = run_from_series(config, columns, velocities)  # a simulator's log: its columns, no message decoded
         # the columns are checked by their own CRC; the messages' state too, by the chunks' (a scan only if one fails)
-        whole = check_chunks(path)
-        integrity = complete_integrity(config, whole.last_ns, simulated=True) if whole is not None else integrity_of(scan_log(path), config)
+        whole = log.chunk_integrity()
+        integrity = complete_integrity(config, whole.last_ns, simulated=True) if whole is not None else integrity_of(log.scan(), config)
         return replace(run, integrity=integrity)
     # every message is scanned (the log's completeness counts them all); without velocities the commands
     # are not decoded (a third of a big log); refvel is kept for link reports
-    found = scan_log(path)
+    found = log.scan()
     topics = []
     for name in found.topics:
         try:

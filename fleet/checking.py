@@ -7,7 +7,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from fleet.config import FleetConfig
-from fleet.core.certificate import Certificate, Excitation, certify, persistence_of_excitation
+from fleet.core.certificate import (
+    Certificate,
+    Excitation,
+    certify,
+    persistence_of_excitation,
+)
 from fleet.core.formation import steady_formation
 
 PE_SAMPLE_DT = 0.01  # s
@@ -95,13 +100,12 @@ def _safety_conflict(config: FleetConfig, times: np.ndarray) -> tuple[float | No
 
 def check_config(config: FleetConfig) -> CheckResult:
     """Certificate of the config's graph and gains, and condition (8) over its run."""
-    ctrl = config.controller
     times = np.arange(0.0, config.run.duration + 0.5 * PE_SAMPLE_DT, PE_SAMPLE_DT)
     reference = config.reference_model.state(times)
     v_min = float(reference.v.min())
     if config.graph.has_body_frame:  # each follower tracks its own place, which on the inner side of a turn is slower
         v_min = min(v_min, _slowest_place(config, times))
-    certificate = certify(config.graph, ctrl.law, ctrl.c1, ctrl.c2, ctrl.coupling, ctrl.tracking, ctrl.c3, v_min)
+    certificate = certify(config.graph, config.law, v_min)
     omega = reference.omega
     excitation = persistence_of_excitation(omega, PE_SAMPLE_DT, config.check.pe_window, config.check.pe_threshold)
     spacing, conflict = _safety_conflict(config, times)

@@ -10,8 +10,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display on servers and CI
 
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
 from fleet.analysis import RunLog, link_lost_intervals  # noqa: E402
 
@@ -114,14 +114,8 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
             ax.legend(fontsize=8)
     ax_v.set_title("forward speed")
     ax_w.set_title("turn rate")
-    ctrl = config.controller
-    if ctrl.tracking == "kanayama":
-        law = "Kanayama's law" if ctrl.law == "basic" else (
-            f"Kanayama's law with consensus, {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator")
-        gains = f"c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}, c3 = {ctrl.c3:g}"
-    else:
-        law = "basic FTC (13)" if ctrl.law == "basic" else f"consensus FTC (15), {ctrl.coupling.value} coupling, {ctrl.estimator.value} estimator"
-        gains = f"c1 = {ctrl.c1:g}, c2 = {ctrl.c2:g}"
+    law = config.law.tracking.label(config.law)
+    gains = config.law.tracking.gains(config.law)
     fig.suptitle(f"{config.run.name}: {law}, {gains}")
     fig.savefig(out, dpi=110)
     plt.close(fig)

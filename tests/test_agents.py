@@ -12,7 +12,6 @@ from conftest import config_dict
 from e2e import wait_for
 
 from agents.common import Inbox
-from fleet.sim.controller import VehicleController
 from agents.vehicle import VehicleAgent
 from agents.world import WorldAgent
 from bus import keys
@@ -20,6 +19,8 @@ from bus.clock import ManualClock
 from bus.memory import MemoryBus
 from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
 from fleet.config import parse_config
+from fleet.core.plant import UnicyclePlant
+from fleet.sim.controller import VehicleController
 from fleet.sim.simulator import Simulation
 
 
@@ -265,7 +266,7 @@ def test_world_stops_a_vehicle_whose_commands_answer_old_measurements_and_resume
     data["run"].update(duration=2.0, command_timeout=0.5)
     config = parse_config(data)
     network = MemoryBus()
-    world = WorldAgent(config, network.sibling(), ManualClock(), speed=1.0)
+    world = WorldAgent(config, network.sibling(), ManualClock(), UnicyclePlant(config.actuator_limits), speed=1.0)
     talker = network.sibling()
     events: list[dict] = []
     talker.subscribe(keys.world_event("triangle"), lambda k, p: events.append(json.loads(p)))
@@ -297,7 +298,7 @@ def test_world_holds_commands_and_stops_silent_vehicles() -> None:
     config = parse_config(data)
     network = MemoryBus()
     clock = ManualClock()
-    world = WorldAgent(config, network.sibling(), clock, speed=1.0)
+    world = WorldAgent(config, network.sibling(), clock, UnicyclePlant(config.actuator_limits), speed=1.0)
     talker = network.sibling()
     events: list[dict] = []
     talker.subscribe(keys.world_event("triangle"), lambda k, p: events.append(json.loads(p)))
@@ -356,7 +357,7 @@ def test_the_world_hears_every_cmd_on_one_subscription_and_drops_keys_of_no_vehi
     config = parse_config(config_dict("triangle"))
     network = MemoryBus()
     bus = network.sibling()
-    world = WorldAgent(config, bus, ManualClock())
+    world = WorldAgent(config, bus, ManualClock(), UnicyclePlant(config.actuator_limits))
     assert bus.subscriptions == ("fleet/triangle/*/cmd", keys.heartbeats("triangle"))
     talker = network.sibling()
     talker.publish(keys.cmd("triangle", "v2"), encode_fields("cmd", config.sysids["v2"], 1, 0, 0, 0.0, [1.5, 0.25]))

@@ -5,12 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import config_dict
+from mcap_writer import LogWriter
 
 from bus import keys
 from bus.messages import encode_fields
 from fleet.analysis import RunLog, Series, _sent, load_run
 from fleet.config import parse_config
-from fleet.log.reader import LogWriter
 
 
 def _parts(heard: list[tuple[int, int, int]]) -> list:

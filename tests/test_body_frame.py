@@ -15,9 +15,9 @@ from simhelp import run
 
 from fleet.analysis import load_run, report
 from fleet.config import ConfigError, parse_config
-from fleet.deploy.generate import dump_toml
 from fleet.core.formation import moving_setpoints, setpoints
 from fleet.core.reference import Sine
+from fleet.deploy.generate import dump_toml
 from fleet.sim.replay import check
 
 WEDGE = CONFIGS / "wedge_body.toml"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -12,12 +13,13 @@ from simhelp import run
 from fleet.config import parse_config
 from fleet.core.certificate import certify, persistence_of_excitation
 from fleet.core.control import Coupling
+from fleet.core.estimators import Estimator
+from fleet.core.laws import PAPER, LawParams
 
 
 def _certificate(data: dict[str, Any]):
     config = parse_config(data)
-    c = config.controller
-    return certify(config.graph, c.law, c.c1, c.c2, c.coupling)
+    return certify(config.graph, config.law)
 
 
 def test_example2_as_printed_is_not_certified_and_says_why() -> None:
@@ -122,7 +124,8 @@ def test_persistence_of_excitation_measures_the_window_integral() -> None:
 
 def test_certify_rejects_bad_arguments() -> None:
     graph = parse_config(config_dict("triangle")).graph
+    params = LawParams("consensus", 1.0, 1.0, Coupling.PAPER, Estimator.FEEDFORWARD, 1.0, PAPER)
     with pytest.raises(ValueError, match="gains must be > 0"):
-        certify(graph, "consensus", 0.0, 1.0, Coupling.PAPER)
-    with pytest.raises(ValueError, match="needs a coupling"):
-        certify(graph, "consensus", 1.0, 1.0)
+        certify(graph, replace(params, c1=0.0))
+    with pytest.raises(ValueError, match="unknown law 'magic'"):
+        certify(graph, replace(params, law="magic"))

@@ -186,13 +186,18 @@ def test_bad_duration_and_bad_log_exit_2(tmp_path: Path) -> None:
 def test_agent_and_up_reject_bad_arguments() -> None:
     triangle = str(CONFIGS / "triangle.toml")
     result = runner.invoke(app, ["agent", "pilot", triangle])
-    assert result.exit_code == 2 and "unknown role 'pilot'" in _flat(result.output)
+    assert result.exit_code == 2 and "agent: Invalid value for 'role': Value error, 'pilot' is not one of 'world'" in _flat(result.output)
+    assert len(result.output.strip().splitlines()) == 1
     result = runner.invoke(app, ["agent", "vehicle", triangle, "--vehicle", "v9"])
     assert result.exit_code == 2 and "--vehicle must name a vehicle" in _flat(result.output)
     result = runner.invoke(app, ["up", triangle, "--only", "world,v7"])
     assert result.exit_code == 2 and "--only: unknown role or vehicle v7" in _flat(result.output)
     result = runner.invoke(app, ["up", triangle, "--speed", "0"])
-    assert result.exit_code == 2 and "--speed must be > 0" in _flat(result.output)
+    assert result.exit_code == 2 and _flat(result.output) == "error: up: Invalid value for '--speed': must be > 0, got 0"
+    result = runner.invoke(app, ["up", triangle, "--restarts", "-1"])
+    assert result.exit_code == 2 and "'--restarts': Input should be greater than or equal to 0" in _flat(result.output)
+    result = runner.invoke(app, ["up", triangle, "--bogus"])
+    assert result.exit_code == 2 and _flat(result.output).startswith("error: up: No such option: --bogus")
 
 
 def test_plot_marks_blackouts_and_lost_links(tmp_path: Path) -> None:
@@ -232,7 +237,9 @@ def test_what_a_new_user_hits_first(tmp_path: Path) -> None:
 
 
 def test_a_log_being_written_is_never_opened_for_writing_again(tmp_path: Path) -> None:
-    from fleet.log.reader import LogLocked, LogWriter
+    from mcap_writer import LogWriter
+
+    from fleet.log.format import LogLocked
 
     log = tmp_path / "run.mcap"
     with LogWriter(log) as writer:
@@ -293,7 +300,7 @@ def test_a_log_command_names_what_it_got_instead_of_a_log(argv: list[str], tmp_p
     ("t = 30 s, late ticks 2 of 601", True),  # a log of before the lag was in it
 ])
 def test_the_worlds_line_says_what_to_do_about_late_ticks(detail: str, hinted: bool) -> None:
-    from fleet.cli.commands import _world_line
+    from fleet.cli.printing import world_line as _world_line
 
     line = _world_line(detail)
     assert line.startswith(f"world: {detail}")

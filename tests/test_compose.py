@@ -9,8 +9,8 @@ from conftest import CONFIGS, ROOT, config_dict
 from typer.testing import CliRunner
 
 from fleet.cli import app
-from fleet.deploy.compose import compose_services
 from fleet.config import load_config, parse_config
+from fleet.deploy.compose import compose_services
 
 runner = CliRunner()
 

@@ -86,6 +86,7 @@ def test_invalid_config_exits_2_naming_the_field(tmp_path: Path, label: str, edi
     result = runner.invoke(app, ["check", str(path)])
     assert result.exit_code == 2, result.output
     assert message in " ".join(result.output.split()), result.output
+    assert len(result.output.strip().splitlines()) == 1, result.output  # one line, as every bad input
 
 
 @pytest.mark.parametrize(
@@ -139,13 +140,13 @@ def test_parse_config_raises_config_error() -> None:
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["up", "--vehicle-nice", "20"], "--vehicle-nice must be from 0 to 19, got 20"),
-    (["up", "--vehicle-nice", "-1"], "--vehicle-nice must be from 0 to 19, got -1"),
-    (["agent", "vehicle", "--vehicle", "v1", "--nice", "25"], "--nice must be from 0 to 19, got 25"),
-    (["up", "--world-rt-priority", "100"], "--world-rt-priority must be from 1 to 99, got 100"),
-    (["up", "--world-rt-priority", "-3"], "--world-rt-priority must be from 1 to 99, got -3"),
+    (["up", "--vehicle-nice", "20"], "'--vehicle-nice': Input should be less than or equal to 19"),
+    (["up", "--vehicle-nice", "-1"], "'--vehicle-nice': Input should be greater than or equal to 0"),
+    (["agent", "vehicle", "--vehicle", "v1", "--nice", "25"], "'--nice': Input should be less than or equal to 19"),
+    (["up", "--world-rt-priority", "100"], "'--world-rt-priority': Input should be less than or equal to 99"),
+    (["up", "--world-rt-priority", "-3"], "'--world-rt-priority': Input should be greater than or equal to 0"),
     (["up", "--only", "v1,v2", "--world-rt-priority", "5"], "--world-rt-priority: the world does not run here (--only v1,v2)"),
-    (["agent", "world", "--rt-priority", "120"], "--rt-priority must be from 1 to 99, got 120"),
+    (["agent", "world", "--rt-priority", "120"], "'--rt-priority': Input should be less than or equal to 99"),
     (["agent", "world", "--nice", "3", "--rt-priority", "5"], "--nice and --rt-priority exclude each other"),
 ])
 def test_a_nice_increment_or_real_time_priority_out_of_range_exits_2(tmp_path: Path, argv: list[str], message: str) -> None:
@@ -154,3 +155,4 @@ def test_a_nice_increment_or_real_time_priority_out_of_range_exits_2(tmp_path: P
     result = runner.invoke(app, command)
     assert result.exit_code == 2, result.output
     assert message in " ".join(result.output.split()), result.output
+    assert len(result.output.strip().splitlines()) == 1, result.output  # one line, as every bad input

@@ -3,8 +3,51 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.core.control import Coupling, basic_ftc, consensus_ftc
-from fleet.core.estimators import chain_plan, chained_feedforward_rate, feedforward_rate, first_order_rate
+from fleet.core.control import Coupling
+from fleet.core.estimators import (
+    Estimator,
+    chain_plan,
+    chained_feedforward_rate,
+    feedforward_rate,
+    first_order_rate,
+)
+from fleet.core.laws import LAWS, PAPER, LawParams, law_named
+
+
+def _params(c1: float, c2: float, coupling: Coupling = Coupling.DIFFUSIVE, law: str = "consensus") -> LawParams:
+    return LawParams(law, c1, c2, coupling, Estimator.FEEDFORWARD, 1.0, PAPER)
+
+
+def basic_ftc(error: np.ndarray, v_ref: float, omega_ref: float, c1: float, c2: float) -> np.ndarray:
+    return PAPER.command(error, v_ref, omega_ref, _params(c1, c2, law="basic"))
+
+
+def consensus_ftc(error: np.ndarray, refvel: np.ndarray, leader_error: np.ndarray, weight: np.ndarray, follower: np.ndarray,
+                  c1: float, c2: float, coupling: Coupling) -> np.ndarray:
+    return PAPER.consensus_command(error, refvel, leader_error, weight, follower, _params(c1, c2, coupling))
+
+
+def test_the_registry_names_every_law_and_refuses_others() -> None:
+    assert set(LAWS) == {"paper", "kanayama"}
+    assert all(law_named(name).name == name for name in LAWS)
+    with pytest.raises(ValueError, match=r"unknown tracking law 'pid' \(known: paper, kanayama\)"):
+        law_named("pid")
+
+
+@pytest.mark.parametrize("name", ["paper", "kanayama"])
+def test_each_law_is_one_formula_on_floats_and_arrays_to_the_bit(name: str) -> None:
+    """The vector kernel and the one-vehicle kernel are the same formula: the arrays' rows are the floats' values."""
+    import math
+
+    law = law_named(name)
+    rng = np.random.default_rng(5)
+    error = rng.normal(size=(50, 3))
+    feedforward = rng.normal(size=(50, 2))
+    params = LawParams("basic", 0.7, 1.3, Coupling.DIFFUSIVE, Estimator.FEEDFORWARD, 1.0, law, 0.4)
+    rows = law.command(error, feedforward[:, 0], feedforward[:, 1], params)
+    for (x_e, y_e, theta_e), (v_ff, omega_ff), row in zip(error.tolist(), feedforward.tolist(), rows):
+        v, omega = law.inputs(v_ff, omega_ff, x_e, y_e, theta_e, math.cos(theta_e), math.sin(theta_e), 0.7, 1.3, 0.4)
+        assert (v, omega) == (row[0], row[1])
 
 
 def test_basic_ftc_is_equation_13_without_the_dots() -> None:

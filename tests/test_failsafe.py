@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from conftest import config_dict
 
-from fleet.sim.controller import VehicleController
 from agents.vehicle import VehicleAgent
 from bus import keys
 from bus.clock import ManualClock
-from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
 from bus.memory import MemoryBus
+from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
 from fleet.config import parse_config
 from fleet.core.kinematics import integrate_unicycle
+from fleet.sim.controller import VehicleController
 
 
 def _config(**links: object):

@@ -26,8 +26,8 @@ from agents.process import VIEW_NICENESS
 from bus import keys
 from fleet.cli import app
 from fleet.config import parse_config
-from fleet.foxglove.schemas import SUPPORTED, json_schema, json_schema_bytes
 from fleet.deploy.generate import dump_toml
+from fleet.foxglove.schemas import SUPPORTED, json_schema, json_schema_bytes
 from fleet.sim.to_log import simulate_to_log
 
 OFFICIAL = {name: json_schema_bytes(name) for name in ("foxglove.FrameTransforms", "foxglove.SceneUpdate")}
@@ -291,8 +291,8 @@ def test_fleet_plot_scene_draws_what_the_3d_panel_shows(tmp_path: Path) -> None:
 
 
 def test_the_scene_ignores_what_is_not_a_pose_and_caps_big_fleets() -> None:
-    from fleet.foxglove.scene import SCENE_MAX_VEHICLES, SceneBuilder
     from fleet.deploy.generate import tree_config
+    from fleet.foxglove.scene import SCENE_MAX_VEHICLES, SceneBuilder
 
     builder = SceneBuilder(parse_config(config_dict("triangle")))
     for junk in (b"junk", b"{}", b'{"x": 1, "y": 2, "theta": "a", "xe": 0, "ye": 0, "thetae": 0}',

@@ -21,7 +21,7 @@ from bus.messages import Event
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.deploy.generate import dump_toml
-from fleet.log.reader import iter_records
+from fleet.log.reader import LogReader
 from fleet.sim.replay import check
 from fleet.sim.simulator import Simulation
 
@@ -61,7 +61,7 @@ def _wait_for_world_time(log: Path, t: float, timeout: float = 120.0) -> None:
 
     def world_t() -> float:
         try:
-            return max((r.message.header.t for r in iter_records(log) if r.topic == keys.world_clock("triangle")), default=0.0)
+            return max((r.message.header.t for r in LogReader(log).records() if r.topic == keys.world_clock("triangle")), default=0.0)
         except Exception:  # the log is being written
             return 0.0
 
@@ -115,7 +115,7 @@ def test_a_partitioned_host_fails_safe_and_rejoins(tmp_path: Path) -> None:
         time.sleep(5.0)  # the partition itself: 5 s of wall time
         hosts["c"].link(True)
         _finish(procs)
-    records = list(iter_records(out))
+    records = list(LogReader(out).records())
     v3 = [(r.message.what, r.message.leader, r.message.header.t) for r in records if isinstance(r.message, Event) and r.vehicle == "v3"]
     whats = [what for what, _leader, _t in v3]
     assert {("link_lost", "v1"), ("link_lost", "v2"), ("link_restored", "v1"), ("link_restored", "v2")} <= {e[:2] for e in v3}, v3
@@ -162,7 +162,7 @@ def test_a_killed_router_is_restarted_and_every_client_reconnects_by_itself(tmp_
         os.kill(routers[0], signal.SIGKILL)
         outputs = _finish(procs)
     assert "process 'router' was killed by signal 9: restarting" in " ".join(outputs["a"].split())
-    records = list(iter_records(out))
+    records = list(LogReader(out).records())
     # one outage, then everything flows again: v1's poses reach A's recorder with one gap of a few seconds
     arrivals = np.array([r.log_time for r in records if r.topic == keys.pose("triangle", "v1")]) / 1e9
     gaps = np.sort(np.diff(arrivals))

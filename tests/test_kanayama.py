@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -12,8 +13,9 @@ from simhelp import run
 from fleet.checking import check_config
 from fleet.config import parse_config
 from fleet.core.certificate import certify
-from fleet.core.control import Coupling, kanayama_ftc
-
+from fleet.core.control import Coupling
+from fleet.core.estimators import Estimator
+from fleet.core.laws import KANAYAMA, LawParams
 
 HALF = {"x": 0.5, "y": 0.5, "theta": 0.5}
 
@@ -69,7 +71,8 @@ def test_the_simulator_matches_an_independent_continuous_integration(reference: 
 
 def test_the_law_is_kanayamas() -> None:
     error = np.array([[0.3, -0.2, 0.4]])
-    v, w = kanayama_ftc(error, 2.0, 0.1, c1=0.5, c2=1.5, c3=0.7)[0]
+    params = LawParams("basic", 0.5, 1.5, Coupling.DIFFUSIVE, Estimator.FEEDFORWARD, 1.0, KANAYAMA, 0.7)
+    v, w = KANAYAMA.command(error, 2.0, 0.1, params)[0]
     assert v == pytest.approx(2.0 * np.cos(0.4) + 1.5 * 0.3)
     assert w == pytest.approx(0.1 + 2.0 * (0.7 * -0.2 + 0.5 * np.sin(0.4)))
 
@@ -97,10 +100,10 @@ def test_the_printed_coupling_boundary_agrees_with_simulation(c1: float, certifi
 
 def test_certificate_names_the_condition_on_the_reference_speed() -> None:
     config = parse_config(_dag(LINE, "kanayama"))
-    cert = certify(config.graph, "consensus", 1.0, 1.0, Coupling.DIFFUSIVE, "kanayama", 1.0, v_min=0.0)
+    cert = certify(config.graph, replace(config.law, c1=1.0, c2=1.0, coupling=Coupling.DIFFUSIVE, c3=1.0), v_min=0.0)
     assert not cert.certified and "v_min = 0" in cert.vehicles[0].reason
     cert = check_config(config).certificate
     assert cert.certified and cert.tracking == "kanayama" and cert.v_min == pytest.approx(1.5)
     assert "diffusive" in cert.vehicles[2].reason
     with pytest.raises(ValueError, match="v_min"):
-        certify(config.graph, "basic", 1.0, 1.0, None, "kanayama", 1.0)
+        certify(config.graph, replace(config.law, law="basic"))

@@ -21,7 +21,7 @@ from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
 from bus.messages import LinkReport
 from fleet.analysis import load_run, report
 from fleet.deploy.generate import dump_toml
-from fleet.log.reader import iter_records
+from fleet.log.reader import LogReader
 from fleet.sim.replay import check
 
 pytestmark = pytest.mark.slow
@@ -81,7 +81,7 @@ def test_sigterm_ends_every_agent_within_5_s(tmp_path: Path) -> None:
         # everyone up: the recorder has logged the heartbeats of the others (a condition, not a sleep)
         def heard() -> set[str]:
             try:
-                return {r.vehicle for r in iter_records(log) if r.kind == "heartbeat"}
+                return {r.vehicle for r in LogReader(log).records() if r.kind == "heartbeat"}
             except Exception:  # the file is being written
                 return set()
 
@@ -188,12 +188,12 @@ def test_two_runs_at_once_never_harm_each_other(tmp_path: Path) -> None:
     assert first.returncode == 0, first_output.decode(errors="replace")
     assert third.returncode == 0, third_output.decode(errors="replace")
     for out in (first_out, third_out):
-        instances = {r.message.header.instance for r in iter_records(out)}
+        instances = {r.message.header.instance for r in LogReader(out).records()}
         assert len(instances) == 1 and 0 not in instances, instances  # one run in each log
         results = check(out)
         assert all(r.max_deviation == 0.0 and r.missing_inputs == 0 for r in results), results
     # the first run heard the third's traffic on its keys and dropped it as another run's
-    reports = [r.message for r in iter_records(first_out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
+    reports = [r.message for r in LogReader(first_out).records() if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
     assert sum(e.dropped.get("instance", 0) for e in reports[-1].links) > 50
     assert all(r.final_formation_error < 0.1 for r in report(load_run(first_out)))
 

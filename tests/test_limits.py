@@ -11,12 +11,13 @@ from conftest import config_dict
 from simhelp import run
 from typer.testing import CliRunner
 
-from bus.memory import MemoryBus
-from bus.clock import ManualClock
 from agents.world import WorldAgent
+from bus.clock import ManualClock
+from bus.memory import MemoryBus
 from fleet.cli import app
 from fleet.config import ConfigError, parse_config
 from fleet.core.limits import ActuatorLimits, command_box, plant_velocity, saturate
+from fleet.core.plant import UnicyclePlant
 from fleet.deploy.generate import dump_toml
 from fleet.sim.simulator import Simulation
 
@@ -86,7 +87,7 @@ def test_the_world_moves_each_vehicle_within_its_limits_whatever_it_is_commanded
     data = _triangle()
     data["run"]["duration"] = 1.0
     config = parse_config(data)
-    world = WorldAgent(config, MemoryBus().sibling(), ManualClock())
+    world = WorldAgent(config, MemoryBus().sibling(), ManualClock(), UnicyclePlant(config.actuator_limits))
     world.command[:] = [[10.0, 10.0], [-10.0, 0.0], [0.0, -10.0]]
     world.command_time[:] = 0.0
     world.stopped[:] = False

@@ -13,13 +13,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, join_run_code, launched, processes_mentioning, wait_for
+from e2e import (
+    fleet_argv,
+    free_port,
+    join_run_code,
+    launched,
+    processes_mentioning,
+    wait_for,
+)
 
 from bus import keys
 from bus.messages import Event, Heartbeat, LinkReport
 from fleet.analysis import load_run, report
 from fleet.deploy.generate import dump_toml
-from fleet.log.reader import iter_records
+from fleet.log.reader import LogReader
 
 pytestmark = pytest.mark.slow
 
@@ -71,7 +78,7 @@ def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_p
     text = output.decode(errors="replace")
     assert process.returncode == 0, text
     assert "process 'v1' was killed by signal 9: restarting" in " ".join(text.split())
-    records = list(iter_records(out))
+    records = list(LogReader(out).records())
     v1_poses = [r.message.header.t for r in records if r.topic == keys.pose("triangle", "v1")]
     gaps = np.diff(v1_poses)
     killed_at = v1_poses[int(np.argmax(gaps))]  # v1's last pose before the kill
@@ -178,7 +185,7 @@ def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> N
     with launched(clean_argv, clean_hub) as process:
         process.communicate(timeout=180)
     out = _run_with(tmp_path, BAD_INPUTS, at=4.0)
-    reports = [r.message for r in iter_records(out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
+    reports = [r.message for r in LogReader(out).records() if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
     entry = next(e for e in reports[-1].links if e.leader == "v1" and e.topic == "pose")
     for reason in ("malformed", "oversized", "schema", "non_finite", "sysid", "instance", "future"):
         assert entry.dropped.get(reason, 0) >= 3, (reason, entry.dropped)
@@ -196,7 +203,7 @@ def test_replay_republishes_a_log_for_an_agent_to_run_against(tmp_path: Path) ->
     with launched(argv, hub) as process:
         process.communicate(timeout=180)
     assert process.returncode == 0
-    recorded = {r.message.header.t: (r.message.v, r.message.omega) for r in iter_records(out) if r.topic == keys.cmd("triangle", "v1")}
+    recorded = {r.message.header.t: (r.message.v, r.message.omega) for r in LogReader(out).records() if r.topic == keys.cmd("triangle", "v1")}
     replay_hub = f"tcp/127.0.0.1:{free_port()}"
     listener = f"""
 import sys, time, json
@@ -244,7 +251,7 @@ _leave()
 def test_one_message_with_a_huge_sequence_number_never_locks_out_the_real_sender(tmp_path: Path) -> None:
     """The issue's attack: one well-formed pose, refvel and cmd as v1 with seq 10^15, at t = 4 s."""
     out = _run_with(tmp_path, FORGER, at=4.0)
-    records = list(iter_records(out))
+    records = list(LogReader(out).records())
     world = keys.world_event("triangle")
     events = [("world" if r.topic == world else r.vehicle, r.message.vehicle, r.message.leader, r.message.what, r.message.header.t)
               for r in records if isinstance(r.message, Event)]
@@ -297,7 +304,7 @@ def test_latency_is_measured_right_when_a_leaders_clock_is_3_s_off(tmp_path: Pat
     doc = _report_json(out)
     pose = next(r for r in doc["links"] if r["leader"] == "v1" and r["follower"] == "v3" and r["topic"] == "pose")
     assert pose["latency_p50_ms"] == pytest.approx(200.0, rel=0.2), pose
-    reports = [r.message for r in iter_records(out) if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
+    reports = [r.message for r in LogReader(out).records() if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
     entry = next(e for e in reports[-1].links if e.leader == "v1" and e.topic == "pose")
     # within its stated uncertainty (half the least round trip; bounded here for a loaded machine)
     assert abs(entry.clock_offset_ms + 3000.0) <= max(entry.clock_offset_uncertainty_ms, 1.0) + 1.0, entry

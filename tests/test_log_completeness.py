@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 from conftest import config_dict
+from mcap_writer import LogWriter
 from typer.testing import CliRunner
 
 from bus import keys
@@ -15,7 +16,6 @@ from fleet.analysis import load_run
 from fleet.cli import app
 from fleet.config import parse_config
 from fleet.log.completeness import log_completeness
-from fleet.log.reader import LogWriter
 from fleet.sim.to_log import simulate_to_log
 
 

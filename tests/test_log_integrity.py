@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from fleet.analysis import load_run
 from fleet.cli import app
-from fleet.log.reader import scan_log
-from fleet.log.scan import MAGIC
+from fleet.log.mcap_records import MAGIC
+from fleet.log.reader import LogReader
 
 runner = CliRunner()
 
@@ -71,7 +71,7 @@ def test_a_log_damaged_in_the_middle_is_read_past_the_damage_and_names_what_was_
         assert outcome.exit_code == 0, outcome.output
         assert outcome.output.count("is damaged") == 1 and f"{lost['messages']} messages" in outcome.output, outcome.output
     # a reader of a few topics learns the same of the file as one of all
-    assert scan_log(logs["damaged"], lambda topic: topic.endswith("/r/pose")).integrity == scan_log(logs["damaged"]).integrity
+    assert LogReader(logs["damaged"]).scan(lambda topic: topic.endswith("/r/pose")).integrity == LogReader(logs["damaged"]).scan().integrity
     doc = json.loads(runner.invoke(app, ["report", str(logs["damaged"]), "--json"]).stdout)
     assert doc["integrity"]["status"] == "damaged" and doc["integrity"]["messages_lost"] == lost["messages"]
 

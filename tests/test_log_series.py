@@ -11,12 +11,18 @@ from conftest import config_dict
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from fleet import analysis
 from fleet.analysis import RunLog, load_run, report
 from fleet.config import parse_config
-from fleet.log.series import ATTACHMENT, MEDIA_TYPE, SeriesFormatError, StoredSeries, decode
-from fleet.log.reader import LogWarning, read_stored_series
-from fleet.log.scan import read_attachment
+from fleet.log.format import LogWarning
+from fleet.log.reader import LogReader
+from fleet.log.series import (
+    ATTACHMENT,
+    MEDIA_TYPE,
+    SeriesFormatError,
+    StoredSeries,
+    decode,
+)
+from fleet.log.summary import read_attachment
 from fleet.sim.to_log import simulate_to_log
 
 
@@ -43,7 +49,7 @@ def _no_message_read(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*_args: object, **_kwargs: object) -> None:
         raise AssertionError("the messages were read")
 
-    monkeypatch.setattr(analysis, "scan_log", refuse)
+    monkeypatch.setattr(LogReader, "scan", refuse)
 
 
 @pytest.mark.parametrize(("name", "faults"), [("triangle", False), ("triangle", True), ("wedge_body", False)])
@@ -92,10 +98,10 @@ def test_a_file_with_other_messages_than_when_stored_is_read_from_its_messages(t
     path = _simulated(tmp_path, duration=4.0)
     copied, filtered = tmp_path / "copied.mcap", tmp_path / "filtered.mcap"
     _copy(path, copied)
-    assert read_stored_series(copied) is not None  # a faithful copy keeps them usable
+    assert LogReader(copied).stored_series() is not None  # a faithful copy keeps them usable
     _copy(path, filtered, keep_message=40)  # one message of v-something dropped, the attachment kept
     assert read_attachment(open(filtered, "rb"), ATTACHMENT) is not None
-    assert read_stored_series(filtered) is None
+    assert LogReader(filtered).stored_series() is None
     _same(load_run(filtered), load_run(filtered, stored=False))
 
 
@@ -104,21 +110,21 @@ def test_a_cut_or_damaged_log_is_read_from_its_messages(tmp_path: Path) -> None:
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[:-100])  # no footer, no summary
-    assert read_stored_series(cut) is None
+    assert LogReader(cut).stored_series() is None
     found = read_attachment(open(path, "rb"), ATTACHMENT)
     assert found is not None and found.media_type == MEDIA_TYPE
     at = data.index(found.data)
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(data[:at + 10] + bytes([data[at + 10] ^ 0xFF]) + data[at + 11:])
     with pytest.warns(LogWarning, match="CRC does not match"):
-        assert read_stored_series(damaged) is None
+        assert LogReader(damaged).stored_series() is None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogWarning)
         _same(load_run(damaged), load_run(path, stored=False))
     unreadable = tmp_path / "unreadable.mcap"
     _copy(path, unreadable, attachment=b"not zstd at all")
     with pytest.warns(LogWarning, match="damaged stored series"):
-        assert read_stored_series(unreadable) is None
+        assert LogReader(unreadable).stored_series() is None
 
 
 def _series(k: int = 4, names: tuple[str, ...] = ("v1", "r")) -> StoredSeries:
@@ -162,11 +168,11 @@ def test_a_simulator_logs_the_bytes_encode_fields_makes(tmp_path: Path) -> None:
     from bus import keys
     from bus.messages import MESSAGE_TYPES, encode_fields
     from bus.messages import decode as decode_message
-    from fleet.log.reader import iter_raw
+    from fleet.log.reader import LogReader
 
     path = _simulated(tmp_path, duration=3.0)
     checked = 0
-    for topic, payload, _log_time, _publish_time in iter_raw(path):
+    for topic, payload, _log_time, _publish_time in LogReader(path).raw():
         if topic.startswith("foxglove/"):
             continue  # Foxglove's own schemas
         kind = keys.parse(topic).kind

@@ -16,10 +16,10 @@ from conftest import config_dict, diverging_config_dict
 from mcap.reader import make_reader
 
 from fleet.config import parse_config
-from fleet.sim.writer_process import LogWriterDied, LogWriterProcess
-from fleet.log.reader import LogLocked, open_exclusive
-from fleet.sim.to_log import WRITER_PROCESS_ABOVE, logged_messages, simulate_to_log
+from fleet.log.format import LogLocked, open_exclusive
 from fleet.sim.simulator import Simulation, SimulationDiverged
+from fleet.sim.to_log import WRITER_PROCESS_ABOVE, logged_messages, simulate_to_log
+from fleet.sim.writer_process import LogWriterDied, LogWriterProcess
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 from conftest import config_dict
 from mcap.reader import make_reader
+from mcap_writer import LogWriter
 
 from bus import keys
 from bus.messages import MESSAGE_TYPES, Command, Header, Pose, decode, encode_fields
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.log.reader import LogError, LogWriter, iter_records, read_config
+from fleet.log.format import LogError
+from fleet.log.reader import LogReader
 from fleet.sim.to_log import simulate_to_log
 
 
@@ -36,10 +38,10 @@ def test_round_trip_of_messages_and_config(tmp_path: Path) -> None:
         writer.add_config(config)
         for topic, message in sent:
             writer.write(topic, message, log_time=message.header.stamp + 7)
-    records = list(iter_records(path))
+    records = list(LogReader(path).records())
     assert [(r.topic, r.message) for r in records] == sent
     assert all(r.log_time == r.message.header.stamp + 7 and r.publish_time == r.message.header.stamp for r in records)
-    assert read_config(path) == config
+    assert LogReader(path).config() == config
 
 
 def test_one_json_schema_channel_per_topic_and_foxgloves_own_channels(tmp_path: Path) -> None:
@@ -103,7 +105,7 @@ def test_not_an_mcap_file(tmp_path: Path) -> None:
     path = tmp_path / "junk.mcap"
     path.write_bytes(b"definitely not mcap")
     with pytest.raises(LogError):
-        read_config(path)
+        LogReader(path).config()
 
 
 def test_log_without_fleet_metadata(tmp_path: Path) -> None:
@@ -111,7 +113,7 @@ def test_log_without_fleet_metadata(tmp_path: Path) -> None:
     with LogWriter(path):
         pass
     with pytest.raises(LogError, match="no 'fleet.config' metadata"):
-        read_config(path)
+        LogReader(path).config()
 
 
 def test_a_simulation_writes_the_same_file_every_time(tmp_path: Path) -> None:
@@ -149,56 +151,56 @@ def test_the_run_fleet_sim_reports_from_memory_is_the_one_in_its_log(tmp_path: P
 
 
 def test_the_chunked_writer_locks_its_file_and_names_a_bad_compression(tmp_path: Path) -> None:
-    from fleet.log.writer import ChunkedLogWriter
-    from fleet.log.reader import LogLocked
+    from fleet.log.format import LogLocked
+    from fleet.log.writer import McapLogWriter
 
     path = tmp_path / "run.mcap"
-    with ChunkedLogWriter(path) as writer:
+    with McapLogWriter(path) as writer:
         writer.add_config(_short("triangle"))
         with pytest.raises(LogLocked, match="being written by another run"):
-            ChunkedLogWriter(path)
+            McapLogWriter(path)
         writer.write_raw("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, 0, 5, 0.5, [1.0, 0.0]), 5)
-    assert read_config(path).run.name == "triangle"
-    assert [r.message.v for r in iter_records(path)] == [1.0]
+    assert LogReader(path).config().run.name == "triangle"
+    assert [r.message.v for r in LogReader(path).records()] == [1.0]
     with pytest.raises(ValueError, match="compression must be one of"):
-        ChunkedLogWriter(tmp_path / "other.mcap", compression="gzip")
+        McapLogWriter(tmp_path / "other.mcap", compression="gzip")
     with pytest.raises(ValueError, match="chunk_size must be > 0"):
-        ChunkedLogWriter(tmp_path / "other.mcap", chunk_size=0)
+        McapLogWriter(tmp_path / "other.mcap", chunk_size=0)
     with pytest.raises(ValueError, match="compression_level must be 0 .* to 22, got 23"):
-        ChunkedLogWriter(tmp_path / "other.mcap", compression_level=23)
+        McapLogWriter(tmp_path / "other.mcap", compression_level=23)
 
 
 def test_the_chunked_writer_compresses_at_its_level(tmp_path: Path) -> None:
-    from fleet.log.writer import ChunkedLogWriter
+    from fleet.log.writer import McapLogWriter
 
     rng = np.random.default_rng(0)
     sizes = {}
     for level in (1, 19):
         path = tmp_path / f"run{level}.mcap"
-        with ChunkedLogWriter(path, compression_level=level) as writer:
+        with McapLogWriter(path, compression_level=level) as writer:
             for seq in range(3000):
                 values = [round(float(v), 3) for v in rng.normal(size=2)]
                 writer.write_raw("fleet/triangle/v1/cmd", encode_fields("cmd", 1, 1, seq, 5 + seq, 0.01 * seq, values), 5 + seq)
         rng = np.random.default_rng(0)  # the same messages at each level
         sizes[level] = path.stat().st_size
-        assert [r.message.header.seq for r in iter_records(path)] == list(range(3000))
+        assert [r.message.header.seq for r in LogReader(path).records()] == list(range(3000))
     assert sizes[19] < sizes[1]
 
 
 def test_the_chunked_writer_closes_a_chunk_at_its_size(tmp_path: Path) -> None:
-    from fleet.log.writer import ChunkedLogWriter
+    from fleet.log.writer import McapLogWriter
 
     payload = encode_fields("cmd", 1, 1, 0, 5, 0.5, [1.0, 0.0])
     sizes = {}
     for chunk_size in (1 << 12, 1 << 20):
         path = tmp_path / f"run{chunk_size}.mcap"
-        with ChunkedLogWriter(path, chunk_size=chunk_size) as writer:
+        with McapLogWriter(path, chunk_size=chunk_size) as writer:
             for k in range(1000):  # about 100 kB of messages
                 writer.write_raw("fleet/triangle/v1/cmd", payload, k)
         with open(path, "rb") as stream:
             summary = make_reader(stream).get_summary()
         sizes[chunk_size] = len(summary.chunk_indexes)  # type: ignore[union-attr]
-        assert [r.message.v for r in iter_records(path)] == [1.0] * 1000
+        assert [r.message.v for r in LogReader(path).records()] == [1.0] * 1000
     assert sizes[1 << 20] == 1
     assert sizes[1 << 12] >= 20
 

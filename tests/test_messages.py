@@ -6,10 +6,17 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from bus.link import LinkPublisher, Sender
 from bus.clock import ManualClock
+from bus.link import LinkPublisher, Sender
 from bus.memory import MemoryBus
-from bus.messages import Envelope, decode, decode_header, encode_fields, header_instance, instance_test
+from bus.messages import (
+    Envelope,
+    decode,
+    decode_header,
+    encode_fields,
+    header_instance,
+    instance_test,
+)
 
 GOOD = encode_fields("pose", 3, 1, 12345, 1_765_000_000_000_000_000, 12.5, [1.0, 2.0, 0.5, 0.1, 0.2, 0.3, 1.0, 0.1, 0.0, 0.0],
                      boot=1_765_000_000_000_000_000, instance=7)
@@ -161,7 +168,14 @@ def test_encode_rows_names_what_is_wrong() -> None:
 def test_seq_and_boot_are_read_where_every_encoder_writes_them() -> None:
     """HEADER_SEQ_BOOT (what fleet.log.completeness reads) against the models' own encoder, encode_fields and
     encode_rows, at the widest numbers a header takes (19-digit stamps and boots, a negative time)."""
-    from bus.messages import HEADER_BYTES, HEADER_SEQ_BOOT, Event, Header, encode, encode_rows
+    from bus.messages import (
+        HEADER_BYTES,
+        HEADER_SEQ_BOOT,
+        Event,
+        Header,
+        encode,
+        encode_rows,
+    )
 
     for seq, stamp, t, boot in ((0, 0, 0.0, 0), (123_456_789_012, 1_797_595_796_591_230_871, -1234.5678e-9, 8_999_999_999_999_999_999)):
         header = Header(sysid=65535, compid=255, seq=seq, stamp=stamp, t=t, boot=boot, instance=2**62)

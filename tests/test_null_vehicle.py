@@ -6,7 +6,14 @@ import pytest
 from conftest import benchmark_module
 
 from bus.link import LinkReceiver
-from bus.messages import COMPID_CONTROLLER, Command, DecisionRecord, Pose, RefVel, encode_fields
+from bus.messages import (
+    COMPID_CONTROLLER,
+    Command,
+    DecisionRecord,
+    Pose,
+    RefVel,
+    encode_fields,
+)
 
 
 @pytest.fixture(scope="module")

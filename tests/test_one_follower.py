@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import tomllib
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
 
-from fleet.sim.controller import Decision, VehicleController
 from bus.messages import Header, Pose, RefVel, WorldPose
 from fleet.config import parse_config
-from fleet.core.one_follower import PoseSample, RefvelSample, decide_one, follower_edges, handles
+from fleet.core.laws import KANAYAMA
+from fleet.core.one_follower import (
+    PoseSample,
+    RefvelSample,
+    decide_one,
+    follower_edges,
+    handles,
+)
+from fleet.sim.controller import Decision, VehicleController
 
 CONFIGS = sorted(path.stem for path in (Path(__file__).parent.parent / "configs").glob("*.toml"))
 
@@ -130,7 +137,7 @@ def test_the_common_case_is_decided_on_floats_and_the_others_are_not() -> None:
     assert decide(1.0 + failsafe.max_age, 0.95) is not None  # exactly max_age old still tracks, as in the pipeline
     assert not handles(law, dataclasses.replace(failsafe, compensate=True), False)
     assert not handles(law, failsafe, True)
-    assert handles(dataclasses.replace(law, tracking="kanayama"), failsafe, False)
+    assert handles(dataclasses.replace(law, tracking=KANAYAMA), failsafe, False)
     assert handles(dataclasses.replace(law, law="basic"), failsafe, False)
     assert not handles(dataclasses.replace(law, feedforward="setpoint"), failsafe, False)  # body-frame formations
     with pytest.raises(ValueError, match="one follower"):

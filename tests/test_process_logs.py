@@ -6,8 +6,8 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from fleet.log import process_logs
 from fleet.cli import app
+from fleet.log import process_logs
 
 
 def _folder(tmp_path: Path) -> Path:

@@ -19,14 +19,15 @@ from bus.memory import MemoryBus
 from bus.messages import WORLD_SYSID, encode_fields
 from fleet.analysis import load_run
 from fleet.config import parse_config
-from fleet.log.reader import iter_records, read_config
+from fleet.log import open_writer
+from fleet.log.reader import LogReader
 
 
 def _record(path: Path, messages: int, finish: bool, sizes: list[int] | None = None) -> RecorderAgent:
     config = parse_config(config_dict("triangle"))
     network = MemoryBus()
     clock = ManualClock()
-    recorder = RecorderAgent(config, network.sibling(), clock, path)
+    recorder = RecorderAgent(config, network.sibling(), clock, open_writer(path))
     sender = network.sibling()
     for seq in range(messages):
         t = 0.05 * seq
@@ -47,12 +48,12 @@ def test_recorder_writes_payloads_with_arrival_and_sender_stamps(tmp_path: Path)
     path = tmp_path / "rec.mcap"
     recorder = _record(path, 50, finish=True)
     assert recorder.stats.written == 100
-    records = [r for r in iter_records(path) if r.kind == "pose"]
+    records = [r for r in LogReader(path).records() if r.kind == "pose"]
     assert len(records) == 100
     assert records[0].message.header.stamp == 10**9 and records[0].message.header.seq == 0
     assert records[1].log_time >= records[0].log_time
     assert recorder.stats.skipped == 50
-    assert read_config(path).run.name == "triangle"
+    assert LogReader(path).config().run.name == "triangle"
 
 
 def test_a_log_cut_by_a_kill_still_reads_up_to_the_cut(tmp_path: Path) -> None:
@@ -63,8 +64,8 @@ def test_a_log_cut_by_a_kill_still_reads_up_to_the_cut(tmp_path: Path) -> None:
     data = path.read_bytes()
     assert len(data) == sizes[-1]  # everything flushed is on disk
     cut.write_bytes(data[: sizes[-2] + 100])  # the last chunk cut short (its start is where the flush before ended)
-    assert read_config(cut).run.name == "triangle"
-    poses = [r for r in iter_records(cut) if r.kind == "pose"]
+    assert LogReader(cut).config().run.name == "triangle"
+    poses = [r for r in LogReader(cut).records() if r.kind == "pose"]
     # all but the cut chunk: the last flush period's 50 instants of 2 vehicles
     assert len(poses) == 300
     assert [r.message.header.seq for r in poses if r.vehicle == "r"] == list(range(150))
@@ -77,16 +78,16 @@ def test_recorder_run_finalizes_on_stop(tmp_path: Path) -> None:
     path = tmp_path / "rec.mcap"
     stop = threading.Event()
     stop.set()
-    stats = RecorderAgent(config, MemoryBus(), ManualClock(), path).run(stop)
+    stats = RecorderAgent(config, MemoryBus(), ManualClock(), open_writer(path)).run(stop)
     assert stats.written == 1  # its own heartbeat, heard on the run's wildcard
     shutil.copy(path, tmp_path / "copy.mcap")
-    assert read_config(tmp_path / "copy.mcap").run.name == "triangle"
+    assert LogReader(tmp_path / "copy.mcap").config().run.name == "triangle"
 
 
 def test_only_the_runs_own_instance_is_written_whatever_the_header_layout(tmp_path: Path) -> None:
     config = parse_config(config_dict("triangle"))
     network = MemoryBus()
-    recorder = RecorderAgent(config, network.sibling(), ManualClock(), tmp_path / "rec.mcap", instance=5)
+    recorder = RecorderAgent(config, network.sibling(), ManualClock(), open_writer(tmp_path / "rec.mcap"), instance=5)
     sender = network.sibling()
     body = [0.0, -6.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0]
     key = keys.pose("triangle", "r")
@@ -99,14 +100,14 @@ def test_only_the_runs_own_instance_is_written_whatever_the_header_layout(tmp_pa
     sender.publish(key, b"not json")
     recorder.close()
     assert (recorder.stats.written, recorder.stats.foreign) == (2, 4)
-    assert [r.message.header.seq for r in iter_records(tmp_path / "rec.mcap") if r.kind == "pose"] == [0]  # the other one's body is bad
+    assert [r.message.header.seq for r in LogReader(tmp_path / "rec.mcap").records() if r.kind == "pose"] == [0]  # the other one's body is bad
 
 
 def test_the_keys_it_keeps_are_bounded_and_later_keys_are_still_filed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(recorder_module, "ROUTES_KEPT", 40)  # MCAP itself holds at most 65 535 channels
     config = parse_config(config_dict("triangle"))
     network = MemoryBus()
-    recorder = RecorderAgent(config, network.sibling(), ManualClock(), tmp_path / "rec.mcap")
+    recorder = RecorderAgent(config, network.sibling(), ManualClock(), open_writer(tmp_path / "rec.mcap"))
     sender = network.sibling()
     payload = encode_fields("pose", 4, 1, 0, 10**9, 0.0, [0.0, -6.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0])
     names = [f"x{index}" for index in range(45)]  # fleet keys of vehicles no config names
@@ -119,14 +120,14 @@ def test_the_keys_it_keeps_are_bounded_and_later_keys_are_still_filed(tmp_path: 
     assert (recorder.stats.written, recorder.stats.skipped) == (len(names), 3)
     # the ones past the bound are still filed as poses (the latest of each vehicle, for the scene)
     assert set(recorder._latest_pose) == set(names)
-    assert sum(1 for r in iter_records(tmp_path / "rec.mcap") if r.kind == "pose") == len(names)
+    assert sum(1 for r in LogReader(tmp_path / "rec.mcap").records() if r.kind == "pose") == len(names)
 
 
 def test_heartbeats_name_who_was_heard_and_the_worlds_last_ends_the_recording(tmp_path: Path) -> None:
     config = parse_config(config_dict("triangle"))
     network = MemoryBus()
     clock = ManualClock()
-    recorder = RecorderAgent(config, network.sibling(), clock, tmp_path / "rec.mcap")
+    recorder = RecorderAgent(config, network.sibling(), clock, open_writer(tmp_path / "rec.mcap"))
     sender = network.sibling()
     world = heartbeater(sender, "triangle", keys.WORLD, "world", Sender(WORLD_SYSID, 1, 1), clock)
     heartbeater(sender, "triangle", "v1", "vehicle", Sender(1, 1, 1), clock).beat(0.0, "running", ())
@@ -135,4 +136,4 @@ def test_heartbeats_name_who_was_heard_and_the_worlds_last_ends_the_recording(tm
     world.beat(1.0, FINISHED, ())
     assert recorder.watch.ended() != ""
     recorder.close()
-    assert sum(1 for r in iter_records(tmp_path / "rec.mcap") if r.kind == "heartbeat") == 3
+    assert sum(1 for r in LogReader(tmp_path / "rec.mcap").records() if r.kind == "heartbeat") == 3

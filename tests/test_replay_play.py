@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from bus.memory import MemoryBus
 from fleet.cli import app
-from fleet.log.reader import iter_raw
+from fleet.log.reader import LogReader
 from fleet.sim.replay import republish
 
 
@@ -47,7 +47,7 @@ def _published(log: Path, **options) -> tuple[list[str], float]:
 
 
 def test_start_skips_the_first_seconds_and_the_pace_follows_the_log(log: Path) -> None:
-    everything = [topic for topic, *_ in iter_raw(log) if not topic.startswith("foxglove")]
+    everything = [topic for topic, *_ in LogReader(log).raw() if not topic.startswith("foxglove")]
     whole, took = _published(log)
     assert len(whole) == len(everything) and took == pytest.approx(4.0, abs=0.01)
     later, took_later = _published(log, start=3.0)

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import pytest
 from conftest import CONFIGS
-from e2e import command_lines_mentioning, fleet_argv, free_port, launched, thread_policies, wait_for
+from e2e import (
+    command_lines_mentioning,
+    fleet_argv,
+    free_port,
+    launched,
+    thread_policies,
+    wait_for,
+)
 
 from agents import scheduling
 

@@ -23,7 +23,7 @@ from bus.base import BusError
 from bus.settings import from_secrets
 from fleet.analysis import load_run, report
 from fleet.cli import app
-from fleet.config import load_config
+from fleet.config import load_config, with_duration
 from fleet.deploy.secrets import Rights, denials, load, processes, rights
 from fleet.sim.simulator import Simulation
 
@@ -191,7 +191,7 @@ def test_a_secured_fleet_runs_as_the_unsecured_one_and_says_so(tmp_path: Path, s
     logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "run.logs").glob("*.log"))
     assert not any(password in text or password in logs for password in users.values())  # never printed or logged
     rows = {r.name: r.final_formation_error for r in report(load_run(out))}
-    config = load_config(TRIANGLE).with_duration(20.0)
+    config = with_duration(load_config(TRIANGLE), 20.0)
     final = Simulation(config).run()
     import numpy as np
 
@@ -206,7 +206,7 @@ def test_missing_or_unreadable_credentials_name_the_process(tmp_path: Path) -> N
     result = CliRunner().invoke(app, ["up", str(TRIANGLE), "--secrets", str(folder), "--foxglove", str(free_port()), "-q"])
     assert result.exit_code == 2 and "no credentials for process 'foxglove'" in " ".join(result.output.split())
     result = CliRunner().invoke(app, ["up", str(TRIANGLE), "--secrets", str(folder), "--speed", "0", "-q"])
-    assert result.exit_code == 2 and "--speed must be > 0" in result.output  # past the credentials: not needed without it
+    assert result.exit_code == 2 and "'--speed': must be > 0" in result.output
     (folder / "v3.json5").unlink()
     result = CliRunner().invoke(app, ["up", str(TRIANGLE), "--secrets", str(folder), "-q"])
     assert result.exit_code == 2 and "no credentials for process 'v3'" in " ".join(result.output.split())

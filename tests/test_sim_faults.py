@@ -17,7 +17,7 @@ from bus.messages import Event, encode_fields
 from fleet.cli import app
 from fleet.config import FaultConfig, parse_config
 from fleet.core.links import FaultParams, fates, stream_key
-from fleet.log.reader import iter_records
+from fleet.log.reader import LogReader
 from fleet.sim.simulator import Simulation
 
 
@@ -94,7 +94,7 @@ def test_a_blackout_loses_the_link_fails_safe_and_recovers() -> None:
 
 def test_the_sim_and_the_runtime_draw_the_same_fates() -> None:
     config = parse_config(_triangle(faults=_on_v3(delay_ms=200.0, jitter_ms=30.0, drop=0.25, seed=11)))
-    runtime = LinkFaults(config.faults, "v1", "v3", "pose")
+    runtime = LinkFaults(config.link_faults("v1", "v3"), "v1", "v3", "pose")
     params = (FaultParams(200.0, 30.0, 0.25, (), 11),)
     dropped, delay = fates(params, (stream_key(11, "v1->v3", "pose"),), np.arange(500), 1.0)
     for seq in range(500):
@@ -121,10 +121,10 @@ def test_sim_log_has_the_link_events_and_report_and_plot_read_them(tmp_path: Pat
     out = tmp_path / "run.mcap"
     result = CliRunner().invoke(app, ["sim", str(config), "--out", str(out), "-q"])
     assert result.exit_code == 0, result.output
-    events = [r.message for r in iter_records(out) if isinstance(r.message, Event)]
+    events = [r.message for r in LogReader(out).records() if isinstance(r.message, Event)]
     assert [(e.what, e.leader) for e in events if e.what.startswith("link")] == [("link_lost", "v1"), ("link_restored", "v1")]
     assert {e.what for e in events} >= {"mode_predict", "mode_stop", "mode_track"}
-    assert all(r.topic == keys.event("triangle", "v3") for r in iter_records(out) if isinstance(r.message, Event))
+    assert all(r.topic == keys.event("triangle", "v3") for r in LogReader(out).records() if isinstance(r.message, Event))
     assert "blackout v1->v3 10-15 s" in " ".join(result.output.split())
 
 

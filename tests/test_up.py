@@ -13,13 +13,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import command_lines_mentioning, fleet_argv, free_port, join_run_code, launched, processes_mentioning, thread_niceness, wait_for
+from e2e import (
+    command_lines_mentioning,
+    fleet_argv,
+    free_port,
+    join_run_code,
+    launched,
+    processes_mentioning,
+    thread_niceness,
+    wait_for,
+)
 
 from bus import keys
 from bus.messages import Heartbeat
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
-from fleet.log.reader import iter_records
+from fleet.log.reader import LogReader
 from fleet.sim.replay import check
 from fleet.sim.simulator import Simulation
 
@@ -61,7 +70,7 @@ def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path)
     # every process its own: distinct pids in the heartbeats, none of them the launcher
     pids: dict[str, set[int]] = {}
     subscriptions: dict[str, set[str]] = {}
-    for record in iter_records(out):
+    for record in LogReader(out).records():
         if isinstance(record.message, Heartbeat):
             pids.setdefault(record.vehicle, set()).add(record.message.pid)
             subscriptions.setdefault(record.vehicle, set()).update(record.message.subscriptions)
@@ -100,11 +109,11 @@ while time.monotonic() < end:
     with launched(argv, hub) as process, launched([os.sys.executable, "-c", rogue_code], hub, env=env):
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
-    rogue = [r for r in iter_records(out) if r.topic == keys.pose("triangle", "v2") and r.message.header.seq >= 10**6]
+    rogue = [r for r in LogReader(out).records() if r.topic == keys.pose("triangle", "v2") and r.message.header.seq >= 10**6]
     assert len(rogue) > 100  # the flood really happened, in the run's own instance
     v1 = next(r for r in check(out) if r.name == "v1")
     assert v1.checked > 300 and v1.missing_inputs == 0 and v1.max_deviation == 0.0
-    used = {u.leader for r in iter_records(out) if r.topic == keys.decision("triangle", "v1") for u in r.message.used}
+    used = {u.leader for r in LogReader(out).records() if r.topic == keys.decision("triangle", "v1") for u in r.message.used}
     assert used == {"r"}
     assert {r.name: r for r in report(load_run(out))}["v1"].final_formation_error < 0.1
 
@@ -136,7 +145,7 @@ def test_a_killed_recorder_leaves_a_readable_log(tmp_path: Path) -> None:
     assert "process 'recorder' (recorder) was killed by signal 9" in " ".join(output.decode().split())
     result = subprocess.run(fleet_argv("report", str(out), "--json"), capture_output=True, timeout=60)
     assert result.returncode == 0, result.stderr
-    last = max(r.log_time for r in iter_records(out))
+    last = max(r.log_time for r in LogReader(out).records())
     assert killed_at - last < 1.5e9  # at most about a second lost
 
 

@@ -232,9 +232,9 @@ def test_sessions_run_on_fleets_runtime_unless_the_environment_names_one(given: 
 
 def test_routers_get_the_deeper_data_queue_secured_or_not_and_clients_keep_zenohs(tmp_path: Path) -> None:
     """At N = 100 on two cores a router's links overflowed Zenoh's two batches: the log lost 11-12 %."""
+    from bus.settings import ROUTER_DATA_QUEUE_BATCHES, from_secrets
     from fleet.config import load_config
     from fleet.deploy.secrets import load, write_secrets
-    from bus.settings import ROUTER_DATA_QUEUE_BATCHES, from_secrets
 
     def data_queue(settings: BusSettings) -> int:
         return int(zenoh_config(settings).get_json("transport/link/tx/queue/size/data"))

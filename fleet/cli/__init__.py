@@ -1,7 +1,7 @@
-"""The typer CLI."""
+"""The typer CLI: :mod:`fleet.cli.app` assembles it from a module per command group."""
 
 from __future__ import annotations
 
-from fleet.cli.commands import app
+from fleet.cli.app import app
 
 __all__ = ["app"]

@@ -22,7 +22,7 @@ Both estimators converge on a DAG with positive weights (first order:
 The cross-track error additionally needs ``omega_r`` persistently exciting,
 condition (8); :func:`persistence_of_excitation` measures it.
 
-Kanayama's law (``tracking = "kanayama"``, :mod:`fleet.core.control`)
+Kanayama's law (``tracking = "kanayama"``, :mod:`fleet.core.laws.kanayama`)
 ---------------------------------------------------------------------
 With ``V = (x_e^2 + y_e^2) / 2 + (1 - cos theta_e) / c3`` and the error
 dynamics ``x_e' = omega y_e - v + v_r cos theta_e``, ``y_e' = -omega x_e +
@@ -42,13 +42,18 @@ theta_e) sin^2 theta_e / c3``:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from fleet.core.control import Coupling
 from fleet.core.graph import FormationGraph
+
+if TYPE_CHECKING:  # the laws certify with this module's types: at run time they import it
+    from fleet.core.laws.base import LawParams
 
 
 @dataclass(frozen=True)
@@ -130,131 +135,29 @@ def mu2(graph: FormationGraph) -> float:
     return float(np.min(rest.real)) if rest.size else 0.0
 
 
-def certify(
-    graph: FormationGraph,
-    law: str,
-    c1: float,
-    c2: float,
-    coupling: Coupling | None = None,
-    tracking: str = "paper",
-    c3: float = 1.0,
-    v_min: float | None = None,
-) -> Certificate:
-    """Certify the closed loop of `graph` under `law` with gains `c1`, `c2`.
+def certify(graph: FormationGraph, params: LawParams, v_min: float | None = None) -> Certificate:
+    """Certify the closed loop of `graph` under the law and gains of `params`.
 
     Parameters
     ----------
     graph : FormationGraph
         Validated formation graph.
-    law : {"basic", "consensus"}
-        Basic FTC (13) or consensus FTC (15).
-    c1, c2 : float
-        Heading and along-track gains, > 0 (1/s; Kanayama's c1: 1/m).
-    coupling : Coupling, optional
-        Coupling sign of (15); required for ``law = "consensus"``.
-    tracking : {"paper", "kanayama"}
-        Which tracking law.
-    c3 : float
-        Kanayama's cross-track gain, 1/m^2, > 0.
+    params : LawParams
+        The structure (basic FTC (13) or consensus FTC (15)), the tracking
+        law, its gains (> 0) and the coupling.
     v_min : float, optional
-        Least reference speed over the run, m/s; required for Kanayama's law.
+        Least speed of any place tracked over the run, m/s; required by a
+        law that needs the reference to move (Kanayama's).
 
     Returns
     -------
     Certificate
     """
-    if tracking not in ("paper", "kanayama"):
-        raise ValueError(f"unknown tracking law {tracking!r}")
-    if not (c1 > 0 and c2 > 0):
-        raise ValueError(f"gains must be > 0, got c1 = {c1}, c2 = {c2}")
-    if law not in ("basic", "consensus"):
-        raise ValueError(f"unknown law {law!r}")
-    if law == "consensus" and coupling is None:
-        raise ValueError("the consensus law needs a coupling")
-    if tracking == "kanayama":
-        return _certify_kanayama(graph, law, c1, c2, c3, coupling, v_min)
-    degree = graph.in_degree()
-    mu = mu2(graph)
-    c_min = min(c1, c2)
-    verdicts: dict[str, VehicleVerdict] = {}
-    for i in np.argsort(graph.depth, kind="stable"):  # leaders before followers
-        name = graph.vehicles[i]
-        d = float(degree[i])
-        if law == "basic":
-            verdicts[name] = VehicleVerdict(
-                name, d, c1, c2, True, f"basic FTC (13) tracks the reference directly: c1 = {c1:g} > 0, c2 = {c2:g} > 0 (Theorem 1)"
-            )
-            continue
-        sign = coupling.sign  # type: ignore[union-attr]
-        eff1, eff2 = c1 - sign * d, c2 - sign * d
-        bad_leaders = [lead for lead in graph.leaders(name) if lead in verdicts and not verdicts[lead].certified]
-        if eff1 <= 0 or eff2 <= 0:
-            reason = (
-                f"printed coupling (15) lowers its gains to c - d_i = {eff1:g}, {eff2:g}: "
-                f"needs min(c1, c2) = {c_min:g} > d_i = {d:g} (weighted in-degree), violated"
-            )
-            ok = False
-        elif bad_leaders:
-            reason = f"own gains c - s d_i = {eff1:g}, {eff2:g} > 0, but its leader(s) {', '.join(bad_leaders)} diverge and drive it"
-            ok = False
-        elif sign > 0:
-            reason = f"printed coupling: min(c1, c2) = {c_min:g} > d_i = {d:g}, effective gains {eff1:g}, {eff2:g} > 0"
-            ok = True
-        else:
-            reason = f"diffusive coupling raises its gains to c + d_i = {eff1:g}, {eff2:g} > 0"
-            ok = True
-        verdicts[name] = VehicleVerdict(name, d, eff1, eff2, ok, reason)
-    return Certificate(
-        law=law,
-        coupling=coupling if law == "consensus" else None,
-        c1=c1,
-        c2=c2,
-        mu2=mu,
-        printed_bound_holds=c_min > mu,
-        corrected_bound_holds=c_min > -mu,
-        vehicles=tuple(verdicts[name] for name in graph.vehicles),
-    )
-
-
-def _certify_kanayama(
-    graph: FormationGraph, law: str, c1: float, c2: float, c3: float, coupling: Coupling | None, v_min: float | None
-) -> Certificate:
-    """:func:`certify` for Kanayama's law (the conditions in this module's docstring), arguments checked there."""
-    if not c3 > 0:
-        raise ValueError(f"gains must be > 0, got c3 = {c3}")
-    if v_min is None:
-        raise ValueError("Kanayama's law needs v_min, the least reference speed over the run")
-    degree = graph.in_degree()
-    mu = mu2(graph)
-    speed = f"v_min = {v_min:g} m/s"
-    verdicts: dict[str, VehicleVerdict] = {}
-    for i in np.argsort(graph.depth, kind="stable"):  # leaders before followers
-        name = graph.vehicles[i]
-        d = float(degree[i])
-        sign = coupling.sign if law == "consensus" else 0.0  # type: ignore[union-attr]
-        eff1, eff2 = c1 * v_min - sign * d, c2 - sign * d
-        bad_leaders = [lead for lead in graph.leaders(name) if lead in verdicts and not verdicts[lead].certified]
-        if v_min <= 0:
-            ok, reason = False, f"Kanayama's law needs the reference to move forward, v_r >= v_min > 0: {speed}, violated"
-        elif eff1 <= 0 or eff2 <= 0:
-            ok, reason = False, (f"printed coupling lowers its gains to c1 v_min - d_i = {eff1:g}, c2 - d_i = {eff2:g}: "
-                                 f"needs c1 v_min and c2 > d_i = {d:g}, violated")
-        elif bad_leaders:
-            ok, reason = False, f"own gains {eff1:g}, {eff2:g} > 0, but its leader(s) {', '.join(bad_leaders)} diverge and drive it"
-        elif law == "basic":
-            ok, reason = True, f"Kanayama's law on the true v_r, omega_r: {speed} > 0 and c1, c2, c3 > 0 (no PE needed)"
-        elif sign > 0:
-            ok, reason = True, (f"Kanayama, printed coupling: c1 v_min = {c1 * v_min:g} and c2 = {c2:g} > d_i = {d:g} "
-                                f"(local in theta_e), {speed}")
-        else:
-            ok, reason = True, f"Kanayama, diffusive coupling: gains c1 v_min + d_i = {eff1:g}, c2 + d_i = {eff2:g} > 0, {speed}"
-        verdicts[name] = VehicleVerdict(name, d, eff1, eff2, ok, reason)
-    c_min = min(c1 * v_min, c2)
-    return Certificate(
-        law=law, coupling=coupling if law == "consensus" else None, c1=c1, c2=c2, mu2=mu,
-        printed_bound_holds=c_min > mu, corrected_bound_holds=c_min > -mu,
-        vehicles=tuple(verdicts[name] for name in graph.vehicles), tracking="kanayama", v_min=v_min,
-    )
+    if not (params.c1 > 0 and params.c2 > 0):
+        raise ValueError(f"gains must be > 0, got c1 = {params.c1}, c2 = {params.c2}")
+    if params.law not in ("basic", "consensus"):
+        raise ValueError(f"unknown law {params.law!r}")
+    return params.tracking.certify(graph, params, math.nan if v_min is None else v_min)  # NaN: not given
 
 
 @dataclass(frozen=True)

@@ -33,11 +33,17 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet.core.control import Coupling, basic_ftc, consensus_ftc, consensus_kanayama_ftc, kanayama_ftc
-from fleet.core.estimators import ChainPlan, Estimator, chained_feedforward_rate, feedforward_rate, first_order_rate
 from fleet.core.error_coordinates import error_coordinates
+from fleet.core.estimators import (
+    ChainPlan,
+    Estimator,
+    chained_feedforward_rate,
+    feedforward_rate,
+    first_order_rate,
+)
 from fleet.core.formation import moving_setpoints, tracking_errors
 from fleet.core.kinematics import integrate_unicycle
+from fleet.core.laws.base import LawParams
 from fleet.core.limits import ActuatorLimits, command_box, saturate
 from fleet.core.safety import Neighbours, SafetyParams, safety_filter
 
@@ -46,42 +52,6 @@ Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 WAIT, TRACK, PREDICT, STOP = 0, 1, 2, 3
 MODE_NAMES = ("wait", "track", "predict", "stop")
-
-
-@dataclass(frozen=True)
-class LawParams:
-    """Which law and estimator, and their gains.
-
-    Attributes
-    ----------
-    law : {"basic", "consensus"}
-    c1, c2 : float
-        Heading and along-track gains (the paper's: 1/s; Kanayama's c1: 1/m).
-    coupling : Coupling
-    estimator : Estimator
-    gamma : float
-        Feedforward correction gain, 1/s.
-    tracking : {"paper", "kanayama"}
-        The paper's tracking law (13)/(15), or Kanayama's (:mod:`fleet.core.control`).
-    c3 : float
-        Kanayama's cross-track gain, 1/m^2.
-    feedforward : {"estimate", "setpoint"}
-        What the tracking law feeds forward: the estimate of ``(v_r, omega_r)``
-        (the paper; the basic law: the reference's true values), or each
-        setpoint's own motion from the leaders' ``(v, omega)`` and rates
-        (:func:`fleet.core.formation.moving_setpoints`; needed by body-frame
-        edges). The estimator runs either way: followers use it.
-    """
-
-    law: str
-    c1: float
-    c2: float
-    coupling: Coupling
-    estimator: Estimator
-    gamma: float
-    tracking: str = "paper"
-    c3: float = 1.0
-    feedforward: str = "estimate"
 
 
 @dataclass(frozen=True)
@@ -373,17 +343,11 @@ def decide_commands(
     if law.law == "basic":
         reference = leader_refvel.take(edges.reference_edge, axis=0)
         feedforward = motion if setpoint_feedforward else reference
-        if law.tracking == "kanayama":
-            command = kanayama_ftc(error, feedforward[:, 0], feedforward[:, 1], law.c1, law.c2, law.c3)
-        else:
-            command = basic_ftc(error, feedforward[:, 0], feedforward[:, 1], law.c1, law.c2)
+        command = law.tracking.command(error, feedforward[:, 0], feedforward[:, 1], law)
         estimate = np.where(acting[:, None], reference, estimate)
     else:
         feedforward = motion if setpoint_feedforward else estimate
-        if law.tracking == "kanayama":
-            command = consensus_kanayama_ftc(error, feedforward, leader_error, edges.weight, follower, law.c1, law.c2, law.c3, law.coupling)
-        else:
-            command = consensus_ftc(error, feedforward, leader_error, edges.weight, follower, law.c1, law.c2, law.coupling)
+        command = law.tracking.consensus_command(error, feedforward, leader_error, edges.weight, follower, law)
     if not all_acting:
         idle = ~acting
         command[idle] = 0.0

@@ -18,10 +18,7 @@ which take floats and arrays alike
 (:func:`fleet.core.formation.setpoint_parts`,
 :func:`fleet.core.formation.error_parts`,
 :func:`fleet.core.control.coupling_part`,
-:func:`fleet.core.control.consensus_inputs`,
-:func:`fleet.core.control.basic_inputs`,
-:func:`fleet.core.control.kanayama_inputs`,
-:func:`fleet.core.control.consensus_kanayama_inputs`,
+:meth:`fleet.core.laws.Law.inputs` (the law's one formula),
 :func:`fleet.core.estimators.first_order_part`,
 :func:`fleet.core.estimators.feedforward_part`,
 :func:`fleet.core.decision.advanced`,
@@ -37,10 +34,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fleet.core.control import basic_inputs, consensus_inputs, consensus_kanayama_inputs, coupling_part, kanayama_inputs
-from fleet.core.decision import EdgeSet, FailsafeParams, LawParams, advanced, backward_rate
-from fleet.core.estimators import Estimator, feedforward_part, first_order_part, in_degree_fractions
+from fleet.core.control import coupling_part
+from fleet.core.decision import EdgeSet, FailsafeParams, advanced, backward_rate
+from fleet.core.estimators import (
+    Estimator,
+    feedforward_part,
+    first_order_part,
+    in_degree_fractions,
+)
 from fleet.core.formation import error_parts, setpoint_parts
+from fleet.core.laws.base import LawParams
 from fleet.core.limits import axis_bounds, clip_between
 
 
@@ -186,15 +189,14 @@ def decide_one(
     if theta_e == -math.pi:  # keep (-pi, pi], as the pipeline does
         theta_e = math.pi
     span = t - last_t
+    tracking = law.tracking
+    cos_e, sin_e = math.cos(theta_e), math.sin(theta_e)
     if law.law == "basic":  # on the reference's own values, which are also the estimate; no estimator
         if edges.reference_edge < 0:
             return None  # (a config check forbids it)
         reference = refvels[edges.reference_edge]
         v_ref, omega_ref = reference.v_hat, reference.omega_hat
-        if law.tracking == "kanayama":
-            v, omega = kanayama_inputs(v_ref, omega_ref, x_e, y_e, math.cos(theta_e), math.sin(theta_e), law.c1, law.c2, law.c3)
-        else:
-            v, omega = basic_inputs(v_ref, omega_ref, x_e, theta_e, law.c1, law.c2)
+        v, omega = tracking.inputs(v_ref, omega_ref, x_e, y_e, theta_e, cos_e, sin_e, law.c1, law.c2, law.c3)
         v, omega, saturated = _saturated(v, omega, previous_command, limits, period)
         return OneDecision((x_e, y_e, theta_e), (v, omega), (v_ref, omega_ref), (0.0, 0.0), _rate(v, omega, previous_command, span), age,
                            saturated)
@@ -203,11 +205,8 @@ def decide_one(
         coupling_x += coupling_part(weight, sample.x_e, x_e)
         coupling_theta += coupling_part(weight, sample.theta_e, theta_e)
     sign = law.coupling.sign
-    if law.tracking == "kanayama":
-        v, omega = consensus_kanayama_inputs(v_hat, omega_hat, x_e, y_e, math.cos(theta_e), math.sin(theta_e),
-                                             sign * coupling_x, sign * coupling_theta, law.c1, law.c2, law.c3)
-    else:
-        v, omega = consensus_inputs(v_hat, omega_hat, x_e, theta_e, sign * coupling_x, sign * coupling_theta, law.c1, law.c2)
+    v, omega = tracking.inputs(v_hat, omega_hat, x_e, y_e, theta_e, cos_e, sin_e, law.c1, law.c2, law.c3)
+    v, omega = v + sign * coupling_x, omega + sign * coupling_theta
     v, omega, saturated = _saturated(v, omega, previous_command, limits, period)
     rate_v = rate_omega = 0.0
     if law.estimator is Estimator.FIRST_ORDER:

@@ -22,7 +22,13 @@ SECRETS_IN_CONTAINER = "/run/secrets"  # where compose mounts each service's sec
 
 def _secret_files(secrets: Path, process: str) -> list[str]:
     """The files of a `fleet secrets` folder that `process` (or the router) needs."""
-    from fleet.deploy.secrets import CA_FILE, ROUTER_CERT_FILE, ROUTER_FILE, ROUTER_KEY_FILE, USERS_FILE
+    from fleet.deploy.secrets import (
+        CA_FILE,
+        ROUTER_CERT_FILE,
+        ROUTER_FILE,
+        ROUTER_KEY_FILE,
+        USERS_FILE,
+    )
 
     if process == "router":
         wanted = [ROUTER_FILE, USERS_FILE, ROUTER_KEY_FILE, ROUTER_CERT_FILE]

@@ -5,9 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import tomli_w
-
 import numpy as np
+import tomli_w
 
 from fleet.config import FleetConfig, parse_config
 

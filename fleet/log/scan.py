@@ -23,30 +23,32 @@ import struct
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import IO
 
 import lz4.frame
 import numpy as np
 import zstandard
 from numpy.typing import NDArray
 
-MAGIC = b"\x89MCAP0\r\n"
-_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x04, 0x05, 0x06, 0x0C, 0x0F
-_OP_ATTACHMENT, _OP_ATTACHMENT_INDEX, _OP_STATISTICS = 0x09, 0x0A, 0x0B
-_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX = 0x07, 0x08
-_OPCODES = frozenset(range(0x01, 0x11))  # the spec's records; anything else at the top level is damage
-_COMPRESSIONS = ("zstd", "lz4", "")
-_RECORD = struct.Struct("<BQ")  # opcode, content length
-_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHANNEL_ID = struct.Struct("<H")
-_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc; then the compression's name
-_U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
-_FOOTER = struct.Struct("<BQQQI")  # opcode, length (20), summary start, summary offset start, summary crc
-
-
-class ScanError(ValueError):
-    """The bytes are not an MCAP file."""
+from fleet.log.mcap_records import (
+    CHANNEL_ID,
+    CHUNK_HEAD,
+    COMPRESSIONS,
+    MAGIC,
+    MESSAGE,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OPCODES,
+    RECORD,
+    U32,
+    U64,
+    ScanError,
+    string_at,
+)
+from fleet.log.summary import summary_channels_by_id, summary_records
 
 
 @dataclass(frozen=True)
@@ -142,11 +144,11 @@ def _decompress(compression: str, payload: bytes, size: int) -> bytes:
 def _chunk_head(buffer: bytes, body: int) -> tuple[int, int, int, int, str, int] | None:
     """``(start, end, size, crc, compression, records_at)`` of a chunk's header at `body`, or None if it is no chunk's."""
     try:
-        start, stop, size, crc = _CHUNK_HEAD.unpack_from(buffer, body)
-        compression, at = _string(buffer, body + _CHUNK_HEAD.size)
+        start, stop, size, crc = CHUNK_HEAD.unpack_from(buffer, body)
+        compression, at = string_at(buffer, body + CHUNK_HEAD.size)
     except (struct.error, UnicodeDecodeError):
         return None
-    if compression not in _COMPRESSIONS or start > stop or size > 1 << 34:
+    if compression not in COMPRESSIONS or start > stop or size > 1 << 34:
         return None
     return start, stop, size, crc, compression, at + 8  # the records after their byte length
 
@@ -181,8 +183,8 @@ class _Collector:
         self.ended = False  # the data section's end (DataEnd) was reached
 
     def add_channel(self, buffer: bytes, start: int) -> None:
-        (channel_id,) = _CHANNEL_ID.unpack_from(buffer, start)
-        topic, _ = _string(buffer, start + 4)  # after the id and the schema id
+        (channel_id,) = CHANNEL_ID.unpack_from(buffer, start)
+        topic, _ = string_at(buffer, start + 4)  # after the id and the schema id
         if channel_id not in self.keep and (self.wanted is None or self.wanted(topic)):
             self.keep[channel_id] = len(self.topics)
             self.topics.append(topic)
@@ -191,7 +193,7 @@ class _Collector:
         """The records inside a chunk, ``buffer[start:end]``; False if they were cut off."""
         keep, channel, log_time, publish_time, data = self.keep, self.channel, self.log_time, self.publish_time, self.data
         seen = self.seen
-        record, message = _RECORD.unpack_from, _MESSAGE.unpack_from
+        record, message = RECORD.unpack_from, MESSAGE.unpack_from
         position = start
         while position + 9 <= end:
             opcode, length = record(buffer, position)
@@ -199,7 +201,7 @@ class _Collector:
             position = body + length
             if position > end:
                 return False
-            if opcode == _OP_MESSAGE:
+            if opcode == OP_MESSAGE:
                 channel_id, _seq, logged, published = message(buffer, body)
                 seen.append(logged)
                 index = keep.get(channel_id)
@@ -208,7 +210,7 @@ class _Collector:
                     log_time.append(logged)
                     publish_time.append(published)
                     data.append(buffer[body + 22:position])
-            elif opcode == _OP_CHANNEL:
+            elif opcode == OP_CHANNEL:
                 self.add_channel(buffer, body)
         return position == end
 
@@ -217,10 +219,10 @@ class _Collector:
         lost: list[LostRange] = []
         position, end = 8, len(buffer)
         while position + 9 <= end:
-            opcode, length = _RECORD.unpack_from(buffer, position)
+            opcode, length = RECORD.unpack_from(buffer, position)
             body = position + 9
             after = body + length
-            if opcode not in _OPCODES:
+            if opcode not in OPCODES:
                 position = self._resync(buffer, position, lost, "unreadable bytes")
                 continue
             if after > end:  # a record running past the end: cut there, unless a good chunk follows (a damaged length)
@@ -230,18 +232,18 @@ class _Collector:
                 lost.append(self._lost(position, "a damaged record length", None))
                 position = resume
                 continue
-            if opcode == _OP_CHUNK:
+            if opcode == OP_CHUNK:
                 failure = self._chunk(buffer, body, after)
                 if failure:
                     head = _chunk_head(buffer, body)
                     lost.append(self._lost(position, failure, head))
                     position = self._skip_indexes(buffer, after, lost)
                     continue
-            elif opcode == _OP_MESSAGE:
+            elif opcode == OP_MESSAGE:
                 self.parse(buffer, position, after)
-            elif opcode == _OP_CHANNEL:
+            elif opcode == OP_CHANNEL:
                 self.add_channel(buffer, body)
-            elif opcode == _OP_DATA_END:
+            elif opcode == OP_DATA_END:
                 self.ended = True
                 return True, lost
             position = after
@@ -276,10 +278,10 @@ class _Collector:
         """``(messages listed, offset after)`` of the message index records from `position` on."""
         count = 0
         while position + 9 <= len(buffer):
-            opcode, length = _RECORD.unpack_from(buffer, position)
-            if opcode != _OP_MESSAGE_INDEX or position + 9 + length > len(buffer):
+            opcode, length = RECORD.unpack_from(buffer, position)
+            if opcode != OP_MESSAGE_INDEX or position + 9 + length > len(buffer):
                 break
-            (records,) = _U32.unpack_from(buffer, position + 9 + 2)  # after the channel id: the entries' byte length
+            (records,) = U32.unpack_from(buffer, position + 9 + 2)  # after the channel id: the entries' byte length
             count += records // 16  # (log time, offset) each
             position += 9 + length
         return count, position
@@ -302,10 +304,10 @@ class _Collector:
     def _next_chunk(self, buffer: bytes, search: int) -> int | None:
         """The offset of the first chunk at or after `search` that checks out against its CRC, or None."""
         while True:
-            found = buffer.find(bytes([_OP_CHUNK]), search)
+            found = buffer.find(bytes([OP_CHUNK]), search)
             if found < 0 or found + 9 > len(buffer):
                 return None
-            (length,) = _U64.unpack_from(buffer, found + 1)
+            (length,) = U64.unpack_from(buffer, found + 1)
             after = found + 9 + length
             head = _chunk_head(buffer, found + 9) if after <= len(buffer) else None
             # only a chunk with a CRC is trusted as a place to resume
@@ -325,7 +327,7 @@ def scan(buffer: bytes, wanted: Callable[[str], bool] | None = None) -> Scan:
     if buffer[:8] != MAGIC:
         raise ScanError("not an MCAP file (no magic)")
     collector = _Collector(wanted)
-    for channel_id, topic in _summary_channels(buffer):  # a finished file's channels: also those of a lost chunk
+    for channel_id, topic in summary_channels_by_id(buffer):  # a finished file's channels: also those of a lost chunk
         if channel_id not in collector.keep and (wanted is None or wanted(topic)):
             collector.keep[channel_id] = len(collector.topics)
             collector.topics.append(topic)
@@ -362,181 +364,23 @@ def _bounded(lost: list[LostRange], log_time: NDArray[np.int64]) -> list[LostRan
     return out
 
 
-def _summary_records(buffer: bytes) -> list[tuple[int, int]] | None:
-    """``(opcode, body offset)`` of every record in a finished file's summary section; None if it has no readable footer
-    or summary (a cut file)."""
-    tail = len(MAGIC) + _FOOTER.size
-    if len(buffer) < len(MAGIC) + tail or buffer[-len(MAGIC):] != MAGIC:
-        return None
-    opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(buffer, len(buffer) - tail)
-    footer_at = len(buffer) - tail
-    if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
-        return None
-    records = []
-    position, end = summary_start, summary_offset_start or footer_at
-    try:
-        while position + 9 <= end:
-            opcode, length = _RECORD.unpack_from(buffer, position)
-            records.append((opcode, position + 9))
-            position += 9 + length
-    except struct.error:
-        return None
-    return records
-
-
-def _summary_channels(buffer: bytes) -> list[tuple[int, str]]:
-    """``(id, topic)`` of the Channel records in a finished file's summary section (none if it has no footer)."""
-    found = []
-    try:
-        for opcode, body in _summary_records(buffer) or []:
-            if opcode == _OP_CHANNEL:
-                (channel_id,) = _CHANNEL_ID.unpack_from(buffer, body)
-                topic, _ = _string(buffer, body + 4)
-                found.append((channel_id, topic))
-    except (struct.error, UnicodeDecodeError):
-        return []
-    return found
-
-
-def _string(buffer: bytes, at: int) -> tuple[str, int]:
-    (length,) = _U32.unpack_from(buffer, at)
-    return buffer[at + 4:at + 4 + length].decode(), at + 4 + length
-
-
-def read_metadata(stream: IO[bytes], name: str) -> dict[str, str] | None:
-    """The first Metadata record called `name` in the data section of an MCAP stream, or None.
-
-    Walks the top-level records from the start, seeking over their bodies
-    (chunks are not decompressed); a fleet log stores its config first, so
-    this reads a few hundred bytes of any log, finished or cut.
-    """
-    size = stream.seek(0, 2)
-    stream.seek(0)
-    if stream.read(8) != MAGIC:
-        raise ScanError("not an MCAP file (no magic)")
-    while True:
-        head = stream.read(9)
-        if len(head) < 9:
-            return None
-        opcode, length = _RECORD.unpack(head)
-        if opcode == _OP_DATA_END:
-            return None
-        if opcode not in _OPCODES or stream.tell() + length > size:
-            if stream.tell() == 8 + 9:  # the very first record: nothing after the magic is MCAP
-                raise ScanError("nothing readable after MCAP's magic (damaged throughout, or not an MCAP file)")
-            return None  # damage, or a cut, before any config: no config to be had
-        if opcode != _OP_METADATA:
-            stream.seek(length, 1)
-            continue
-        body = stream.read(length)
-        if len(body) < length:
-            return None
-        try:
-            record_name, at = _string(body, 0)
-            if record_name != name:
-                continue
-            (size,) = _U32.unpack_from(body, at)
-            at, end = at + 4, at + 4 + size
-            entries: dict[str, str] = {}
-            while at < end:
-                key, at = _string(body, at)
-                entries[key], at = _string(body, at)
-            return entries
-        except (struct.error, UnicodeDecodeError) as error:
-            raise ScanError(f"damaged metadata record ({error})") from None
-
-
-@dataclass(frozen=True)
-class StoredAttachment:
-    """An attachment of a finished MCAP file, checked against its CRC."""
-
-    name: str
-    media_type: str
-    log_time: int
-    data: bytes
-    message_count: int  # the file's messages, from its summary's statistics
-
-
-def read_attachment(stream: IO[bytes], name: str) -> StoredAttachment | None:
-    """The attachment called `name` of a finished MCAP stream, through its summary; None if there is none.
-
-    Only a file that was closed properly has a summary (a cut one has none:
-    None). Reads the footer, the summary section (no chunk is opened) and the
-    attachment's record. An attachment whose CRC does not match is damaged:
-    :class:`ScanError`.
-    """
-    stream.seek(0, 2)
-    size = stream.tell()
-    tail = len(MAGIC) + _FOOTER.size
-    if size < len(MAGIC) + tail:
-        return None
-    stream.seek(size - tail)
-    end = stream.read(tail)
-    if end[-len(MAGIC):] != MAGIC:
-        return None  # a cut file
-    opcode, _length, summary_start, summary_offset_start, _crc = _FOOTER.unpack_from(end)
-    footer_at = size - tail
-    if opcode != _OP_FOOTER or not 0 < summary_start <= footer_at:
-        return None
-    stream.seek(summary_start)
-    summary = stream.read((summary_offset_start or footer_at) - summary_start)
-    found: tuple[int, int] | None = None
-    message_count: int | None = None
-    position = 0
-    try:
-        while position + 9 <= len(summary):
-            opcode, length = _RECORD.unpack_from(summary, position)
-            body = position + 9
-            position = body + length
-            if opcode == _OP_ATTACHMENT_INDEX and found is None:
-                offset, record_length = struct.unpack_from("<QQ", summary, body)
-                index_name, _ = _string(summary, body + 40)  # after offset, length, log time, create time, data size
-                if index_name == name:
-                    found = (offset, record_length)
-            elif opcode == _OP_STATISTICS:
-                (message_count,) = _U64.unpack_from(summary, body)
-    except (struct.error, UnicodeDecodeError) as error:
-        raise ScanError(f"damaged summary section ({error})") from None
-    if found is None or message_count is None:
-        return None
-    stream.seek(found[0])
-    record = stream.read(found[1])
-    try:
-        opcode, length = _RECORD.unpack_from(record, 0)
-        if opcode != _OP_ATTACHMENT or 9 + length != len(record):
-            raise ScanError(f"attachment {name!r}: its index points at no attachment record")
-        log_time, _create_time = struct.unpack_from("<QQ", record, 9)
-        record_name, at = _string(record, 25)
-        media_type, at = _string(record, at)
-        (data_size,) = _U64.unpack_from(record, at)
-        data_at = at + 8
-        data = record[data_at:data_at + data_size]
-        (crc,) = _U32.unpack_from(record, data_at + data_size)
-    except (struct.error, UnicodeDecodeError) as error:
-        raise ScanError(f"attachment {name!r}: damaged record ({error})") from None
-    # the CRC covers the record's fields after its length; 0 means the writer computed none
-    if record_name != name or (crc != 0 and zlib.crc32(record[9:data_at + data_size]) != crc):
-        raise ScanError(f"attachment {name!r}: damaged (its CRC does not match)")
-    return StoredAttachment(record_name, media_type, log_time, data, message_count)
-
-
-_CHUNK_INDEX = struct.Struct("<QQQQ")  # message start time, end time, chunk start offset, chunk length
+CHUNK_INDEX = struct.Struct("<QQQQ")  # message start time, end time, chunk start offset, chunk length
 
 
 def chunk_integrity(buffer: bytes) -> Integrity | None:
     """``complete`` for a finished file whose every chunk (by its summary) decompresses and matches its CRC,
     without parsing a record (fast); None otherwise (no summary, a cut file, a chunk that fails): scan it.
     """
-    records = _summary_records(buffer)
+    records = summary_records(buffer)
     if records is None:
         return None
     try:
-        chunks = [_CHUNK_INDEX.unpack_from(buffer, body) for opcode, body in records if opcode == _OP_CHUNK_INDEX]
+        chunks = [CHUNK_INDEX.unpack_from(buffer, body) for opcode, body in records if opcode == OP_CHUNK_INDEX]
     except struct.error:
         return None
     last = None
     for _start, stop, offset, length in sorted(chunks, key=lambda c: c[2]):
-        if not (offset + 9 <= len(buffer) and buffer[offset] == _OP_CHUNK and offset + length <= len(buffer)):
+        if not (offset + 9 <= len(buffer) and buffer[offset] == OP_CHUNK and offset + length <= len(buffer)):
             return None
         if isinstance(_chunk_records(buffer, offset + 9, offset + length), str):
             return None  # the details (which messages, the times read around the loss) come from a scan

@@ -3,7 +3,7 @@
 Measured on the 2-core machine (benchmarks/bench_recorder.py and a loop of
 writes): mcap's Python writer costs about 2.8 us a message unchunked, this one
 about 1.2 us with zstd chunks, and its files are about a tenth of the size.
-Each :meth:`ChunkedLogWriter.flush` closes the open chunk and hands it to the
+Each :meth:`McapLogWriter.flush` closes the open chunk and hands it to the
 operating system, so a SIGKILL loses at most what came since the last flush;
 readers (:mod:`fleet.log.scan`) read such a cut file up to its last chunk.
 
@@ -25,7 +25,7 @@ from bus import keys
 from bus.messages import MESSAGE_TYPES, json_schema, schema_name
 from fleet.config import FleetConfig
 from fleet.foxglove.schemas import json_schema_bytes
-from fleet.log.reader import CONFIG_METADATA, PROFILE, open_exclusive
+from fleet.log.format import CONFIG_METADATA, PROFILE, open_exclusive
 
 if TYPE_CHECKING:
     from foxglove._foxglove_py import BaseChannel  # what a Channel's `base` is
@@ -57,7 +57,7 @@ def foxglove_channel(context: foxglove.Context, topic: str) -> foxglove.Channel:
     return foxglove.Channel(topic, message_encoding="json", schema=schema, context=context)
 
 
-class ChunkedLogWriter:
+class McapLogWriter:
     """Writes fleet messages to an MCAP file at `path`, locked while it is written.
 
     Same interface as :class:`fleet.log.reader.LogWriter` (``add_config``,
@@ -145,7 +145,7 @@ class ChunkedLogWriter:
         self._writer.close()
         self._lock.close()
 
-    def __enter__(self) -> ChunkedLogWriter:
+    def __enter__(self) -> McapLogWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -19,8 +19,23 @@ import numpy as np
 
 from bus.messages import Pose, RefVel, WorldPose
 from fleet.config import FleetConfig
-from fleet.core.decision import MODE_NAMES, WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
-from fleet.core.one_follower import PoseSample, RefvelSample, decide_one, follower_edges, handles
+from fleet.core.decision import (
+    MODE_NAMES,
+    WAIT,
+    EdgeSamples,
+    EdgeSet,
+    command_rates,
+    decide_commands,
+    estimate_rates,
+    next_last_t,
+)
+from fleet.core.one_follower import (
+    PoseSample,
+    RefvelSample,
+    decide_one,
+    follower_edges,
+    handles,
+)
 from fleet.core.safety import Neighbours, responsibility
 
 

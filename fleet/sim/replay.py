@@ -13,11 +13,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fleet.sim.controller import VehicleController
 from bus import keys
 from bus.base import Bus, key_matches
 from bus.messages import DecisionRecord, Message, Pose, RefVel, WorldPose
-from fleet.log.reader import iter_raw, iter_records, read_config
+from fleet.log.reader import LogReader
+from fleet.sim.controller import VehicleController
 
 
 @dataclass
@@ -46,13 +46,13 @@ def check(path: str | Path) -> list[VehicleCheck]:
     (header ``boot``), each numbered from 0; samples are found by their
     sender's (boot, seq), so the incarnations never mix.
     """
-    config = read_config(path)
+    config = LogReader(path).config()
     vehicles = config.graph.vehicles
     decisions: dict[str, list[DecisionRecord]] = {v: [] for v in vehicles}
     world: dict[str, dict[int, WorldPose]] = {v: {} for v in vehicles}
     poses: dict[str, dict[tuple[int, int], Pose]] = {}
     refvels: dict[str, dict[tuple[int, int], RefVel]] = {}
-    for record in iter_records(path):
+    for record in LogReader(path).records():
         message: Message = record.message
         header = message.header
         if isinstance(message, DecisionRecord) and record.vehicle in decisions:
@@ -144,13 +144,13 @@ def republish(
         raise ValueError(f"start must be >= 0, got {start}")
     patterns = list(topics)
     if patterns:
-        patterns.append(keys.heartbeat(read_config(path).run.name, keys.WORLD))
+        patterns.append(keys.heartbeat(LogReader(path).config().run.name, keys.WORLD))
     count = 0
     while True:
         first_log: int | None = None
         start_log: int | None = None
         start_wall = clock()
-        for topic, payload, log_time, _publish_time in iter_raw(path):
+        for topic, payload, log_time, _publish_time in LogReader(path).raw():
             if keys.is_foxglove(topic):  # Foxglove's own channels are for Foxglove, not the bus (fleet replay --foxglove)
                 continue
             if patterns and not any(key_matches(p, topic) for p in patterns):

@@ -26,12 +26,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet.config import FleetConfig
-from fleet.core.decision import WAIT, EdgeSamples, EdgeSet, command_rates, decide_commands, estimate_rates, next_last_t
+from fleet.core.decision import (
+    WAIT,
+    EdgeSamples,
+    EdgeSet,
+    command_rates,
+    decide_commands,
+    estimate_rates,
+    next_last_t,
+)
 from fleet.core.estimators import chain_plan
-from fleet.core.kinematics import integrate_unicycle
-from fleet.core.limits import plant_velocity, saturation_event
+from fleet.core.limits import saturation_event
+from fleet.core.plant import Plant, PlantState, UnicyclePlant
 from fleet.core.reference import ReferenceState
-from fleet.core.safety import CLEARED_EVENT, INFEASIBLE_EVENT, StallWatch, sense, stall_detail
+from fleet.core.safety import (
+    CLEARED_EVENT,
+    INFEASIBLE_EVENT,
+    StallWatch,
+    sense,
+    stall_detail,
+)
 from fleet.sim.links import LinkEvent, SimulatedLinks
 
 Array = NDArray[np.float64]
@@ -103,9 +117,17 @@ class Simulation:
     State: the vehicles' postures and, per vehicle, the estimate, its rate and
     the time of its last running decision; the reference is a function of
     time. Call :meth:`step` to advance one ``dt`` or :meth:`run`.
+
+    Parameters
+    ----------
+    config : FleetConfig
+    plant : Plant, optional
+        What moves the vehicles (:func:`fleet.wiring.plant` gives the run's);
+        default: unicycles within the config's actuator limits, as the world
+        process moves them.
     """
 
-    def __init__(self, config: FleetConfig) -> None:
+    def __init__(self, config: FleetConfig, plant: Plant | None = None) -> None:
         self.config = config
         graph = config.graph
         self.n = graph.n_vehicles
@@ -165,6 +187,7 @@ class Simulation:
         self._limits = config.actuator_limits
         # the plant's velocities: the command, reached no faster than the limits allow (without limits: the command)
         self._applied = np.zeros((n, 2))
+        self._plant = plant if plant is not None else UnicyclePlant(self._limits)
         self.saturated_time = np.zeros(n)  # s each vehicle's law asked for more than its limits
         self._saturated = np.zeros(n, dtype=bool)
         self._infeasible = np.zeros(n, dtype=bool)
@@ -281,7 +304,7 @@ class Simulation:
         """What each vehicle's range sensor sees now: the others' postures and the velocities they move with."""
         if self._safety is None:
             return None
-        moving = self._applied if self._limits is not None else self._command
+        moving = self._plant.moving(PlantState(self._pose, self._applied), self._command)
         return sense(self._pose, moving, self._safety.sensing_range, self._depth_of)
 
     def _note(self, vehicles: NDArray[np.intp], decided) -> None:  # decided: Commands
@@ -332,11 +355,8 @@ class Simulation:
         if self.k % self.control_every == 0 and self._decided_at != self.k:
             self._decide()
         snap = self._snapshot() if self.k % self.log_every == 0 else None
-        if self._limits is None:
-            self._pose = integrate_unicycle(self._pose, self._command[:, 0], self._command[:, 1], self.dt)
-        else:  # the plant: its velocities follow the command within the limits, step by step
-            self._applied = plant_velocity(self._applied, self._command, self._limits, self.dt)
-            self._pose = integrate_unicycle(self._pose, self._applied[:, 0], self._applied[:, 1], self.dt)
+        # the plant: its velocities follow the command (within the limits), step by step
+        self._pose, self._applied = self._plant.step(PlantState(self._pose, self._applied), self._command, self.dt)
         self.k += 1
         return snap
 

@@ -1,11 +1,11 @@
 """The simulator's log written by a second process, beside the stepping.
 
 At N = 1000 a logged instant is 3 002 messages to encode, file and write
-(:class:`fleet.sim.to_log.SnapshotLogger`): about a third of ``fleet sim``'s
+(:class:`fleet.sim.snapshot_log.SnapshotLogger`): about a third of ``fleet sim``'s
 time, on one core while the other idles. :class:`LogWriterProcess` hands each
 :class:`~fleet.sim.simulator.Snapshot` (its arrays: about 100 kB at N = 1000, not
 its 3 002 messages) over a pipe to a child process, which runs that very
-logger into a :class:`~fleet.log.writer.ChunkedLogWriter`. The file is the
+logger into the log package's writer (:func:`fleet.log.open_writer`). The file is the
 same, byte for byte; a test holds it.
 
 The child is a new interpreter, ``python -m fleet.sim.writer_process FD``
@@ -29,11 +29,12 @@ import threading
 from multiprocessing.connection import Connection, Pipe
 from pathlib import Path
 
-from fleet.log.writer import ChunkedLogWriter
 from fleet.config import FleetConfig
+from fleet.log import open_writer
+from fleet.log.format import check_not_locked
 from fleet.log.series import StoredSeries
-from fleet.log.reader import check_not_locked
 from fleet.sim.simulator import Snapshot
+from fleet.sim.snapshot_log import SnapshotLogger
 
 READY, FAILED, DONE = "ready", "failed", "done"  # child -> parent
 SNAPSHOT, FINISH = "snapshot", "finish"  # parent -> child; closing the pipe: close the file without the series
@@ -47,14 +48,13 @@ class LogWriterDied(RuntimeError):
 def serve(connection: Connection) -> None:
     """The child: take the config and the path, open the log, then log each snapshot sent until told to
     finish (or the pipe closes)."""
-    from fleet.sim.to_log import SnapshotLogger  # here: fleet.sim.to_log imports this module
 
     try:
         config, out = connection.recv()
     except EOFError:
         return
     try:
-        writer = ChunkedLogWriter(out)
+        writer = open_writer(out)
     except Exception as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
         _send_failure(connection, error)
         return
@@ -107,7 +107,7 @@ def _send_quietly(connection: Connection, payload: bytes) -> None:
 class LogWriterProcess:
     """A simulator sink whose snapshots are logged to `out` by a child process.
 
-    Call it with each snapshot (as :class:`fleet.sim.to_log.SnapshotLogger`),
+    Call it with each snapshot (as :class:`fleet.sim.snapshot_log.SnapshotLogger`),
     then :meth:`finish` to attach the series and close the file, or
     :meth:`close` to close it without them. A failure of the child (the file
     locked by another run, a full disk) is raised in the parent at the next

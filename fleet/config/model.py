@@ -1,29 +1,29 @@
-"""Configuration: TOML -> validated pydantic objects, loaded once at the edge.
-
-:func:`load_config` is the only function that reads a file; everything below
-it receives a :class:`FleetConfig`. Errors are :class:`ConfigError`, whose
-message names the TOML field (``reference.radius``, ``edges[2].leader``).
-"""
+"""The config's tables as pydantic models: :class:`FleetConfig` and what it holds."""
 
 from __future__ import annotations
 
-import difflib
-import tomllib
 from dataclasses import replace
 from functools import cached_property
-from pathlib import Path
-from typing import Annotated, Any, Literal, Optional, Union, get_args
+from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
 
-from bus.keys import NAME_PATTERN, RESERVED_NAMES
 from fleet.core.control import Coupling
-from fleet.core.decision import FailsafeParams, LawParams
+from fleet.core.decision import FailsafeParams
 from fleet.core.estimators import Estimator
 from fleet.core.graph import Edge, FormationGraph, GraphError
+from fleet.core.laws import LawParams, law_named
 from fleet.core.limits import ActuatorLimits
 from fleet.core.links import FaultParams
+from fleet.core.names import LINK_PATTERN, NAME_PATTERN, RESERVED_NAMES
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 from fleet.core.safety import SafetyParams
 
@@ -45,10 +45,6 @@ def _not_reserved(name: str) -> str:
 
 
 VertexName = Annotated[Name, AfterValidator(_not_reserved)]  # a vehicle's or the reference's name
-
-
-class ConfigError(ValueError):
-    """An unusable configuration; the message names the field."""
 
 
 class _Strict(BaseModel):
@@ -207,7 +203,7 @@ ReferenceConfig = Annotated[
 
 class ControllerConfig(_Strict):
     law: Literal["basic", "consensus"] = "consensus"
-    tracking: Literal["paper", "kanayama"] = "paper"  # kanayama: needs v_r > 0, not omega_r persistently exciting
+    tracking: str = "paper"  # a law of fleet.core.laws.LAWS; kanayama: needs v_r > 0, not omega_r persistently exciting
     c1: Positive = 1.0
     c2: Positive = 1.0
     c3: Positive = 1.0  # kanayama's cross-track gain, 1/m^2
@@ -218,6 +214,12 @@ class ControllerConfig(_Strict):
     # the tracking law's feedforward: the consensus estimate of (v_r, omega_r) (the paper), or each setpoint's own
     # motion from the leaders' published v, omega and rates; unset: "setpoint" if an edge has frame = "body"
     feedforward: Optional[Literal["estimate", "setpoint"]] = None
+
+    @field_validator("tracking")
+    @classmethod
+    def _known_law(cls, tracking: str) -> str:
+        law_named(tracking)  # ValueError naming the known laws
+        return tracking
 
 
 class VehicleLimitsConfig(_Strict):
@@ -276,7 +278,6 @@ class LinksConfig(_Strict):
         return FailsafeParams(self.max_age, self.hold_s, self.on_leader_lost == "predict", self.delay_compensation)
 
 
-LINK_PATTERN = r"^([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)->([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)$"
 
 
 class FaultConfig(_Strict):
@@ -404,7 +405,7 @@ class FleetConfig(_Strict):
     def law(self) -> LawParams:
         """The decision pipeline's law parameters."""
         c = self.controller
-        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma, c.tracking, c.c3, self.feedforward)
+        return LawParams(c.law, c.c1, c.c2, c.coupling, c.estimator, c.gamma, law_named(c.tracking), c.c3, self.feedforward)
 
     @property
     def feedforward(self) -> str:
@@ -438,97 +439,6 @@ class FleetConfig(_Strict):
         ids[self.reference.name] = self.reference.sysid if self.reference.sysid is not None else len(self.vehicles) + 1
         return ids
 
-    def with_faults(self, faults: list[FaultConfig]) -> FleetConfig:
-        """A copy with `faults` added after the config's own (validated)."""
-        if not faults:
-            return self
-        data = self.model_dump(mode="json", exclude_unset=True)  # what the TOML set stays what was set (bus.hub: given or not)
-        data["faults"] = data.get("faults", []) + [f.model_dump(mode="json") for f in faults]
-        return parse_config(data)
-
-    def with_duration(self, duration: float | None) -> FleetConfig:
-        """A copy with another ``run.duration`` (validated)."""
-        if duration is None:
-            return self
-        data = self.model_dump(mode="json", exclude_unset=True)  # what the TOML set stays what was set (bus.hub: given or not)
-        data.setdefault("run", {})["duration"] = duration
-        return parse_config(data)
-
-
-def _format_location(loc: tuple[Any, ...]) -> str:
-    text = ""
-    for part in loc:
-        if isinstance(part, int):
-            text += f"[{part}]"
-        elif part in ("circle", "sine", "line", "waypoints") and text == "reference":
-            continue  # the discriminator's branch is not a TOML field
-        else:
-            text += f".{part}" if text else str(part)
-    return text
-
-
-def _models_in(annotation: Any) -> list[type[BaseModel]]:
-    """The pydantic models an annotation holds (through Optional, list, Annotated and unions)."""
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return [annotation]
-    return [model for argument in get_args(annotation) for model in _models_in(argument)]
-
-
-def _known_fields(loc: tuple[Any, ...]) -> list[str]:
-    """The field names of the table at `loc` (an unknown key's location, the key last)."""
-    models: list[type[BaseModel]] = [FleetConfig]
-    for part in loc[:-1]:
-        if isinstance(part, int):
-            continue
-        inner = [m for model in models if part in model.model_fields for m in _models_in(model.model_fields[part].annotation)]
-        if inner:
-            models = inner
-        # else: a union's branch name (reference.circle): the same models
-    return sorted({name for model in models for name in model.model_fields})
-
-
-def _did_you_mean(loc: tuple[Any, ...]) -> str:
-    close = difflib.get_close_matches(str(loc[-1]), _known_fields(loc), n=1, cutoff=0.6)
-    return f"unknown key; did you mean '{close[0]}'?" if close else "unknown key (known: " + ", ".join(_known_fields(loc)) + ")"
-
-
-def parse_config(data: dict[str, Any]) -> FleetConfig:
-    """Validate a TOML-shaped dict; raise :class:`ConfigError` naming the field."""
-    try:
-        return FleetConfig.model_validate(data)
-    except ValidationError as error:
-        problems = []
-        for item in error.errors():
-            where = _format_location(tuple(item["loc"]))
-            message = item["msg"]
-            context = item.get("ctx", {}).get("error")
-            if isinstance(context, GraphError):
-                where, message = context.where, context.message
-            elif item["type"] == "extra_forbidden":
-                message = _did_you_mean(tuple(item["loc"]))
-            elif message.startswith("Value error, "):
-                message = message[len("Value error, "):]
-            problems.append(f"{where}: {message}" if where else message)
-        raise ConfigError("; ".join(problems)) from None
-    except GraphError as error:
-        raise ConfigError(str(error)) from None
-
-
-def load_config(path: str | Path) -> FleetConfig:
-    """Read and validate a TOML config file."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: a directory, not a config file") from None
-    except UnicodeDecodeError:  # a log or another binary file given where a config belongs
-        raise ConfigError(f"{path}: not a TOML config (not UTF-8 text; a log goes to fleet report, replay or export)") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from None
-    try:
-        return parse_config(data)
-    except ConfigError as error:
-        raise ConfigError(f"{path}: {error}") from None
-
+    def link_faults(self, leader: str, follower: str) -> tuple[FaultParams, ...]:
+        """The faults of ``[[faults]]`` that match the link `leader` -> `follower`, in their order."""
+        return tuple(fault.params for fault in self.faults if fault.matches(leader, follower))

@@ -1,0 +1,72 @@
+"""What moves the vehicles: a plant integrates their commands and measures their poses.
+
+Modelled on python-control's systems: a plant is an object holding a pure
+update function (:meth:`Plant.step`: the next state from this one and the
+commands) and an output function (:meth:`Plant.measure`: the poses a sensor
+reports). The world process and the in-process simulator move every vehicle
+through the same plant, so both runtimes see the same vehicles.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet.core.kinematics import integrate_unicycle
+from fleet.core.limits import ActuatorLimits, plant_velocity
+
+Array = NDArray[np.float64]
+
+
+class PlantState(NamedTuple):
+    """The vehicles' state: poses ``(x, y, theta)``, shape (n, 3), m, m, rad, and the velocities
+    ``(v, omega)`` they moved with over the last step, shape (n, 2), m/s and rad/s."""
+
+    pose: Array
+    applied: Array
+
+
+class Plant(ABC):
+    """n vehicles, moved one step at a time by their commands."""
+
+    @abstractmethod
+    def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
+        """The state `dt` seconds on, with `command` ``(v, omega)`` (shape (n, 2)) held over the step (pure)."""
+
+    def measure(self, state: PlantState) -> Array:
+        """The poses a sensor reports, shape (n, 3): the true poses (a noiseless sensor)."""
+        return state.pose
+
+    def moving(self, state: PlantState, command: Array) -> Array:
+        """The velocities each vehicle moves with now, shape (n, 2) (what a range sensor reports)."""
+        return state.applied
+
+
+class UnicyclePlant(Plant):
+    """Unicycles integrated exactly over each step (:func:`fleet.core.kinematics.integrate_unicycle`).
+
+    Parameters
+    ----------
+    limits : ActuatorLimits, optional
+        Each vehicle's limits: its velocities follow the command no faster
+        than they allow (:func:`fleet.core.limits.plant_velocity`). None: the
+        command is the velocity.
+    """
+
+    def __init__(self, limits: ActuatorLimits | None = None) -> None:
+        self.limits = limits
+
+    def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
+        if self.limits is None:
+            return PlantState(integrate_unicycle(state.pose, command[:, 0], command[:, 1], dt), state.applied)
+        applied = plant_velocity(state.applied, command, self.limits, dt)
+        return PlantState(integrate_unicycle(state.pose, applied[:, 0], applied[:, 1], dt), applied)
+
+    def moving(self, state: PlantState, command: Array) -> Array:
+        return command if self.limits is None else state.applied
+
+    def __repr__(self) -> str:
+        return f"UnicyclePlant(limits={'none' if self.limits is None else 'per vehicle'})"

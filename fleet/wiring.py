@@ -1,0 +1,104 @@
+"""The one place a run is assembled from its config.
+
+Every concrete object a run is made of is built here, from the config and
+the command line's choices, through a small interface; the modules that use
+them receive them and never build one:
+
+- the tracking law (:class:`fleet.core.laws.Law`), from ``[controller].tracking``;
+- the vehicles' plant (:class:`fleet.core.plant.Plant`), the world's simulated unicycles;
+- the bus (:class:`bus.base.Bus`), from the run's transport settings (Zenoh today);
+- the log writer and reader (:class:`fleet.log.LogWriter`, :class:`fleet.log.LogReader`), MCAP today.
+
+A new law, plant, transport or log format is one module and one registration
+in its package's registry; this module picks among them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from bus.settings import EPHEMERAL_ANY, EPHEMERAL_LOOPBACK, BusSettings, is_loopback
+from fleet.config import BusConfig, FleetConfig
+from fleet.core.laws import Law, law_named
+from fleet.core.plant import Plant, UnicyclePlant
+
+if TYPE_CHECKING:  # imported where used: a vehicle process loads neither zenoh's session nor the log writer's SDK early
+    from bus.base import Bus
+    from fleet.log import LogReader, LogWriter
+
+CALLBACK_STYLES = ("thread", "transport", "queue")  # where a bus runs its subscribers' callbacks (see bus.zenoh_bus)
+
+
+def law(config: FleetConfig) -> Law:
+    """The tracking law of ``[controller].tracking``."""
+    return law_named(config.controller.tracking)
+
+
+def plant(config: FleetConfig) -> Plant:
+    """What moves the fleet's vehicles: unicycles within their actuator limits (the world's and the simulator's)."""
+    return UnicyclePlant(config.actuator_limits)
+
+
+def bus_settings(
+    bus: BusConfig,
+    role: str,
+    connect: list[str] | tuple[str, ...] = (),
+    listen: list[str] | tuple[str, ...] = (),
+    hub: str | None = None,
+) -> BusSettings:
+    """Settings of a process of `role` under a config's ``[bus]`` table.
+
+    Command-line ``connect``/``listen`` endpoints are added to the config's;
+    ``hub`` overrides ``bus.hub``.
+
+    - router: listens on the hub.
+    - peer mode: the world listens on the hub; the others listen on an
+      ephemeral port and connect to the hub (gossip builds the mesh). The
+      port is on loopback for a loopback hub (nothing leaves the host), on
+      every interface otherwise: peers on other hosts must reach it, since
+      Zenoh peers do not relay between each other.
+    - client mode: everyone connects to the hub, where a router runs.
+    """
+    hub = hub or bus.hub
+    extra_connect = tuple(bus.connect) + tuple(connect)
+    extra_listen = tuple(bus.listen) + tuple(listen)
+    if role == "router":
+        return BusSettings("router", (hub,) + extra_listen, extra_connect, bus.multicast)
+    if bus.mode == "client":
+        return BusSettings("client", (), (hub,) + extra_connect, bus.multicast)
+    if role == "world":
+        return BusSettings("peer", (hub,) + extra_listen, extra_connect, bus.multicast)
+    ephemeral = EPHEMERAL_LOOPBACK if is_loopback(hub) else EPHEMERAL_ANY
+    return BusSettings("peer", extra_listen or (ephemeral,), (hub,) + extra_connect, bus.multicast)
+
+
+def open_bus(settings: BusSettings, callbacks: str = "thread") -> Bus:
+    """A session on the run's transport (Zenoh), open; close it (or use it as a context manager) when done.
+
+    Raises :class:`bus.base.BusError` when it cannot be opened, ValueError for an unknown `callbacks`.
+    """
+    if callbacks not in CALLBACK_STYLES:
+        raise ValueError(f"callbacks must be one of {', '.join(CALLBACK_STYLES)}, got {callbacks!r}")
+    from bus.zenoh_bus import (  # here: only processes that talk load zenoh
+        ZenohBus,
+        log_access_denials,
+    )
+
+    if settings.mode == "router" and settings.secured:
+        log_access_denials()  # what the access-control list stops, where the operator looks: the router's log
+    return ZenohBus(settings, callbacks=callbacks)
+
+
+def log_writer(path: str | Path) -> LogWriter:
+    """The run's log writer at `path` (MCAP), locked while it is written."""
+    from fleet.log import open_writer
+
+    return open_writer(path)
+
+
+def log_reader(path: str | Path) -> LogReader:
+    """The reader of the log at `path`."""
+    from fleet.log import open_reader
+
+    return open_reader(path)
