@@ -36,7 +36,7 @@ from agents.common import RunWatch, Stop
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
-from bus.messages import header_instance
+from bus.codec import header_instance
 from fleet.config import FleetConfig
 from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
 from fleet.log.writer import foxglove_channel, json_channel
@@ -104,7 +104,7 @@ class FoxgloveView:
         self._subscription_lock = threading.Lock()  # the server's thread calls the listener
         self._closing = False
         self.server = foxglove.start_server(name=f"fleet {config.run.name}", host=host, port=port, context=self.context,
-                                            server_listener=self)
+                                            server_listener=self)  # type: ignore[arg-type]  # the SDK's listener protocol, by its methods
         self.port = self.server.port
 
     def on_subscribe(self, client: foxglove.websocket.Client, channel: foxglove.websocket.ChannelView) -> None:
@@ -241,15 +241,15 @@ def serve_log(path: str | Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PO
     start_wall = time.monotonic()
     try:
         for topic, payload, log_time, _publish_time in log.raw():
-            channel = channels.get(topic)
-            if channel is None:
+            out = channels.get(topic)
+            if out is None:
                 continue
             if start_log is None:
                 start_log = log_time
             ahead = start_wall + (log_time - start_log) / 1e9 / speed - time.monotonic()
             if ahead > 0:
                 sleep(ahead)
-            channel.log(payload, log_time=log_time)
+            out.log(payload, log_time=log_time)
             count += 1
     finally:
         server.stop()

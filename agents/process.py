@@ -28,7 +28,8 @@ from agents.scheduling import (
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock, SystemClock
-from bus.messages import WORLD_SYSID, Heartbeat, decode
+from bus.codec import decode
+from bus.messages import WORLD_SYSID, Heartbeat
 from fleet.config import FleetConfig
 from fleet.core.plant import Plant
 from fleet.log import LogWriter
@@ -184,8 +185,8 @@ def run_role(
             return RoleResult(0, f"foxglove: served {shown.served} messages and {shown.scenes} scenes at ws://{host}:{view.port}")
         if role == "recorder":
             rec = recorder.RecorderAgent(config, bus, clock, parts.open_log(out), instance=instance)
-            stats = rec.run(stop)
-            return RoleResult(0, f"recorder: {stats.written} messages to {out} ({rec.ended or 'stopped'})")
+            recorded = rec.run(stop)
+            return RoleResult(0, f"recorder: {recorded.written} messages to {out} ({rec.ended or 'stopped'})")
         car = vehicle.VehicleAgent(config, str(vehicle_name), bus, clock, speed, instance)
         result = car.run(stop, start_timeout)
         ended = car.ended or "stopped"

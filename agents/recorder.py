@@ -21,8 +21,9 @@ from agents.common import Heartbeater, RunWatch, Stop, heartbeater
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
+from bus.codec import instance_test
 from bus.link import Sender
-from bus.messages import COMPID_RECORDER, RECORDER_SYSID, instance_test
+from bus.messages import COMPID_RECORDER, RECORDER_SYSID
 from fleet.config import FleetConfig
 from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
 from fleet.log import LogWriter

@@ -17,8 +17,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from bus import keys
+from bus.codec import decode
 from bus.messages import Clock as ClockMessage
-from bus.messages import Heartbeat, decode
+from bus.messages import Heartbeat
 from fleet.config import FleetConfig
 
 

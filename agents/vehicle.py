@@ -31,6 +31,7 @@ import select
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -262,8 +263,10 @@ class VehicleAgent:
         """One two-way clock exchange with each leader (answers arrive on a transport thread)."""
         run = self.config.run.name
         for leader in self.links:
-            self.bus.ask(keys.time(run, leader), clock_sync.request(self.clock.wall_ns()),
-                         lambda payload, leader=leader: self._on_time(leader, payload))
+            self.bus.ask(keys.time(run, leader), clock_sync.request(self.clock.wall_ns()), partial(self._on_time, leader))
+
+    def _send_command(self, t: float, command: tuple[float, float]) -> None:
+        self.cmd.send(t, command)
 
     def _on_time(self, leader: str, payload: bytes) -> None:
         received = self.clock.wall_ns()
@@ -331,7 +334,7 @@ class VehicleAgent:
         self.pending = None
         self._last_t = message.header.t
         estimate, estimate_rate, estimate_t = self.controller.estimator_state()
-        decision = self.controller.on_world_pose(message, on_command=self.cmd.send)  # cmd goes out first
+        decision = self.controller.on_world_pose(message, on_command=self._send_command)  # cmd goes out first
         # the record in DecisionRecord's field order, encoded without building the model (a third of the cost, every tick)
         if decision is None:
             self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still

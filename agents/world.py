@@ -23,8 +23,9 @@ from agents.scheduling import running_realtime
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
+from bus.codec import decode
 from bus.link import LinkPublisher, LinkReceiver, RowPublisher, Sender
-from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat, decode
+from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat
 from fleet.config import FleetConfig
 from fleet.core.plant import Plant, PlantState
 from fleet.core.safety import sense
@@ -85,7 +86,7 @@ class WorldAgent:
         self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
         self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
         self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", sender, clock)
-        self.stats = WorldStats(commands={name: 0 for name in self.names})
+        self.stats = WorldStats(commands=dict.fromkeys(self.names, 0))
 
     def _on_heartbeat(self, key: str, payload: bytes) -> None:
         try:

@@ -31,7 +31,7 @@ from bench_latency import (
     cpu_seconds,  # beside this file (the script's folder is on sys.path)
 )
 
-from bus.messages import encode_fields
+from bus.codec import encode_fields
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime
 from fleet.deploy.generate import dump_toml, tree_config_data

@@ -136,7 +136,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     while process.poll() is None:
         agents = children_of(hub)
         agents[process.pid] = " launcher "  # fleet up itself (in peer mode it also holds the hub)
-        agents.update({pid: " agent vehicle (null) " for pid in nulls})
+        agents.update(dict.fromkeys(nulls, " agent vehicle (null) "))
         for pid, cmdline in agents.items():
             try:
                 cpu = cpu_seconds(pid)

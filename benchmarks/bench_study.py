@@ -26,13 +26,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from fleet.analysis import load_run, report  # noqa: E402
-from fleet.config import parse_config  # noqa: E402
-from fleet.deploy.generate import dump_toml, tree_config_data  # noqa: E402
-from fleet.sim.simulator import Simulation  # noqa: E402
+from fleet.analysis import load_run, report
+from fleet.config import parse_config
+from fleet.deploy.generate import dump_toml, tree_config_data
+from fleet.sim.simulator import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 DELAYS_MS = (0, 50, 100, 200, 500)

@@ -32,9 +32,10 @@ import numpy as np
 from agents.world import WorldAgent
 from bus import keys
 from bus.clock import SystemClock
+from bus.codec import decode, encode_fields
 from bus.link import LinkPublisher
 from bus.memory import MemoryBus
-from bus.messages import COMPID_CONTROLLER, decode, encode_fields
+from bus.messages import COMPID_CONTROLLER
 from fleet.config import FleetConfig, parse_config
 from fleet.core.kinematics import integrate_unicycle
 from fleet.core.plant import UnicyclePlant

@@ -104,7 +104,7 @@ def fused_inputs(config: FleetConfig) -> FusedInputs:
         raise ValueError("the fused step covers no faults, no safety filter and a control tick every step")
     if not np.array_equal(edges.follower, np.arange(n)):
         raise ValueError("the fused step needs one edge per vehicle, in the vehicles' order")
-    if not np.all(edges.share == 1.0) or edges.body is not None and edges.body.any():
+    if not np.all(edges.share == 1.0) or (edges.body is not None and edges.body.any()):
         raise ValueError("the fused step needs world-frame offsets, every share 1 (a single leader)")
     leader = edges.leader.astype(np.intp)
     steps, dt = config.run.steps, config.run.dt

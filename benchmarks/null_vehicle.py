@@ -38,7 +38,8 @@ import zenoh  # a raw baseline: fleet itself talks through bus/
 
 from agents.common import StopFlag, stop_on_signals
 from bus import keys
-from bus.messages import COMPID_CONTROLLER, WORLD_SYSID, decode, encode_fields
+from bus.codec import decode, encode_fields
+from bus.messages import COMPID_CONTROLLER, WORLD_SYSID
 from bus.settings import BusSettings
 from bus.zenoh_bus import use_fleet_runtime, zenoh_config
 from fleet.config import load_config

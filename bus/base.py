@@ -8,7 +8,7 @@ tests.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, Self
 
 Callback = Callable[[str, bytes], None]  # (key, payload)
 Server = Callable[[bytes], bytes]  # request payload -> reply payload
@@ -65,6 +65,12 @@ class Bus(Protocol):
     def close(self) -> None:
         """Release the transport; later calls are errors."""
         ...
+
+    def __enter__(self) -> Self:
+        """A bus is a context manager: it closes on leaving the block."""
+        ...
+
+    def __exit__(self, *exc: object) -> None: ...
 
 
 def key_matches(pattern: str, key: str) -> bool:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from bus.messages import decode_header
+from bus.codec import decode_header
 from fleet.core.links import FaultParams, fates, stream_key
 
 

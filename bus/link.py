@@ -25,16 +25,9 @@ from pydantic import ValidationError
 
 from bus.base import Bus
 from bus.clock import Clock
+from bus.codec import ROW_KINDS, decode, encode_fields, encode_rows
 from bus.latency import LatencyHistogram
-from bus.messages import (
-    MESSAGE_TYPES,
-    ROW_KINDS,
-    Header,
-    Message,
-    decode,
-    encode_fields,
-    encode_rows,
-)
+from bus.messages import MESSAGE_TYPES, Header, Message
 
 MAX_PAYLOAD = 64 * 1024  # bytes; larger payloads are dropped unparsed
 
@@ -92,7 +85,7 @@ class LinkPublisher:
 
 class RowPublisher:
     """Publishes one sender's message of one kind on each of several keys at once (the world's measured pose
-    of every vehicle), encoded together by :func:`bus.messages.encode_rows`: the bytes each key's own
+    of every vehicle), encoded together by :func:`bus.codec.encode_rows`: the bytes each key's own
     :class:`LinkPublisher` would send, at about half the cost.
 
     Every key gets one message a :meth:`send`, so one sequence number serves them all: each key's goes up by

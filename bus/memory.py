@@ -64,6 +64,12 @@ class MemoryBus:
     def close(self) -> None:
         self.closed = True
 
+    def __enter__(self) -> MemoryBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _check_open(self) -> None:
         if self.closed:
             raise RuntimeError("bus is closed")

@@ -8,10 +8,9 @@ import socket
 from dataclasses import dataclass
 
 # Batches a router's data queue holds on each link (Zenoh's default: 2). Under congestion a message waits 1 ms for
-# room and is then dropped: at N = 100 through a router on two cores (bench_scale.py, 2026-12-18) the log held
-# 84.3-88.9 % of what was sent in four runs and 56-164 world ticks were late; with 8 batches 99.9-100.0 % in five
-# (two of them also waiting 20 ms), 10-67 late; a 20 ms wait alone: 96.7 %, 42 late. Only routers: a client's
-# queue holds its own few messages a tick
+# room and is then dropped; at 100 vehicles through one router the default lost a seventh of the traffic, 8 nearly
+# nothing (benchmarks/RESULTS.md, "Why the code is as it is"). Only routers: a client's queue holds its own few
+# messages a tick
 ROUTER_DATA_QUEUE_BATCHES = 8
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
 EPHEMERAL_ANY = "tcp/0.0.0.0:0"  # every interface: the addresses a peer gossips are reachable from other hosts

@@ -87,9 +87,8 @@ RUNTIME_VARIABLE = "ZENOH_RUNTIME"
 # Zenoh's receiving, accepting and network tasks on its application runtime's one worker thread; the
 # transmitting runtime keeps its own, so that a put which must wait for the queue (a blocking query or
 # reply under congestion) waits for a thread that is free to drain it. Zenoh's default adds two
-# receiving workers and two more runtimes, and each message crossed more threads: on two cores a
-# world pose -> command round trip through a vehicle took 11-24 % less, and 25 vehicles used a tenth
-# less CPU (2026-12-17, the README's benchmarks).
+# receiving workers and two more runtimes, and each message crossed more threads: one worker made a
+# round trip through a vehicle faster and the vehicles cheaper (benchmarks/RESULTS.md, "Why the code is as it is").
 FLEET_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
@@ -141,16 +140,14 @@ class ZenohBus:
         per subscription; a callback then holds up its link while it runs, and
         under overload the transport drops instead of queueing. Vehicles use it
         (their handling is short, and stale samples are worth nothing): at
-        N = 100 on two cores it cut the world ticks they missed from 1.9 % to
-        0.7 % (four runs each).
+        N = 100 on two cores they missed fewer world ticks with it.
         ``"queue"``: Zenoh's receiving thread puts each sample into a bounded
         queue of the subscription's (:data:`QUEUE_CAPACITY` samples, zenoh's
         ``FifoChannel``), which needs no GIL, and a Python thread of the
         subscription's takes them from it in order. A callback that stalls
         (the GIL held elsewhere, a chunk being compressed) holds up nothing
-        until the queue is full. The recorder uses it: at 100 000 msg/s it
-        was lossless in 9 runs of 10 against 3 of 10 with ``"thread"``, in
-        turns (2026-12-18).
+        until the queue is full. The recorder uses it: under a heavy load it
+        loses nothing where ``"thread"`` loses messages (benchmarks/RESULTS.md).
     """
 
     def __init__(self, settings: BusSettings, callbacks: str = "thread") -> None:

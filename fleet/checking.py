@@ -7,13 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fleet.config import FleetConfig
-from fleet.core.certificate import (
-    Certificate,
-    Excitation,
-    certify,
-    persistence_of_excitation,
-)
+from fleet.core.certificate import Certificate, Excitation, persistence_of_excitation
 from fleet.core.formation import steady_formation
+from fleet.core.laws import certify
 
 PE_SAMPLE_DT = 0.01  # s
 

@@ -9,11 +9,11 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: no display on servers and CI
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.lines import Line2D
 
-from fleet.analysis import RunLog, link_lost_intervals  # noqa: E402
+from fleet.analysis import RunLog, link_lost_intervals
 
 MARKERS = ("*", "s", "D", "o", "^", "v", "P", "X")
 SHAPE_INSTANTS = 5
@@ -53,7 +53,7 @@ def plot_run(run: RunLog, out: str | Path, max_vehicles_drawn: int = 50) -> Path
         _plot_distances(run, axes[2, 0], safety.min_distance)
         axes[2, 1].axis("off")
     ax_traj.plot(ref.pose[:, 0], ref.pose[:, 1], "k-", lw=1.5, label=f"reference {run.reference}")
-    for i, name in enumerate(vehicles):
+    for name in vehicles:
         s = run.series[name]
         ax_traj.plot(s.pose[:, 0], s.pose[:, 1], ls="--", lw=0.9, label=name if len(vehicles) <= 10 else None)
     # formation shapes: the graph's edges drawn between the vehicles at a few instants
@@ -156,7 +156,7 @@ def plot_scene(run: RunLog, out: str | Path, at: float | None = None) -> Path:
     for name in names:  # the trail up to `end`, then the pose at `end`
         s = run.series[name]
         for k in np.flatnonzero(s.t <= end + 1e-9).tolist():
-            builder.update(name, tuple(s.pose[k]), tuple(s.error[k]))  # type: ignore[arg-type]
+            builder.update(name, tuple(s.pose[k]), tuple(s.error[k]))
     fig, ax = plt.subplots(figsize=(9, 8))
     ax.set_facecolor("#15171a")
     palette = {name: f"C{k % 10}" for k, name in enumerate(run.vehicles)}

@@ -23,6 +23,12 @@ def fleet_argv(*args: str) -> list[str]:
     return [sys.executable, "-m", "fleet", *args]
 
 
+def run_marker(out: Path) -> str:
+    """What the command line of every process of a ``fleet up`` that writes `out` holds: its run's folder, where the
+    launcher writes the resolved config they all read (``fleet up`` itself names `out`, not the folder)."""
+    return str(out.with_name(out.stem + ".logs").resolve())
+
+
 def command_lines_mentioning(text: str) -> dict[int, str]:
     """``{pid: command line}`` of the live processes whose command line contains `text` (arguments space-separated)."""
     lines = {}
@@ -93,7 +99,7 @@ def fleet_up_log(config_path: str | Path, out: Path, duration: float, *extra: st
     hub = f"tcp/127.0.0.1:{free_port()}"
     argv = fleet_argv("up", str(config_path), "--duration", repr(duration), "--speed", repr(speed), "--out", str(out), "--hub", hub,
                       "-q", *extra)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=timeout)
     assert process.returncode == 0, output.decode(errors="replace")
     return out
@@ -125,7 +131,7 @@ def _die(kind, value, trace):
 sys.excepthook = _die
 from bus.settings import BusSettings
 from bus.zenoh_bus import ZenohBus
-from bus.messages import encode_fields
+from bus.codec import encode_fields
 _started = time.monotonic()
 def _say(what):
     print(f"joiner {{time.monotonic() - _started:7.2f}} s: {{what}}", flush=True)

@@ -16,8 +16,9 @@ from agents.vehicle import VehicleAgent
 from agents.world import WorldAgent
 from bus import keys
 from bus.clock import ManualClock
+from bus.codec import decode, encode_fields
 from bus.memory import MemoryBus
-from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
+from bus.messages import Header, Pose, RefVel, WorldPose
 from fleet.config import parse_config
 from fleet.core.plant import UnicyclePlant
 from fleet.sim.controller import VehicleController

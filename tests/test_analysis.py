@@ -8,8 +8,9 @@ from conftest import config_dict
 from mcap_writer import LogWriter
 
 from bus import keys
-from bus.messages import encode_fields
-from fleet.analysis import RunLog, Series, _sent, load_run
+from bus.codec import encode_fields
+from fleet.analysis import RunLog, Series, load_run
+from fleet.analysis.links import _sent
 from fleet.config import parse_config
 
 

@@ -11,10 +11,10 @@ from conftest import config_dict
 from simhelp import run
 
 from fleet.config import parse_config
-from fleet.core.certificate import certify, persistence_of_excitation
+from fleet.core.certificate import persistence_of_excitation
 from fleet.core.control import Coupling
 from fleet.core.estimators import Estimator
-from fleet.core.laws import PAPER, LawParams
+from fleet.core.laws import PAPER, LawParams, certify
 
 
 def _certificate(data: dict[str, Any]):

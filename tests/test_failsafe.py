@@ -9,8 +9,9 @@ from conftest import config_dict
 from agents.vehicle import VehicleAgent
 from bus import keys
 from bus.clock import ManualClock
+from bus.codec import decode, encode_fields
 from bus.memory import MemoryBus
-from bus.messages import Header, Pose, RefVel, WorldPose, decode, encode_fields
+from bus.messages import Header, Pose, RefVel, WorldPose
 from fleet.config import parse_config
 from fleet.core.kinematics import integrate_unicycle
 from fleet.sim.controller import VehicleController

@@ -7,8 +7,8 @@ import pytest
 from conftest import CONFIGS
 from typer.testing import CliRunner
 
+from bus.codec import encode_fields
 from bus.faults import LinkFaults as MatchedLinkFaults
-from bus.messages import encode_fields
 from fleet.cli import app
 from fleet.config import FaultConfig
 from fleet.config.faults import parse_fault_flags
@@ -18,7 +18,7 @@ def _payload(seq: int, t: float) -> bytes:
     return encode_fields("pose", 2, 1, seq, 0, t, [0.0] * 10)
 
 
-def LinkFaults(faults: list[FaultConfig], leader: str, follower: str, topic: str) -> MatchedLinkFaults:  # noqa: N802
+def LinkFaults(faults: list[FaultConfig], leader: str, follower: str, topic: str) -> MatchedLinkFaults:
     """The link's faults as a vehicle process builds them: those of the run that match it."""
     return MatchedLinkFaults([f.params for f in faults if f.matches(leader, follower)], leader, follower, topic)
 

@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import jsonschema
 import pytest
 from conftest import CONFIGS, config_dict
-from e2e import fleet_argv, free_port, launched, thread_niceness, wait_for
+from e2e import fleet_argv, free_port, launched, run_marker, thread_niceness, wait_for
 from foxglove_client import Received, advertised_schema, collect
 from mcap.reader import make_reader
 from typer.testing import CliRunner
@@ -202,7 +202,7 @@ def test_fleet_up_serves_the_run_live_to_a_foxglove_client_and_logs_foxgloves_ch
                       "--foxglove", f"127.0.0.1:{port}")
     wanted = {keys.foxglove_scene("triangle"), keys.foxglove_transforms("triangle"), keys.pose("triangle", "v3"),
               keys.link("triangle", "v3")}
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         got = _collect_live(out, f"ws://127.0.0.1:{port}", wanted)
         output, _ = process.communicate(timeout=240)
     assert process.returncode == 0, output.decode(errors="replace")
@@ -243,7 +243,7 @@ def test_a_secured_run_is_served_live_through_the_routers_access_control(tmp_pat
     argv = fleet_argv("up", str(CONFIGS / "triangle.toml"), "--secrets", str(folder), "--duration", "30", "--speed", "2",
                       "--out", str(out), "-q", "--foxglove", f"127.0.0.1:{port}")
     wanted = {keys.foxglove_scene("triangle"), keys.pose("triangle", "v3"), keys.link("triangle", "v3")}
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         got = _collect_live(out, f"ws://127.0.0.1:{port}", wanted)
         output, _ = process.communicate(timeout=240)
     text = " ".join(output.decode(errors="replace").split())
@@ -311,8 +311,9 @@ def test_the_live_view_passes_on_only_its_runs_instance_whatever_the_header_layo
 
     from agents.foxglove_view import FoxgloveView
     from bus.clock import SystemClock
+    from bus.codec import encode_fields
     from bus.memory import MemoryBus
-    from bus.messages import COMPID_CONTROLLER, encode_fields
+    from bus.messages import COMPID_CONTROLLER
 
     config = parse_config(config_dict("triangle"))
     bus = MemoryBus()
@@ -337,8 +338,9 @@ def test_the_live_view_hears_only_what_its_clients_take() -> None:
 
     from agents.foxglove_view import FoxgloveView
     from bus.clock import SystemClock
+    from bus.codec import encode_fields
     from bus.memory import MemoryBus
-    from bus.messages import COMPID_CONTROLLER, encode_fields
+    from bus.messages import COMPID_CONTROLLER
 
     config = parse_config(config_dict("triangle"))
     bus = MemoryBus()

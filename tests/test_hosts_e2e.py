@@ -1,6 +1,6 @@
 """Across hosts for real: each host a network namespace with its own address, on a private bridge.
 
-The README's recipes, run as written: host A runs the world side, B and C the vehicles. Needs root
+The recipes of docs/deployment.md, run as written: host A runs the world side, B and C the vehicles. Needs root
 (CI runs as root); elsewhere these tests skip with the reason.
 """
 
@@ -42,7 +42,7 @@ def _sim_final(data: dict[str, Any]) -> dict[str, float]:
 
 def _three_hosts(tmp_path: Path, hosts: dict[str, Host], config: Path, duration: float, speed: float,
                  extra_a: tuple[str, ...] = ()) -> tuple[Path, dict[str, Any]]:
-    """Start the README's recipe on hosts a (world side), b (v1, v2) and c (v3)."""
+    """Start docs/deployment.md's recipe on hosts a (world side), b (v1, v2) and c (v3)."""
     a, b, c = hosts["a"], hosts["b"], hosts["c"]
     hub = f"tcp/{a.address}:{PORT}"
     out = tmp_path / "a.mcap"
@@ -183,7 +183,7 @@ def subprocess_pids(host: Host) -> list[str]:
 
 
 def test_a_secured_fleet_over_three_hosts_through_tls(tmp_path: Path) -> None:
-    """`fleet secrets` for the router on host A over tls/, then the README's recipe with --secrets on every host:
+    """`fleet secrets` for the router on host A over tls/, then docs/deployment.md's recipe with --secrets on every host:
     every process authenticates across the network, every host ends 0, the router denies nothing."""
     from typer.testing import CliRunner
 

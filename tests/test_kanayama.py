@@ -12,10 +12,9 @@ from simhelp import run
 
 from fleet.checking import check_config
 from fleet.config import parse_config
-from fleet.core.certificate import certify
 from fleet.core.control import Coupling
 from fleet.core.estimators import Estimator
-from fleet.core.laws import KANAYAMA, LawParams
+from fleet.core.laws import KANAYAMA, LawParams, certify
 
 HALF = {"x": 0.5, "y": 0.5, "theta": 0.5}
 

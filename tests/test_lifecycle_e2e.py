@@ -16,7 +16,14 @@ from pathlib import Path
 
 import pytest
 from conftest import CONFIGS
-from e2e import fleet_argv, free_port, launched, processes_mentioning, wait_for
+from e2e import (
+    fleet_argv,
+    free_port,
+    launched,
+    processes_mentioning,
+    run_marker,
+    wait_for,
+)
 
 from bus.messages import LinkReport
 from fleet.analysis import load_run, report
@@ -49,19 +56,20 @@ def _exits_within(process: subprocess.Popen[bytes], seconds: float) -> float | N
 
 @pytest.mark.parametrize("moment", ["starting", "waiting", "running"])
 def test_sigkill_of_the_launcher_at_any_moment_leaves_no_process_alive(tmp_path: Path, moment: str) -> None:
-    argv, hub, out = _up(tmp_path, duration=60.0)
-    with launched(argv, hub) as process:
+    argv, _hub, out = _up(tmp_path, duration=60.0)
+    marker = run_marker(out)
+    with launched(argv, marker) as process:
         if moment == "starting":  # children being spawned
-            assert wait_for(lambda: len(processes_mentioning(hub)) >= 2, timeout=30, poll=0.02)
+            assert wait_for(lambda: len(processes_mentioning(marker)) >= 1, timeout=30, poll=0.02)
         elif moment == "waiting":  # every child up, the world waiting for heartbeats
-            assert wait_for(lambda: len(processes_mentioning(hub)) >= 6, timeout=30, poll=0.05)
+            assert wait_for(lambda: len(processes_mentioning(marker)) >= 6, timeout=30, poll=0.05)
         else:  # the clock runs
             assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)
-        children = processes_mentioning(hub)
+        children = processes_mentioning(marker)
         os.kill(process.pid, signal.SIGKILL)
         process.wait()
-        gone = wait_for(lambda: not processes_mentioning(hub), timeout=5.0, poll=0.05)
-        assert gone, f"alive 5 s after the launcher's death: {processes_mentioning(hub)} of {children}"
+        gone = wait_for(lambda: not processes_mentioning(marker), timeout=5.0, poll=0.05)
+        assert gone, f"alive 5 s after the launcher's death: {processes_mentioning(marker)} of {children}"
 
 
 def test_sigterm_ends_every_agent_within_5_s(tmp_path: Path) -> None:
@@ -165,15 +173,16 @@ def test_two_runs_at_once_never_harm_each_other(tmp_path: Path) -> None:
     """A second run with the same log or port is refused at once (exit 2, one line, nothing started);
     a third, on its own port and log but on the same Zenoh network, runs beside the first without mixing."""
     first_argv, first_hub, first_out = _up(tmp_path, duration=30.0)
-    with launched(first_argv, first_hub) as first:
+    with launched(first_argv, run_marker(first_out)) as first:
         assert wait_for(lambda: first_out.exists() and first_out.stat().st_size > 20_000, timeout=60)
+        running = len(processes_mentioning(run_marker(first_out)))
         # the same log: refused before anything starts
         other_hub = f"tcp/127.0.0.1:{free_port()}"
         same_log = subprocess.run(_up(tmp_path, hub=other_hub)[0], capture_output=True, timeout=60)
         text = same_log.stderr.decode() + same_log.stdout.decode()
         assert same_log.returncode == 2, text
         assert "being written by another run" in text and "Traceback" not in text
-        assert not processes_mentioning(other_hub)
+        assert len(processes_mentioning(run_marker(first_out))) == running  # nothing more started
         # the same port: refused before anything starts
         same_port = subprocess.run(_up(tmp_path, out="second.mcap", hub=first_hub)[0], capture_output=True, timeout=60)
         text = same_port.stderr.decode() + same_port.stdout.decode()
@@ -182,7 +191,7 @@ def test_two_runs_at_once_never_harm_each_other(tmp_path: Path) -> None:
         assert not (tmp_path / "second.mcap").exists()
         # its own port and log, but connected to the first run's network: it runs on its own
         third_argv, third_hub, third_out = _up(tmp_path, "--connect", first_hub, duration=10.0, out="third.mcap")
-        with launched(third_argv, third_hub) as third:
+        with launched(third_argv, run_marker(third_out)) as third:
             third_output, _ = third.communicate(timeout=180)
         first_output, _ = first.communicate(timeout=180)
     assert first.returncode == 0, first_output.decode(errors="replace")
@@ -200,8 +209,9 @@ def test_two_runs_at_once_never_harm_each_other(tmp_path: Path) -> None:
 
 def test_a_launcher_whose_processes_hear_nobody_exits_1_and_says_so(tmp_path: Path) -> None:
     hub = f"tcp/127.0.0.1:{free_port()}"  # nobody there
-    argv = fleet_argv("up", TRIANGLE, "--only", "vehicle", "--hub", hub, "--start-timeout", "3", "-q")
-    with launched(argv, hub) as process:
+    out = tmp_path / "unused.mcap"
+    argv = fleet_argv("up", TRIANGLE, "--only", "vehicle", "--hub", hub, "--start-timeout", "3", "--out", str(out), "-q")
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=120)
     text = " ".join(output.decode(errors="replace").split())
     assert process.returncode == 1, text

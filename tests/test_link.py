@@ -8,9 +8,10 @@ import pytest
 
 from bus.base import key_matches
 from bus.clock import ManualClock
+from bus.codec import encode_fields
 from bus.link import MAX_PAYLOAD, LinkPublisher, LinkReceiver, RowPublisher, Sender
 from bus.memory import MemoryBus
-from bus.messages import Pose, encode_fields
+from bus.messages import Pose
 
 
 def _pose(sysid: int, seq: int, x: float = 1.0) -> bytes:

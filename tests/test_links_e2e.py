@@ -19,6 +19,7 @@ from e2e import (
     join_run_code,
     launched,
     processes_mentioning,
+    run_marker,
     wait_for,
 )
 
@@ -47,7 +48,7 @@ def _report_json(out: Path) -> dict:
 def test_injected_delay_and_drop_are_measured_back_and_replay_reproduces_every_decision(tmp_path: Path) -> None:
     argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"),
                           "--delay", "v1->v3=200ms", "--jitter", "v1->v3=20ms", "--drop", "v1->v3=0.3")
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
     doc = _report_json(out)
@@ -70,9 +71,9 @@ def test_a_killed_vehicle_is_declared_lost_fails_safe_restarts_and_rejoins(tmp_p
     config = tmp_path / "triangle_fast_links.toml"
     config.write_text(dump_toml(data))
     argv, hub, out = _run(tmp_path, str(config), duration=60.0, speed=1.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 200_000, timeout=60)
-        victim = next(p for p in processes_mentioning(hub) if "--vehicle v1" in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
+        victim = next(p for p in processes_mentioning(run_marker(out)) if "--vehicle v1" in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
         os.kill(victim, signal.SIGKILL)
         output, _ = process.communicate(timeout=180)
     text = output.decode(errors="replace")
@@ -165,7 +166,7 @@ def _run_with(tmp_path: Path, script: str, at: float, duration: float = 20.0) ->
     returns the log, after checking the launcher ended 0."""
     argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=duration)
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
-    with launched(argv, hub) as process, launched([sys.executable, "-c", join_run_code(hub, at) + script], hub, env=env) as other:
+    with launched(argv, run_marker(out)) as process, launched([sys.executable, "-c", join_run_code(hub, at) + script], hub, env=env) as other:
         output, _ = process.communicate(timeout=180)
         try:
             joined, _ = other.communicate(timeout=90)  # it gives up by itself after 60 s
@@ -182,7 +183,7 @@ def _run_with(tmp_path: Path, script: str, at: float, duration: float = 20.0) ->
 def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> None:
     clean_argv, clean_hub, clean_out = _run(tmp_path / "clean", str(CONFIGS / "triangle.toml"), duration=20.0)
     (tmp_path / "clean").mkdir()
-    with launched(clean_argv, clean_hub) as process:
+    with launched(clean_argv, run_marker(clean_out)) as process:
         process.communicate(timeout=180)
     out = _run_with(tmp_path, BAD_INPUTS, at=4.0)
     reports = [r.message for r in LogReader(out).records() if isinstance(r.message, LinkReport) and r.vehicle == "v3"]
@@ -200,7 +201,7 @@ def test_bad_input_is_counted_by_reason_and_changes_nothing(tmp_path: Path) -> N
 def test_replay_republishes_a_log_for_an_agent_to_run_against(tmp_path: Path) -> None:
     """`fleet replay` plays v1's world poses and the reference back; a fresh v1 decides as the recorded one did."""
     argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), duration=10.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         process.communicate(timeout=180)
     assert process.returncode == 0
     recorded = {r.message.header.t: (r.message.v, r.message.omega) for r in LogReader(out).records() if r.topic == keys.cmd("triangle", "v1")}
@@ -277,7 +278,7 @@ def test_fleet_sim_meets_the_same_faults_as_fleet_up(tmp_path: Path) -> None:
     config = tmp_path / "faulted.toml"
     config.write_text(dump_toml(data))
     argv, hub, out = _run(tmp_path, str(config), duration=30.0, speed=3.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
     up = {r.name: r.max_formation_error_last_10pct for r in report(load_run(out))}
@@ -298,7 +299,7 @@ def test_latency_is_measured_right_when_a_leaders_clock_is_3_s_off(tmp_path: Pat
     measured as 200 ms within 20 %, with the offset estimated by two-way exchanges and reported."""
     argv, hub, out = _run(tmp_path, str(CONFIGS / "triangle.toml"), "--delay", "v1->v3=200ms", "--clock-offset", "v1=-3",
                           duration=20.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
     doc = _report_json(out)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bus.messages import COMPID_CONTROLLER, MESSAGE_TYPES, encode_fields
+from bus.codec import encode_fields
+from bus.messages import COMPID_CONTROLLER, MESSAGE_TYPES
 from fleet.log import columns as log_columns
 from fleet.log.columns import FIELDS, decode_columns
 

@@ -11,7 +11,7 @@ from mcap_writer import LogWriter
 from typer.testing import CliRunner
 
 from bus import keys
-from bus.messages import encode_fields
+from bus.codec import encode_fields
 from fleet.analysis import load_run
 from fleet.cli import app
 from fleet.config import parse_config

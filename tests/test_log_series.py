@@ -166,8 +166,9 @@ def test_stored_series_name_what_is_wrong() -> None:
 def test_a_simulator_logs_the_bytes_encode_fields_makes(tmp_path: Path) -> None:
     """The log's pose, refvel and cmd payloads (encoded a tick at a time) are encode_fields' of their values."""
     from bus import keys
-    from bus.messages import MESSAGE_TYPES, encode_fields
-    from bus.messages import decode as decode_message
+    from bus.codec import decode as decode_message
+    from bus.codec import encode_fields
+    from bus.messages import MESSAGE_TYPES
     from fleet.log.reader import LogReader
 
     path = _simulated(tmp_path, duration=3.0)

@@ -93,9 +93,8 @@ def test_a_diverged_run_is_closed_with_what_it_had_as_inline(tmp_path: Path) -> 
 def test_a_file_another_run_writes_is_refused_before_any_work(tmp_path: Path) -> None:
     before = set(_children(os.getpid()))
     path = tmp_path / "busy.mcap"
-    with open_exclusive(path):
-        with pytest.raises(LogLocked, match="busy.mcap is being written by another run"):
-            simulate_to_log(_config("triangle", duration=2.0), path, writer_process=True)
+    with open_exclusive(path), pytest.raises(LogLocked, match="busy.mcap is being written by another run"):
+        simulate_to_log(_config("triangle", duration=2.0), path, writer_process=True)
     assert set(_children(os.getpid())) <= before
 
 
@@ -111,7 +110,7 @@ def test_a_killed_child_is_reported_not_waited_for(tmp_path: Path) -> None:
     config = _config("triangle", duration=20.0, log_rate=50.0)
     writer = LogWriterProcess(config, tmp_path / "x.mcap")
     sim = Simulation(config)
-    child = writer._process.pid  # noqa: SLF001 - the test kills it
+    child = writer._process.pid
     killed = False
 
     def sink(snap) -> None:

@@ -13,7 +13,8 @@ from mcap.reader import make_reader
 from mcap_writer import LogWriter
 
 from bus import keys
-from bus.messages import MESSAGE_TYPES, Command, Header, Pose, decode, encode_fields
+from bus.codec import decode, encode_fields
+from bus.messages import MESSAGE_TYPES, Command, Header, Pose
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.log.format import LogError

@@ -7,16 +7,16 @@ import pytest
 from pydantic import ValidationError
 
 from bus.clock import ManualClock
-from bus.link import LinkPublisher, Sender
-from bus.memory import MemoryBus
-from bus.messages import (
-    Envelope,
+from bus.codec import (
     decode,
     decode_header,
     encode_fields,
     header_instance,
     instance_test,
 )
+from bus.link import LinkPublisher, Sender
+from bus.memory import MemoryBus
+from bus.messages import Envelope
 
 GOOD = encode_fields("pose", 3, 1, 12345, 1_765_000_000_000_000_000, 12.5, [1.0, 2.0, 0.5, 0.1, 0.2, 0.3, 1.0, 0.1, 0.0, 0.0],
                      boot=1_765_000_000_000_000_000, instance=7)
@@ -113,7 +113,8 @@ def test_the_instance_test_accepts_its_own_and_no_other() -> None:
 
 @pytest.mark.parametrize("kind", ["pose", "refvel", "cmd"])
 def test_encode_rows_makes_the_bytes_encode_fields_makes(kind: str) -> None:
-    from bus.messages import MESSAGE_TYPES, encode_rows
+    from bus.codec import encode_rows
+    from bus.messages import MESSAGE_TYPES
 
     width = len(MESSAGE_TYPES[kind].model_fields) - 1
     rng = np.random.default_rng(3)
@@ -131,7 +132,7 @@ def test_encode_rows_makes_the_bytes_encode_fields_makes(kind: str) -> None:
 
 def test_encode_rows_makes_the_bytes_encode_fields_makes_for_world_poses_with_and_without_neighbours() -> None:
     """The world's poses of every vehicle in one call: numbers, then the sensed neighbours' list last."""
-    from bus.messages import encode_rows
+    from bus.codec import encode_rows
 
     rng = np.random.default_rng(5)
     rows: list[list[object]] = [[*rng.normal(scale=10.0, size=3).tolist(), []] for _ in range(20)]
@@ -147,7 +148,7 @@ def test_encode_rows_makes_the_bytes_encode_fields_makes_for_world_poses_with_an
 
 
 def test_encode_rows_names_what_is_wrong() -> None:
-    from bus.messages import encode_rows
+    from bus.codec import encode_rows
 
     with pytest.raises(ValueError, match="event: not a kind of numbers only"):
         encode_rows("event", [1], 1, 0, 0, 0.0, [["a", "b", "c", "d"]])
@@ -168,14 +169,8 @@ def test_encode_rows_names_what_is_wrong() -> None:
 def test_seq_and_boot_are_read_where_every_encoder_writes_them() -> None:
     """HEADER_SEQ_BOOT (what fleet.log.completeness reads) against the models' own encoder, encode_fields and
     encode_rows, at the widest numbers a header takes (19-digit stamps and boots, a negative time)."""
-    from bus.messages import (
-        HEADER_BYTES,
-        HEADER_SEQ_BOOT,
-        Event,
-        Header,
-        encode,
-        encode_rows,
-    )
+    from bus.codec import HEADER_BYTES, HEADER_SEQ_BOOT, encode, encode_rows
+    from bus.messages import Event, Header
 
     for seq, stamp, t, boot in ((0, 0, 0.0, 0), (123_456_789_012, 1_797_595_796_591_230_871, -1234.5678e-9, 8_999_999_999_999_999_999)):
         header = Header(sysid=65535, compid=255, seq=seq, stamp=stamp, t=t, boot=boot, instance=2**62)

@@ -5,15 +5,9 @@ from __future__ import annotations
 import pytest
 from conftest import benchmark_module
 
+from bus.codec import encode_fields
 from bus.link import LinkReceiver
-from bus.messages import (
-    COMPID_CONTROLLER,
-    Command,
-    DecisionRecord,
-    Pose,
-    RefVel,
-    encode_fields,
-)
+from bus.messages import COMPID_CONTROLLER, Command, DecisionRecord, Pose, RefVel
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,10 @@ from agents.common import FINISHED, heartbeater
 from agents.recorder import RecorderAgent
 from bus import keys
 from bus.clock import ManualClock
+from bus.codec import encode_fields
 from bus.link import Sender
 from bus.memory import MemoryBus
-from bus.messages import WORLD_SYSID, encode_fields
+from bus.messages import WORLD_SYSID
 from fleet.analysis import load_run
 from fleet.config import parse_config
 from fleet.log import open_writer

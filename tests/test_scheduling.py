@@ -14,6 +14,7 @@ from e2e import (
     fleet_argv,
     free_port,
     launched,
+    run_marker,
     thread_policies,
     wait_for,
 )
@@ -64,9 +65,9 @@ def test_fleet_up_runs_the_world_real_time_and_nothing_else(tmp_path: Path) -> N
     hub, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "run.mcap"
     argv = fleet_argv("up", TRIANGLE, "--duration", "20", "--speed", "2", "--out", str(out), "--hub", hub, "-q",
                       "--world-rt-priority", "10")
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)  # running: every thread started
-        agents = command_lines_mentioning(hub)
+        agents = command_lines_mentioning(run_marker(out))
         worlds = [pid for pid, line in agents.items() if " agent world " in line]
         others = [pid for pid, line in agents.items() if " agent " in line and " agent world " not in line]
         assert len(worlds) == 1 and len(others) == 5, agents  # v1-v3, recorder, reference

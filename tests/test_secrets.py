@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CONFIGS, ROOT
-from e2e import fleet_argv, free_port, launched, wait_for
+from e2e import fleet_argv, free_port, launched, run_marker, wait_for
 from typer.testing import CliRunner
 
 from bus.base import BusError
@@ -181,7 +181,7 @@ def test_a_secured_fleet_runs_as_the_unsecured_one_and_says_so(tmp_path: Path, s
     folder, hub = _secrets(tmp_path, scheme)
     out = tmp_path / "run.mcap"
     argv = fleet_argv("up", str(TRIANGLE), "--secrets", str(folder), "--duration", "20", "--speed", "2", "--out", str(out), "-q")
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=180)
     text = output.decode(errors="replace")
     assert process.returncode == 0, text

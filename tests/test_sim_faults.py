@@ -12,8 +12,9 @@ from simhelp import run
 from typer.testing import CliRunner
 
 from bus import keys
+from bus.codec import encode_fields
 from bus.faults import LinkFaults
-from bus.messages import Event, encode_fields
+from bus.messages import Event
 from fleet.cli import app
 from fleet.config import FaultConfig, parse_config
 from fleet.core.links import FaultParams, fates, stream_key
@@ -140,4 +141,4 @@ def test_long_jittered_delays_never_deliver_an_overwritten_sample(fault: FaultCo
         links = sim._links
         if links is not None and links.latest[0, 2] >= 0:  # edge 2: v1 -> v3
             ages.append(sim.k // sim.control_every * links.period - links.latest[0, 2] * links.period)
-    assert 0.25 <= min(ages) and max(ages) <= 0.75
+    assert min(ages) >= 0.25 and max(ages) <= 0.75

@@ -8,7 +8,8 @@ from conftest import config_dict
 
 from agents.status import StatusBoard
 from bus import keys
-from bus.messages import Header, Heartbeat, encode, encode_fields
+from bus.codec import encode, encode_fields
+from bus.messages import Header, Heartbeat
 from fleet.config import parse_config
 
 RUN_INSTANCE = 7

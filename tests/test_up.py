@@ -20,6 +20,7 @@ from e2e import (
     join_run_code,
     launched,
     processes_mentioning,
+    run_marker,
     thread_niceness,
     wait_for,
 )
@@ -54,7 +55,7 @@ def _sim_final_errors(duration: float) -> np.ndarray:
 
 def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path) -> None:
     argv, hub, out = _up(tmp_path)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=180)
     text = output.decode(errors="replace")
     assert process.returncode == 0, text
@@ -85,7 +86,7 @@ def test_fleet_up_matches_fleet_sim_with_one_process_per_vehicle(tmp_path: Path)
     }
     assert subscriptions["v1"] == {keys.world_pose("triangle", "v1"), keys.pose("triangle", "r"), keys.refvel("triangle", "r"),
                                    keys.heartbeat("triangle", "r"), world_beat}
-    assert not processes_mentioning(hub)  # everything it started is gone
+    assert not processes_mentioning(run_marker(out))  # everything it started is gone
 
 
 def test_traffic_on_non_leader_keys_changes_nothing(tmp_path: Path) -> None:
@@ -106,7 +107,7 @@ while time.monotonic() < end:
     time.sleep(0.01)
 """
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
-    with launched(argv, hub) as process, launched([os.sys.executable, "-c", rogue_code], hub, env=env):
+    with launched(argv, run_marker(out)) as process, launched([os.sys.executable, "-c", rogue_code], hub, env=env):
         output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output.decode(errors="replace")
     rogue = [r for r in LogReader(out).records() if r.topic == keys.pose("triangle", "v2") and r.message.header.seq >= 10**6]
@@ -120,24 +121,24 @@ while time.monotonic() < end:
 
 def test_a_dying_vehicle_fails_the_run_and_everything_is_stopped(tmp_path: Path) -> None:
     argv, hub, out = _up(tmp_path, "--restarts", "0", duration=60.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         # the fleet runs (the log holds poses of v1): a condition, not a sleep
         assert wait_for(lambda: out.exists() and out.stat().st_size > 100_000, timeout=90)
-        victim = next(p for p in processes_mentioning(hub) if "--vehicle v2" in _cmdline(p))
+        victim = next(p for p in processes_mentioning(run_marker(out)) if "--vehicle v2" in _cmdline(p))
         os.kill(victim, signal.SIGKILL)
         output, _ = process.communicate(timeout=60)
     text = " ".join(output.decode(errors="replace").split())
     assert process.returncode == 1, text
     assert "process 'v2' (vehicle) was killed by signal 9" in text
-    assert not processes_mentioning(hub)
+    assert not processes_mentioning(run_marker(out))
     assert load_run(out).series["v1"].t.size > 10  # the recorder finalized what it had
 
 
 def test_a_killed_recorder_leaves_a_readable_log(tmp_path: Path) -> None:
     argv, hub, out = _up(tmp_path, duration=60.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)
-        victim = next(p for p in processes_mentioning(hub) if " recorder " in _cmdline(p))
+        victim = next(p for p in processes_mentioning(run_marker(out)) if " recorder " in _cmdline(p))
         killed_at = time.time_ns()
         os.kill(victim, signal.SIGKILL)
         output, _ = process.communicate(timeout=60)
@@ -160,7 +161,7 @@ def test_two_launchers_split_the_fleet_like_two_hosts(tmp_path: Path) -> None:
     """`--only`: the world side and the vehicle side started separately, one Zenoh hub between them."""
     argv, hub, out = _up(tmp_path, "--only", "recorder,world,reference", duration=20.0)
     vehicles = fleet_argv("up", TRIANGLE, "--only", "vehicle", "--hub", hub, "--speed", "2", "--out", str(tmp_path / "unused.mcap"), "-q")
-    with launched(vehicles, hub) as vehicle_side, launched(argv, hub) as world_side:
+    with launched(vehicles, run_marker(tmp_path / "unused.mcap")) as vehicle_side, launched(argv, run_marker(out)) as world_side:
         world_out, _ = world_side.communicate(timeout=180)
         vehicle_out, _ = vehicle_side.communicate(timeout=60)
     assert world_side.returncode == 0, world_out.decode(errors="replace")
@@ -175,9 +176,9 @@ def test_two_launchers_split_the_fleet_like_two_hosts(tmp_path: Path) -> None:
 
 def test_vehicle_nice_lowers_every_vehicle_thread_and_nothing_else(tmp_path: Path) -> None:
     argv, hub, out = _up(tmp_path, "--vehicle-nice", "7", duration=20.0)
-    with launched(argv, hub) as process:
+    with launched(argv, run_marker(out)) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 50_000, timeout=60)  # running: every thread started
-        agents = command_lines_mentioning(hub)
+        agents = command_lines_mentioning(run_marker(out))
         vehicles = [pid for pid, line in agents.items() if " agent vehicle " in line]
         others = [pid for pid, line in agents.items() if " agent vehicle " not in line and " agent " in line]
         assert len(vehicles) == 3 and len(others) == 3, agents  # v1-v3; world, recorder, reference
@@ -199,8 +200,9 @@ def test_two_fleet_ups_of_the_readme_at_once_neither_given_a_hub_both_run_to_the
         config = folder / "triangle.toml"
         config.write_text(Path(TRIANGLE).read_text())
         runs.append((folder, config))
-    with launched(fleet_argv("up", str(runs[0][1]), "--duration", "8", "--speed", "2", "-q"), str(runs[0][1]), cwd=runs[0][0]) as a, \
-            launched(fleet_argv("up", str(runs[1][1]), "--duration", "8", "--speed", "2", "-q"), str(runs[1][1]), cwd=runs[1][0]) as b:
+    # each run's processes read its resolved config from its own folder: the folder marks them
+    with launched(fleet_argv("up", str(runs[0][1]), "--duration", "8", "--speed", "2", "-q"), str(runs[0][0]), cwd=runs[0][0]) as a, \
+            launched(fleet_argv("up", str(runs[1][1]), "--duration", "8", "--speed", "2", "-q"), str(runs[1][0]), cwd=runs[1][0]) as b:
         outputs = [process.communicate(timeout=180)[0].decode(errors="replace") for process in (a, b)]
         codes = [a.returncode, b.returncode]
     assert codes == [0, 0], outputs
@@ -224,7 +226,7 @@ def test_a_run_stopped_by_ctrl_c_exits_130_and_its_report_says_it_was_stopped(tm
     out = tmp_path / "stopped.mcap"
     argv = fleet_argv("up", str(config), "--duration", "40", "--speed", "2", "--out", str(out), "-q")
     # its own session, SIGINT at its default: a terminal's Ctrl-C reaches the whole foreground group
-    with launched(argv, str(config), start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)) as process:
+    with launched(argv, run_marker(out), start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)) as process:
         assert wait_for(lambda: out.exists() and out.stat().st_size > 60_000, timeout=60)
         os.killpg(process.pid, signal.SIGINT)
         output, _ = process.communicate(timeout=60)
@@ -239,8 +241,9 @@ def test_a_run_stopped_by_ctrl_c_exits_130_and_its_report_says_it_was_stopped(tm
 
 def test_without_a_terminal_fleet_up_prints_its_status_as_lines_and_json_status_as_json(tmp_path: Path) -> None:
     hub = f"tcp/127.0.0.1:{free_port()}"
-    argv = fleet_argv("up", TRIANGLE, "--duration", "12", "--speed", "2", "--out", str(tmp_path / "s.mcap"), "--hub", hub, "--json-status")
-    with launched(argv, hub) as process:
+    out = tmp_path / "s.mcap"
+    argv = fleet_argv("up", TRIANGLE, "--duration", "12", "--speed", "2", "--out", str(out), "--hub", hub, "--json-status")
+    with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=120)
     assert process.returncode == 0, output.decode(errors="replace")
     records = [json.loads(line) for line in output.decode().splitlines() if line.startswith("{")]

@@ -35,7 +35,7 @@ def test_close_while_other_threads_publish_raises_nowhere() -> None:
                     bus.publish(key, index.to_bytes(8, "little"))
                     if bus._closed and index % 64 == 0:  # keep publishing a little after close: must be dropped
                         return
-            except BaseException as error:  # noqa: BLE001 - the test reports whatever escaped
+            except BaseException as error:
                 errors.append(error)
 
         threads = [threading.Thread(target=publish_forever, args=(f"test/close/{n}",)) for n in range(3)]

@@ -144,7 +144,7 @@ def world_line(detail: str) -> str:
     hint = ""
     if late and int(late.group(1)) > 0 and not detail.endswith("real-time"):
         hint = ("; its ticks came late: on a machine short of CPU, fleet up --world-rt-priority N keeps them on time "
-                "(README: The world in real time)")
+                "(docs/runtime.md: The world in real time)")
     return f"world: {detail}{hint}"
 
 

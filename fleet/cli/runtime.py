@@ -87,8 +87,8 @@ def agent(
             from bus.settings import from_secrets
             from fleet.deploy.secrets import load
 
-            settings = from_secrets(load(secrets_dir, str(vehicle) if role is Role.vehicle and vehicle else
-                                         (config.reference.name if role is Role.reference else role.value)))
+            settings = from_secrets(load(secrets_dir, str(vehicle) if role.value == "vehicle" and vehicle else
+                                         (config.reference.name if role.value == "reference" else role.value)))
         else:
             from dataclasses import replace
 
@@ -159,8 +159,8 @@ def up(
     blackout: list[str] = typer.Option([], "--blackout", help=BLACKOUT_HELP),
     restart: int = typer.Option(3, "--restarts", min=0, help="How often a killed vehicle, or a router started here, is restarted (0: never)."),
     start_timeout: Optional[float] = typer.Option(None, "--start-timeout", parser=positive, help="Seconds the processes wait for each other (default 30 + 2 per vehicle)."),
-    vehicle_nice: int = typer.Option(0, "--vehicle-nice", min=0, max=19, help="Lower the vehicles' CPU priority by 0 to 19: on an overloaded machine the world, router and recorder keep up (see the README's scale figures)."),
-    world_rt_priority: int = typer.Option(0, "--world-rt-priority", min=0, max=99, help="Run the world as SCHED_FIFO at priority 1 to 99, so that its ticks keep time on an overloaded machine (needs root, CAP_SYS_NICE or ulimit -r; see the README's scale figures)."),
+    vehicle_nice: int = typer.Option(0, "--vehicle-nice", min=0, max=19, help="Lower the vehicles' CPU priority by 0 to 19: on an overloaded machine the world, router and recorder keep up (see benchmarks/RESULTS.md)."),
+    world_rt_priority: int = typer.Option(0, "--world-rt-priority", min=0, max=99, help="Run the world as SCHED_FIFO at priority 1 to 99, so that its ticks keep time on an overloaded machine (needs root, CAP_SYS_NICE or ulimit -r; see benchmarks/RESULTS.md)."),
     clock_offset: list[str] = typer.Option([], "--clock-offset", hidden=True, help="Test only: NAME=S shifts that process's wall clock by S seconds."),
     secrets_dir: Optional[Path] = typer.Option(None, "--secrets", help="A fleet secrets folder: a router with its access-control list, every process with its own credentials."),
     foxglove: Optional[str] = typer.Option(None, "--foxglove", metavar="[HOST:]PORT",
@@ -247,7 +247,7 @@ def up(
 
     # a subset of a run started elsewhere takes that run's instance from its world
     instance = new_instance() if roles is None or "world" in roles else None
-    children = plan(config, log_dir / RESOLVED_CONFIG, out, log_dir, speed, roles, tuple(connect), instance, start_timeout,
+    children = plan(config, (log_dir / RESOLVED_CONFIG).absolute(), out, log_dir, speed, roles, tuple(connect), instance, start_timeout,
                     secrets_dir, foxglove_at)
     for child in children:
         if child.name in offsets and child.role != "router":
@@ -277,7 +277,7 @@ def up(
     console.print(f"starting {len(children)} processes ({', '.join(c.name for c in children)}); their output in {log_dir}/ "
                   f"(fleet logs {out} -f follows it, each line prefixed with its process)", highlight=False, soft_wrap=True)
     try:
-        done = lambda: board.world_finished  # noqa: E731 - a remote world's end, for subset runs
+        done = lambda: board.world_finished
         if quiet:
             result = launch(children, world_done=done, after_router=watch, restarts=restart, say=errors.print)
         elif json_status or not console.is_terminal:  # a log or a pipe: a status line every few seconds

@@ -75,7 +75,7 @@ def check(config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet 
         f"persistence of excitation (8): min over the run of ∫ω_r² over {pe.window:g} s windows = {pe.min_integral:.4g} rad²/s "
         f"(k = {pe.threshold:g}): {verdict}"
     )
-    if result.formation_spacing is not None:
+    if result.formation_spacing is not None and config.safety is not None:
         safety = config.safety.params
         console.print(f"safety: min_distance R = {safety.min_distance:g} m, look-ahead {safety.lookahead:g} m, sensing range "
                       f"{safety.sensing_range:g} m; the formation's closest pair: {result.formation_spacing:.4g} m", highlight=False)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -15,13 +17,13 @@ _EXAMPLE = {"delay": "'v2->v1=200ms'", "jitter": "'v2->v1=20ms'", "drop": "'v2->
 
 
 def parse_fault_flags(
-    delay: list[str] = (), jitter: list[str] = (), drop: list[str] = (), blackout: list[str] = ()
+    delay: Sequence[str] = (), jitter: Sequence[str] = (), drop: Sequence[str] = (), blackout: Sequence[str] = ()
 ) -> list[FaultConfig]:
     """``--delay v2->v1=200ms`` and friends, as one :class:`FaultConfig` per link.
 
     Raises ValueError naming the flag for anything it cannot read.
     """
-    per_link: dict[str, dict[str, object]] = {}
+    per_link: dict[str, dict[str, Any]] = {}
 
     def entry(flag: str, text: str) -> tuple[str, str]:
         match = _FLAG.match(text.strip())
@@ -63,7 +65,7 @@ def parse_fault_flags(
             start, end = (float(part) for part in value.split(":"))
         except ValueError:
             raise ValueError(f"--blackout {value!r}: expected START:END in simulated seconds, e.g. 10:15") from None
-        per_link.setdefault(link, {}).setdefault("blackout", []).append((start, end))  # type: ignore[union-attr]
+        per_link.setdefault(link, {}).setdefault("blackout", []).append((start, end))
     faults = []
     for link, fields in per_link.items():
         try:

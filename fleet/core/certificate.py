@@ -42,18 +42,13 @@ theta_e) sin^2 theta_e / c3``:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from fleet.core.control import Coupling
 from fleet.core.graph import FormationGraph
-
-if TYPE_CHECKING:  # the laws certify with this module's types: at run time they import it
-    from fleet.core.laws.base import LawParams
 
 
 @dataclass(frozen=True)
@@ -133,31 +128,6 @@ def mu2(graph: FormationGraph) -> float:
     order = np.argsort(np.abs(eigenvalues))
     rest = np.delete(eigenvalues, order[0])
     return float(np.min(rest.real)) if rest.size else 0.0
-
-
-def certify(graph: FormationGraph, params: LawParams, v_min: float | None = None) -> Certificate:
-    """Certify the closed loop of `graph` under the law and gains of `params`.
-
-    Parameters
-    ----------
-    graph : FormationGraph
-        Validated formation graph.
-    params : LawParams
-        The structure (basic FTC (13) or consensus FTC (15)), the tracking
-        law, its gains (> 0) and the coupling.
-    v_min : float, optional
-        Least speed of any place tracked over the run, m/s; required by a
-        law that needs the reference to move (Kanayama's).
-
-    Returns
-    -------
-    Certificate
-    """
-    if not (params.c1 > 0 and params.c2 > 0):
-        raise ValueError(f"gains must be > 0, got c1 = {params.c1}, c2 = {params.c2}")
-    if params.law not in ("basic", "consensus"):
-        raise ValueError(f"unknown law {params.law!r}")
-    return params.tracking.certify(graph, params, math.nan if v_min is None else v_min)  # NaN: not given
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ The laws themselves (the paper's and Kanayama's) are in :mod:`fleet.core.laws`.
 from __future__ import annotations
 
 from enum import Enum
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -71,4 +71,4 @@ def coupling_sums(
     sign = coupling.sign
     coupling_x = np.bincount(follower, coupling_part(weight, leader_error[:, 0], own_x), minlength=n)
     coupling_theta = np.bincount(follower, coupling_part(weight, leader_error[:, 2], own_theta), minlength=n)
-    return sign * coupling_x, sign * coupling_theta
+    return cast(NDArray[np.float64], sign * coupling_x), cast(NDArray[np.float64], sign * coupling_theta)

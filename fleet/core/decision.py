@@ -364,7 +364,7 @@ def decide_commands(
         if filtering:  # the filter chooses within the box, from the law's own command
             result = safety_filter(pose, command, neighbours, safety, previous, low, high)  # type: ignore[arg-type]
             command, filtered, infeasible = result.command, result.changed, result.infeasible
-        else:
+        elif clipped is not None:
             command = clipped
     return Commands(mode, error, command, estimate, leader_refvel, all_tracking,  # all TRACK: no mode was set
                     saturated, filtered, infeasible)

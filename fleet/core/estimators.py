@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from enum import Enum
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,7 +48,7 @@ def _weighted_sum(values: NDArray[np.float64], follower: NDArray[np.intp], n: in
     """
     if bins is None:
         bins = _pair_bins(follower)
-    return np.bincount(bins, values.ravel(), minlength=2 * n).reshape(n, 2)
+    return cast(NDArray[np.float64], np.bincount(bins, values.ravel(), minlength=2 * n).reshape(n, 2))  # weighted: floats
 
 
 def first_order_rate(

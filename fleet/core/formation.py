@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -267,7 +267,7 @@ def moving_setpoints(
     a_y = v_dot * sin_k + v * omega * cos_k + b * (omega * omega * rot_y - omega_dot * rot_x)
 
     def total(values: NDArray[np.float64], column: int) -> NDArray[np.float64]:
-        return np.bincount(follower, share[:, column] * values, minlength=n)
+        return cast(NDArray[np.float64], np.bincount(follower, share[:, column] * values, minlength=n))  # weighted: floats
 
     setpoint = np.empty((n, 3))
     setpoint[:, 0] = total(leader_pose[:, 0] - rot_x, 0)

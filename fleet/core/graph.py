@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -179,7 +180,7 @@ class FormationGraph:
     def in_degree(self) -> NDArray[np.float64]:
         """Weighted in-degree ``d_i = sum_j a_ij`` per vehicle, shape (N,)."""
         a = self.arrays
-        return np.bincount(a.follower, a.weight, minlength=self.n_vehicles)
+        return cast(NDArray[np.float64], np.bincount(a.follower, a.weight, minlength=self.n_vehicles))  # weighted: floats
 
     def laplacian(self) -> NDArray[np.float64]:
         """Laplacian ``L_G`` as defined in the proof of Theorem 4.
@@ -228,7 +229,7 @@ class FormationGraph:
         a = self.arrays
         poses = steady_formation(reference_pose, np.asarray(reference_speed, dtype=float).reshape(-1, 2), a.offset, a.share,
                                  a.body, a.leader, a.follower, self.levels(), self.n_vehicles)
-        return poses[:, :, :2]  # type: ignore[index]
+        return cast(NDArray[np.float64], np.asarray(poses)[:, :, :2])
 
     def levels(self) -> list[NDArray[np.intp]]:
         """Vehicle indices grouped by depth (1 = hears only the reference)."""
@@ -271,7 +272,7 @@ def _check_cycles(vehicles: tuple[str, ...], edges: tuple[Edge, ...]) -> None:
     for edge in edges:
         if edge.leader in successors:
             successors[edge.leader].append(edge.follower)
-    state: dict[str, int] = {name: 0 for name in vehicles}  # 0 new, 1 on stack, 2 done
+    state: dict[str, int] = dict.fromkeys(vehicles, 0)  # 0 new, 1 on stack, 2 done
     for start in vehicles:
         if state[start]:
             continue
@@ -338,7 +339,7 @@ def _check_shares(vehicles: tuple[str, ...], edges: tuple[Edge, ...]) -> None:
 
 def _depths(reference: str, vehicles: tuple[str, ...], edges: tuple[Edge, ...]) -> tuple[int, ...]:
     """Longest path from the reference to each vehicle (Kahn's order)."""
-    pending = {name: 0 for name in vehicles}
+    pending = dict.fromkeys(vehicles, 0)
     successors: dict[str, list[str]] = {}
     for edge in edges:
         pending[edge.follower] += 1

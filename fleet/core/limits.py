@@ -93,7 +93,7 @@ class ActuatorLimits:
 def clip_between(value: Scalar, low: Scalar, high: Scalar) -> Scalar:
     """`value` clipped to ``[low, high]`` (floats or arrays; exact: the result is one of the three)."""
     if isinstance(value, float):
-        return min(max(value, low), high)  # type: ignore[type-var,return-value]
+        return min(max(value, low), high)
     return np.minimum(np.maximum(value, low), high)
 
 
@@ -116,7 +116,7 @@ def axis_bounds(previous: Scalar, magnitude_max: Scalar, rate_max: Scalar, span:
     """
     step = rate_max * span
     if isinstance(previous, float):
-        return max(-magnitude_max, previous - step), min(magnitude_max, previous + step)  # type: ignore[type-var,operator,return-value]
+        return max(-magnitude_max, previous - step), min(magnitude_max, previous + step)
     return np.maximum(-magnitude_max, previous - step), np.minimum(magnitude_max, previous + step)
 
 

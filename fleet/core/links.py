@@ -90,7 +90,7 @@ def uniforms(key: int | ArrayLike, seq: ArrayLike) -> tuple[NDArray[np.float64],
 
 
 def fates(
-    faults: tuple[FaultParams, ...], keys: tuple[int, ...], seq: ArrayLike, sent_t: ArrayLike
+    faults: tuple[FaultParams, ...], keys: tuple[int | NDArray[np.uint64], ...], seq: ArrayLike, sent_t: ArrayLike
 ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
     """Fates of messages on one link and topic under its faults, applied in order.
 
@@ -101,8 +101,8 @@ def fates(
     ----------
     faults : tuple of FaultParams
         The link's faults, in config order.
-    keys : tuple of int
-        ``stream_key(fault.seed, link, topic)`` for each fault.
+    keys : tuple of int or of ndarray of uint64, shape (m,)
+        ``stream_key(fault.seed, link, topic)`` for each fault (per message: messages of several links).
     seq : array_like of int, shape (m,)
         Sequence numbers of the messages.
     sent_t : array_like of float, shape (m,)

@@ -210,14 +210,14 @@ def decide_one(
     v, omega, saturated = _saturated(v, omega, previous_command, limits, period)
     rate_v = rate_omega = 0.0
     if law.estimator is Estimator.FIRST_ORDER:
-        for sample, weight in zip(refvels, edges.weight):
-            rate_v += first_order_part(weight, sample.v_hat, v_hat)
-            rate_omega += first_order_part(weight, sample.omega_hat, omega_hat)
+        for heard, weight in zip(refvels, edges.weight):
+            rate_v += first_order_part(weight, heard.v_hat, v_hat)
+            rate_omega += first_order_part(weight, heard.omega_hat, omega_hat)
     else:
         gamma = law.gamma
-        for sample, fraction in zip(refvels, edges.fraction):
-            rate_v += feedforward_part(fraction, sample.v_hat_rate, v_hat, sample.v_hat, gamma)
-            rate_omega += feedforward_part(fraction, sample.omega_hat_rate, omega_hat, sample.omega_hat, gamma)
+        for heard, fraction in zip(refvels, edges.fraction):
+            rate_v += feedforward_part(fraction, heard.v_hat_rate, v_hat, heard.v_hat, gamma)
+            rate_omega += feedforward_part(fraction, heard.omega_hat_rate, omega_hat, heard.omega_hat, gamma)
     return OneDecision((x_e, y_e, theta_e), (v, omega), (v_hat, omega_hat), (rate_v, rate_omega), _rate(v, omega, previous_command, span), age,
                        saturated)
 

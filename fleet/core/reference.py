@@ -10,7 +10,7 @@ feedforward estimator) are exact too.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -323,4 +323,4 @@ def _spline_moments(knots: Array, values: Array, closed: bool) -> Array:
         rhs[n] = 6 * (slope[0] - slope[n - 1])
     else:
         system[0, 0] = system[n, n] = 1.0
-    return np.linalg.solve(system, rhs)
+    return cast(NDArray[np.float64], np.linalg.solve(system, rhs))

@@ -28,7 +28,7 @@ def _names(host: str) -> list[x509.GeneralName]:
 
 def make_ca_and_server_cert(host: str) -> tuple[bytes, bytes, bytes]:
     """``(CA certificate, router private key, router certificate)``, PEM, the router's naming `host`."""
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "fleet run CA")])
     ca_cert = (

@@ -6,7 +6,7 @@ parsed as one JSON array and checked as columns (the kinds' :data:`FIELDS`
 must be all of their models' fields, or every batch takes the slow way; a
 test holds them together): every message must have
 exactly the model's keys, numbers of the right type and range, finite
-floats. What passes is what :func:`bus.messages.decode` would accept; if
+floats. What passes is what :func:`bus.codec.decode` would accept; if
 any payload fails the checks, the whole batch is decoded message by message
 through the models instead (the same result, slower), and invalid messages
 are dropped, as :func:`fleet.log.reader.iter_records` drops them.
@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic_core import from_json
 
-from bus.messages import MESSAGE_TYPES, Header, decode
+from bus.codec import decode
+from bus.messages import MESSAGE_TYPES, Header
 
 Array = NDArray[np.float64]
 

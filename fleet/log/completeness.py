@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus import keys
-from bus.messages import HEADER_BYTES, HEADER_SEQ_BOOT
+from bus.codec import HEADER_BYTES, HEADER_SEQ_BOOT
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus import keys
-from bus.messages import decode_header
+from bus.codec import decode_header
 from fleet.config import FleetConfig
 from fleet.log.scan import Integrity, Scan
 

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bus import keys
-from bus.messages import Message, decode
+from bus.codec import decode
+from bus.messages import Message
 from fleet.config import ConfigError, FleetConfig, parse_config
 from fleet.log.format import CONFIG_METADATA, LogError, LogWarning
 from fleet.log.mcap_records import ScanError

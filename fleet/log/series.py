@@ -2,11 +2,11 @@
 
 A ``fleet sim`` log holds every pose, command and refvel as a JSON message:
 what Foxglove, the recorder and the replay speak. Reading them back means a
-scan and a parse of every message: about 1.2 s of ``fleet report``'s 1.7 s for
-a 1000-vehicle log of 303 000 messages. The simulator has these very numbers
-as arrays when it closes its log, so it also attaches them, as raw float64
-columns, zstd-compressed (an MCAP attachment, :data:`ATTACHMENT`; 4 MB for
-that log), and ``fleet report``, ``export`` and ``plot`` read them instead.
+scan and a parse of every message: most of ``fleet report``'s time on a large
+log. The simulator has these very numbers as arrays when it closes its log, so
+it also attaches them, as raw float64 columns, zstd-compressed (an MCAP
+attachment, :data:`ATTACHMENT`, a fifth of the messages' size), and ``fleet
+report``, ``export`` and ``plot`` read them instead (benchmarks/RESULTS.md).
 
 The messages stay the log's record. The columns are used only where they are
 evidently this file's: a finished file (a cut one has no summary, so no

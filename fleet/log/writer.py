@@ -1,9 +1,7 @@
 """The recorder's log writer: foxglove-sdk's Rust MCAP writer, chunked, flushed often.
 
-Measured on the 2-core machine (benchmarks/bench_recorder.py and a loop of
-writes): mcap's Python writer costs about 2.8 us a message unchunked, this one
-about 1.2 us with zstd chunks, and its files are about a tenth of the size.
-Each :meth:`McapLogWriter.flush` closes the open chunk and hands it to the
+It costs less than half of what mcap's Python writer does a message, and its
+files are about a tenth of the size (benchmarks/RESULTS.md). Each :meth:`McapLogWriter.flush` closes the open chunk and hands it to the
 operating system, so a SIGKILL loses at most what came since the last flush;
 readers (:mod:`fleet.log.scan`) read such a cut file up to its last chunk.
 
@@ -89,7 +87,7 @@ class McapLogWriter:
         self._lock = open_exclusive(path)
         self._context = foxglove.Context()
         # zstd on the writing thread: by default the SDK starts a worker per core, which on two cores took the
-        # CPU from the recorder's callback thread (130 000 msg/s: 3-4 % lost with workers, 0.03-0.1 % without)
+        # CPU from the recorder's callback thread, which then lost messages (benchmarks/RESULTS.md)
         options = MCAPWriteOptions(compression=_COMPRESSION[compression], profile=PROFILE, compression_threads=0,
                                    chunk_size=chunk_size, compression_level=compression_level)
         self._writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self._context, writer_options=options)

@@ -153,7 +153,8 @@ class VehicleController:
 
     def on_leader_refvel(self, leader: str, message: RefVel) -> None:
         self.leader_refvel[leader] = message
-        self._refvels[self._row[leader]] = RefvelSample(message.header.t, message.v_hat, message.omega_hat, message.v_hat_rate, message.omega_hat_rate)
+        self._refvels[self._row[leader]] = RefvelSample(message.header.t, message.v_hat, message.omega_hat, message.v_hat_rate,
+                                                        message.omega_hat_rate)
 
     @property
     def ready(self) -> bool:
@@ -234,7 +235,7 @@ class VehicleController:
         self._estimate, self._rate, self._command = estimate, rate_pair, command
         after = next_last_t(t, decided.mode, last_t)[0]
         self.last_t = None if np.isnan(after) else float(after)
-        return self._decision(t, pose, tuple(decided.error[0].tolist()), command, estimate, rate_pair,  # type: ignore[arg-type]
+        return self._decision(t, pose, tuple(decided.error[0].tolist()), command, estimate, rate_pair,
                               tuple(age.tolist()), MODE_NAMES[mode], (float(command_rate[0, 0]), float(command_rate[0, 1])),
                               saturated=_first(decided.saturated), filtered=_first(decided.filtered),
                               infeasible=_first(decided.infeasible))

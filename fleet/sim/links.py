@@ -117,14 +117,14 @@ class SimulatedLinks:
         self.events: list[LinkEvent] = []
         # per source: its outgoing edges, and per fault group the members among them with their keys
         self._plans: list[tuple[NDArray[np.intp], list[tuple[_FaultGroup, NDArray[np.intp], dict[str, tuple[NDArray[np.uint64], ...]]]]]] = []
-        for vertices in sources:
-            out = np.flatnonzero(np.isin(self.leader, vertices))
+        for publishing in sources:
+            outgoing = np.flatnonzero(np.isin(self.leader, publishing))
             parts = []
             for group in self.groups:
-                chosen = np.isin(group.edges, out)
+                chosen = np.isin(group.edges, outgoing)
                 if chosen.any():
                     parts.append((group, group.edges[chosen], {topic: tuple(k[chosen] for k in keys) for topic, keys in group.keys.items()}))
-            self._plans.append((out, parts))
+            self._plans.append((outgoing, parts))
 
     def begin_tick(self, tick: int) -> int:
         """Start tick `tick`: its ring slot, cleared. Returns the slot."""

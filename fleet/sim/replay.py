@@ -79,8 +79,9 @@ def check(path: str | Path) -> list[VehicleCheck]:
             if rec.mode != "wait":  # a waiting vehicle's controller keeps its last command
                 previous_command = (rec.v, rec.omega)
             result.decisions += 1
-            recorded = rec.estimate is not None and rec.estimate_rate is not None and rec.estimate_t is not None
-            start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t) if recorded else None
+            start_state = None
+            if rec.estimate is not None and rec.estimate_rate is not None and rec.estimate_t is not None:
+                start_state = (tuple(rec.estimate), tuple(rec.estimate_rate), rec.estimate_t)
             if start_state is not None and after is not None and after[0] == (rec.header.boot, rec.header.seq - 1):
                 # the estimator evolved from the previous decision exactly as re-executed
                 gap = max(abs(a - b) for a, b in zip(_flat(after[1]), _flat(start_state)))  # type: ignore[arg-type]

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from bus import keys
-from bus.messages import COMPID_CONTROLLER, encode_fields, encode_rows
+from bus.codec import encode_fields, encode_rows
+from bus.messages import COMPID_CONTROLLER
 from fleet.config import FleetConfig
 from fleet.core.decision import MODE_NAMES, TRACK
 from fleet.foxglove.scene import SceneBuilder
@@ -46,7 +47,7 @@ class SnapshotLogger:
         self._reference = (config.sysids[ref], keys.pose(run, ref), keys.refvel(run, ref))
         self._names = config.graph.vehicles
         self._event_keys = {name: (config.sysids[name], keys.event(run, name)) for name in self._names}
-        self._event_seq = {name: 0 for name in self._names}
+        self._event_seq = dict.fromkeys(self._names, 0)
         self._mode = [TRACK] * len(self._names)
         self._seq = 0
         self._scene = SceneBuilder(config)  # Foxglove's own schemas, for its 3D panel
@@ -92,10 +93,10 @@ class SnapshotLogger:
         if self._scene is not None:
             scene = self._scene
             for i, name in enumerate(self._names):
-                scene.update(name, tuple(pose[i]), tuple(error[i]))  # type: ignore[arg-type]
-            scene.update(self._config.reference.name, tuple(ref[:3]))  # type: ignore[arg-type]
+                scene.update(name, tuple(pose[i]), tuple(error[i]))
+            scene.update(self._config.reference.name, tuple(ref[:3]))
             for topic, payload in scene.messages(stamp):
-                self._writer.write_foxglove(topic, payload, stamp)  # type: ignore[union-attr]
+                self._writer.write_foxglove(topic, payload, stamp)
 
     def stored_series(self, message_count: int) -> StoredSeries:
         """The logged run's columns (the vehicles, then the reference), for a log of `message_count` messages."""

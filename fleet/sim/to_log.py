@@ -22,9 +22,8 @@ class LoggedSimulation:
     run: RunLog
 
 
-# Messages a run logs above which a second process writes them (:mod:`fleet.sim.writer_process`). Measured, 100 s
-# of a tree at dt = 0.01 and 1 Hz, two runs each: N = 30 (9 100 messages) 2.68 and 2.71 s inline against 2.61 and
-# 2.79 s; N = 100 (30 300) 3.70 and 3.65 against 2.99 and 2.83; N = 1000 (303 200) 6.96 and 7.27 against 5.60 and 5.71
+# Messages a run logs above which a second process writes them (:mod:`fleet.sim.writer_process`): below, the second
+# process's start costs what it saves (benchmarks/RESULTS.md, "Why the code is as it is")
 WRITER_PROCESS_ABOVE = 15_000
 
 

@@ -55,7 +55,7 @@ def serve(connection: Connection) -> None:
         return
     try:
         writer = open_writer(out)
-    except Exception as error:  # noqa: BLE001 - every failure goes back to the parent, which raises it
+    except Exception as error:
         _send_failure(connection, error)
         return
     try:
@@ -78,7 +78,7 @@ def serve(connection: Connection) -> None:
                 elif kind == FINISH:
                     stored = logger.attach_series()
                     break
-    except Exception as error:  # noqa: BLE001
+    except Exception as error:
         _send_failure(connection, error)
         return
     connection.send((DONE, stored))
@@ -92,7 +92,7 @@ def _send_failure(connection: Connection, error: Exception) -> None:
             return
         except OSError:
             return  # the parent is gone: no one to tell
-        except Exception:  # noqa: BLE001 - it did not pickle (nothing was sent): its text then
+        except Exception:
             continue
 
 
@@ -189,7 +189,7 @@ class LogWriterProcess:
             raise
         if kind == FAILED:
             self._broken = True
-            raise body  # type: ignore[misc]
+            raise body
         if kind != expected:
             raise LogWriterDied(f"the log writer said {kind!r} where {expected!r} was due")
         return body

@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from types import MappingProxyType
 
-from fleet.core.laws.base import Law, LawParams
+from fleet.core.laws.base import Law, LawParams, certify
 from fleet.core.laws.kanayama import KanayamaLaw
 from fleet.core.laws.paper import PaperLaw
 
@@ -29,4 +29,4 @@ def law_named(name: str) -> Law:
         raise ValueError(f"unknown tracking law {name!r} (known: {', '.join(LAWS)})") from None
 
 
-__all__ = ["KANAYAMA", "LAWS", "PAPER", "Law", "LawParams", "law_named"]
+__all__ = ["KANAYAMA", "LAWS", "PAPER", "Law", "LawParams", "certify", "law_named"]

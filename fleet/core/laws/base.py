@@ -14,19 +14,18 @@ in :data:`fleet.core.laws.LAWS`.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TypeVar
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fleet.core.certificate import Certificate
 from fleet.core.control import Coupling, coupling_sums
 from fleet.core.estimators import Estimator
-
-if TYPE_CHECKING:
-    from fleet.core.certificate import Certificate
-    from fleet.core.graph import FormationGraph
+from fleet.core.graph import FormationGraph
 
 Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
@@ -158,8 +157,33 @@ class Law(ABC):
     def __repr__(self) -> str:
         return f"<tracking law {self.name!r}>"
 
-    def __reduce__(self) -> tuple[object, tuple[str]]:
-        # one instance per law: a pickled config (the log writer's process) finds the registry's own
-        from fleet.core.laws import law_named
+    def __eq__(self, other: object) -> bool:  # a law has no state: a copy (a pickled config's) is the same law
+        return type(self) is type(other)
 
-        return law_named, (self.name,)
+    def __hash__(self) -> int:
+        return hash(type(self))
+
+
+def certify(graph: FormationGraph, params: LawParams, v_min: float | None = None) -> Certificate:
+    """Certify the closed loop of `graph` under the law and gains of `params`.
+
+    Parameters
+    ----------
+    graph : FormationGraph
+        Validated formation graph.
+    params : LawParams
+        The structure (basic FTC (13) or consensus FTC (15)), the tracking
+        law, its gains (> 0) and the coupling.
+    v_min : float, optional
+        Least speed of any place tracked over the run, m/s; required by a
+        law that needs the reference to move (Kanayama's).
+
+    Returns
+    -------
+    Certificate
+    """
+    if not (params.c1 > 0 and params.c2 > 0):
+        raise ValueError(f"gains must be > 0, got c1 = {params.c1}, c2 = {params.c2}")
+    if params.law not in ("basic", "consensus"):
+        raise ValueError(f"unknown law {params.law!r}")
+    return params.tracking.certify(graph, params, math.nan if v_min is None else v_min)  # NaN: not given

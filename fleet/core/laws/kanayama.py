@@ -41,8 +41,8 @@ class KanayamaLaw(Law):
 
     def conditions(self, params: LawParams, certificate: Certificate, body_frame: bool) -> list[str]:
         slowest = ", the slowest place of the turning formation" if body_frame else ""
-        return [f"tracking law: Kanayama et al. (1990), {params.law} form: needs v_r >= v_min > 0 over the run "
-                f"(here v_min = {certificate.v_min:g} m/s{slowest}), not omega_r persistently exciting"]
+        return [(f"tracking law: Kanayama et al. (1990), {params.law} form: needs v_r >= v_min > 0 over the run "
+                 f"(here v_min = {certificate.v_min:g} m/s{slowest}), not omega_r persistently exciting")]
 
     def gains(self, params: LawParams) -> str:
         return f"c1 = {params.c1:g}, c2 = {params.c2:g}, c3 = {params.c3:g}"

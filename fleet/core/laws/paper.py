@@ -44,8 +44,8 @@ class PaperLaw(Law):
         if params.law != "consensus":
             return []
         c_min = min(params.c1, params.c2)
-        lines = [f"printed bound (21): min(c1, c2) = {c_min:g} > mu2 = {certificate.mu2:g}: "
-                 f"{'holds' if certificate.printed_bound_holds else 'fails'} (a sign slip: it holds for any positive gains)"]
+        lines = [(f"printed bound (21): min(c1, c2) = {c_min:g} > mu2 = {certificate.mu2:g}: "
+                  f"{'holds' if certificate.printed_bound_holds else 'fails'} (a sign slip: it holds for any positive gains)")]
         if params.coupling is Coupling.PAPER:
             lines.append(f"corrected bound: min(c1, c2) = {c_min:g} > -mu2 = {-certificate.mu2:g}: "
                          f"{'holds' if certificate.corrected_bound_holds else 'fails'}")
