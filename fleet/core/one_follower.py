@@ -34,6 +34,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
 from fleet.core.control import coupling_part
 from fleet.core.decision import EdgeSet, FailsafeParams, advanced, backward_rate
 from fleet.core.estimators import (
@@ -45,6 +47,17 @@ from fleet.core.estimators import (
 from fleet.core.formation import error_parts, setpoint_parts
 from fleet.core.laws.base import LawParams
 from fleet.core.limits import axis_bounds, clip_between
+
+
+def _atan2(y: float, x: float) -> float:
+    """The angle of ``(x, y)`` in radians, rounded as the pipeline's ``np.arctan2`` rounds it.
+
+    numpy's float64 ``arctan2`` is its own (SIMD) implementation on CPUs with
+    AVX-512 and differs from libm's ``math.atan2`` by one ulp for some
+    arguments; it gives the same bits for a scalar as for any element of an
+    array, so calling it here keeps this kernel the pipeline's to the bit.
+    """
+    return float(np.arctan2(y, x))
 
 
 class PoseSample(NamedTuple):
@@ -185,7 +198,7 @@ def decide_one(
         heading_sin += part_sin
     x, y, theta = pose
     x_e, y_e, sine, cosine = error_parts(sum_x - x, sum_y - y, heading_cos, heading_sin, math.cos(theta), math.sin(theta))
-    theta_e = math.atan2(sine, cosine)
+    theta_e = _atan2(sine, cosine)
     if theta_e == -math.pi:  # keep (-pi, pi], as the pipeline does
         theta_e = math.pi
     span = t - last_t
