@@ -221,11 +221,11 @@ def serve_log(path: str | Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PO
     `on_started(port)` is called once the server listens (the port is the one
     bound, for ``port = 0``).
     """
-    from fleet.log.reader import LogReader
+    from fleet.log import open_reader
 
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
-    log = LogReader(path)
+    log = open_reader(path)
     context = foxglove.Context()
     channels = {}
     for channel in log.channels():  # LogError (a ValueError) for a log without a summary

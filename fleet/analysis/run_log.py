@@ -19,6 +19,7 @@ from bus.messages import Event, Heartbeat, LinkReport
 from fleet.analysis.links import LinkRow, LinkTally, Restart
 from fleet.config import FleetConfig
 from fleet.core.reference import ReferenceState
+from fleet.log import open_reader
 from fleet.log.columns import Columns, decode_columns
 from fleet.log.completeness import LogCompleteness, log_completeness
 from fleet.log.integrity import (
@@ -30,7 +31,7 @@ from fleet.log.integrity import (
     world_clock,
 )
 from fleet.log.integrity import complete as complete_integrity
-from fleet.log.reader import LogReader, LogRecord
+from fleet.log.reader import LogRecord
 from fleet.log.series import StoredSeries
 
 Array = NDArray[np.float64]
@@ -154,7 +155,7 @@ def load_run(path: str | Path, velocities: bool = True, stored: bool = True) -> 
         Use a simulator's stored series where the log has them (False: always
         the messages).
     """
-    log = LogReader(path)
+    log = open_reader(path)
     config = log.config()
     names = set(config.graph.vertex_names)
     columns = log.stored_series() if stored else None

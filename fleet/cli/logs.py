@@ -80,11 +80,11 @@ def info(
 ) -> None:
     """What a log holds, as ros2 bag info and mcap info say: run, duration, time range, messages per topic, how the run
     ended, and the log's integrity (complete, cut or damaged, with every range lost)."""
+    from fleet.log import open_reader
     from fleet.log.integrity import how_it_ended, integrity_of
-    from fleet.log.reader import LogReader
 
-    config = reading(log, lambda: LogReader(log).config())
-    found = reading(log, lambda: LogReader(log).scan())
+    config = reading(log, lambda: open_reader(log).config())
+    found = reading(log, lambda: open_reader(log).scan())
     integrity = integrity_of(found, config)
     normal, ended = how_it_ended(found, config, integrity)
     counts = np.bincount(found.channel, minlength=len(found.topics)) if len(found) else np.zeros(len(found.topics), dtype=int)

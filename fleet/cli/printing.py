@@ -32,18 +32,18 @@ def warn_integrity(integrity, path: Path) -> None:  # integrity: LogIntegrity | 
 
 def log_integrity(path: Path):  # -> LogIntegrity
     """The log's state, read apart from its contents (``fleet info``, ``fleet replay``)."""
+    from fleet.log import open_reader
     from fleet.log.integrity import complete, integrity_of
-    from fleet.log.reader import LogReader
 
-    config = reading(path, lambda: LogReader(path).config())
-    whole = reading(path, lambda: LogReader(path).chunk_integrity())
-    return complete(config, whole.last_ns, simulated=False) if whole is not None else reading(path, lambda: integrity_of(LogReader(path).scan(), config))
+    config = reading(path, lambda: open_reader(path).config())
+    whole = reading(path, lambda: open_reader(path).chunk_integrity())
+    return complete(config, whole.last_ns, simulated=False) if whole is not None else reading(path, lambda: integrity_of(open_reader(path).scan(), config))
 
 
 def log_config(path: Path) -> FleetConfig:
-    from fleet.log.reader import LogReader
+    from fleet.log import open_reader
 
-    return reading(path, lambda: LogReader(path).config())
+    return reading(path, lambda: open_reader(path).config())
 
 
 def secured_line(secured: dict[str, bool]) -> str:

@@ -21,7 +21,6 @@ from typing import Protocol
 
 from fleet.config import FleetConfig
 from fleet.log.reader import LogReader
-from fleet.log.writer import McapLogWriter
 
 
 class LogWriter(Protocol):
@@ -52,7 +51,13 @@ class LogWriter(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
-WRITERS: Mapping[str, Callable[[str | Path], LogWriter]] = MappingProxyType({"mcap": McapLogWriter})
+def _mcap_writer(path: str | Path) -> LogWriter:
+    from fleet.log.writer import McapLogWriter  # here: foxglove-sdk is loaded by the processes that write
+
+    return McapLogWriter(path)
+
+
+WRITERS: Mapping[str, Callable[[str | Path], LogWriter]] = MappingProxyType({"mcap": _mcap_writer})
 
 
 def open_writer(path: str | Path, log_format: str = "mcap") -> LogWriter:

@@ -16,7 +16,7 @@ from pathlib import Path
 from bus import keys
 from bus.base import Bus, key_matches
 from bus.messages import DecisionRecord, Message, Pose, RefVel, WorldPose
-from fleet.log.reader import LogReader
+from fleet.log import open_reader
 from fleet.sim.controller import VehicleController
 
 
@@ -46,13 +46,13 @@ def check(path: str | Path) -> list[VehicleCheck]:
     (header ``boot``), each numbered from 0; samples are found by their
     sender's (boot, seq), so the incarnations never mix.
     """
-    config = LogReader(path).config()
+    config = open_reader(path).config()
     vehicles = config.graph.vehicles
     decisions: dict[str, list[DecisionRecord]] = {v: [] for v in vehicles}
     world: dict[str, dict[int, WorldPose]] = {v: {} for v in vehicles}
     poses: dict[str, dict[tuple[int, int], Pose]] = {}
     refvels: dict[str, dict[tuple[int, int], RefVel]] = {}
-    for record in LogReader(path).records():
+    for record in open_reader(path).records():
         message: Message = record.message
         header = message.header
         if isinstance(message, DecisionRecord) and record.vehicle in decisions:
@@ -145,13 +145,13 @@ def republish(
         raise ValueError(f"start must be >= 0, got {start}")
     patterns = list(topics)
     if patterns:
-        patterns.append(keys.heartbeat(LogReader(path).config().run.name, keys.WORLD))
+        patterns.append(keys.heartbeat(open_reader(path).config().run.name, keys.WORLD))
     count = 0
     while True:
         first_log: int | None = None
         start_log: int | None = None
         start_wall = clock()
-        for topic, payload, log_time, _publish_time in LogReader(path).raw():
+        for topic, payload, log_time, _publish_time in open_reader(path).raw():
             if keys.is_foxglove(topic):  # Foxglove's own channels are for Foxglove, not the bus (fleet replay --foxglove)
                 continue
             if patterns and not any(key_matches(p, topic) for p in patterns):
