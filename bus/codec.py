@@ -24,7 +24,7 @@ def encode(message: Message) -> bytes:
 
 
 # each kind's validator itself: BaseModel.model_validate_json only passes its defaults on to it, and took a
-# fourth of a command's decode (3.7 -> 2.7 us; the world decodes 2000 a second at N = 100)
+# fourth of a command's decode (benchmarks/RESULTS.md)
 _VALIDATE_JSON: dict[str, Callable[[bytes], Message]] = {
     kind: cls.__pydantic_validator__.validate_json for kind, cls in MESSAGE_TYPES.items()
 }
