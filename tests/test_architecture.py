@@ -68,6 +68,28 @@ def test_no_module_is_over_500_lines() -> None:
     assert {name: lines for name, lines in sizes.items() if lines > MAX_LINES} == {}
 
 
+def test_the_architecture_page_names_every_module() -> None:
+    """docs/architecture.md's tree stays true to the tree: a new module is placed there too."""
+    page = (ROOT / "docs" / "architecture.md").read_text()
+    modules = [path for folder in ("fleet", "bus", "agents") for path in (ROOT / folder).rglob("*.py")
+               if path.name not in ("__init__.py", "__main__.py")]
+    assert len(modules) > 60
+    assert [str(path.relative_to(ROOT)) for path in modules if path.name not in page] == []
+
+
+def test_the_readme_is_short_and_its_links_resolve() -> None:
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 300
+    import re
+
+    targets = re.findall(r"\]\(([^)#]+)\)", readme)
+    assert len(targets) > 10
+    assert [target for target in targets if not target.startswith("http") and not (ROOT / target).exists()] == []
+    for page in [*(ROOT / "docs").glob("*.md"), ROOT / "benchmarks" / "RESULTS.md"]:  # the pages' own links and figures
+        broken = [t for t in re.findall(r"\]\(([^)#\s]+)\)", page.read_text()) if not t.startswith("http") and not (page.parent / t).exists()]
+        assert broken == [], page.name
+
+
 class Proportional(Law):
     """A law written by a user of fleet: the feedforward plus a proportional term on each error coordinate."""
 
