@@ -196,3 +196,38 @@ class SimulatedLinks:
             self.lost[e] = now_lost
             self.events.append(LinkEvent(t, self._names[self.follower[e]], self._names[self.leader[e]],
                                          "link_lost" if now_lost else "link_restored"))
+
+
+@dataclass(frozen=True)
+class LinkFigure:
+    """How one link's pose topic fared in a simulation: the median delay of what arrived (ms) and the lost fraction."""
+
+    latency_p50_ms: float
+    loss: float
+
+
+def link_figures(config: FleetConfig) -> dict[str, LinkFigure]:
+    """Per link (``"leader->follower"``, every edge), the fates the simulator draws for its pose samples.
+
+    Over every control tick of the run (``run.steps // run.control_every + 1``
+    samples, one per tick): the same draws :class:`SimulatedLinks` makes, so a
+    study's row tells the faults a run met without the log. A link without
+    faults: 0 ms and nothing lost.
+    """
+    graph = config.graph
+    names = graph.vertex_names
+    edges = graph.arrays
+    ticks = np.arange(config.run.steps // config.run.control_every + 1, dtype=np.int64)
+    sent_t = ticks * config.run.control_period
+    figures: dict[str, LinkFigure] = {}
+    for leader, follower in zip(edges.leader.tolist(), edges.follower.tolist()):
+        link = f"{names[leader]}->{names[follower]}"
+        faults = tuple(f.params for f in config.faults if f.matches(names[leader], names[follower]))
+        if not faults:
+            figures[link] = LinkFigure(0.0, 0.0)
+            continue
+        keys = tuple(stream_key(f.seed, link, "pose") for f in faults)
+        dropped, delay = fates(faults, keys, ticks, sent_t)
+        arrived = delay[~dropped]
+        figures[link] = LinkFigure(float(np.median(arrived)) * 1000.0 if arrived.size else math.nan, float(dropped.mean()))
+    return figures
