@@ -7,7 +7,8 @@ them receive them and never build one:
 - the tracking law (:class:`fleet.core.laws.Law`), from ``[controller].tracking``;
 - the vehicles' plant (:class:`fleet.core.plant.Plant`), the world's simulated unicycles;
 - the bus (:class:`bus.base.Bus`), from the run's transport settings (Zenoh today);
-- the log writer and reader (:class:`fleet.log.LogWriter`, :class:`fleet.log.LogReader`), MCAP today.
+- the log writer and reader (:class:`fleet.log.LogWriter`, :class:`fleet.log.LogReader`), MCAP today;
+- a study's runner (:class:`fleet.study.runners.Runner`: serial, or Dask) and its results' writer (Parquet).
 
 A new law, plant, transport or log format is one module and one registration
 in its package's registry; this module picks among them.
@@ -24,8 +25,12 @@ from fleet.core.laws import Law, law_named
 from fleet.core.plant import Plant, UnicyclePlant
 
 if TYPE_CHECKING:  # imported where used: a vehicle process loads neither zenoh's session nor the log writer's SDK early
+    import pyarrow as pa
+
     from bus.base import Bus
     from fleet.log import LogReader, LogWriter
+    from fleet.study.results import ResultsWriter
+    from fleet.study.runners import Runner
 
 CALLBACK_STYLES = ("thread", "transport", "queue")  # where a bus runs its subscribers' callbacks (see bus.zenoh_bus)
 
@@ -102,3 +107,24 @@ def log_reader(path: str | Path) -> LogReader:
     from fleet.log import open_reader
 
     return open_reader(path)
+
+
+def study_runner(workers: int | None, scheduler: str | None = None) -> Runner:
+    """Where a study's runs go: this process for one worker, else a local Dask cluster of `workers`, or `scheduler`'s.
+
+    Raises OSError or TimeoutError when the scheduler cannot be reached.
+    """
+    if scheduler is None and (workers or 1) <= 1:
+        from fleet.study.runners import SerialRunner
+
+        return SerialRunner()
+    from fleet.study.dask_runner import DaskRunner
+
+    return DaskRunner(workers=None if scheduler else workers, scheduler=scheduler)
+
+
+def results_writer(path: Path, schema: pa.Schema, resume: bool = False, force: bool = False) -> ResultsWriter:
+    """A study's results file (Parquet, streamed in parts; :class:`fleet.study.results.ResultsError` for one that is there)."""
+    from fleet.study.results import ResultsWriter
+
+    return ResultsWriter(path, schema, resume=resume, force=force)
