@@ -5,10 +5,11 @@ same draws), and the simulator's sweep again on a generated 1000-vehicle tree.
 
 The faults sit on v1->v3 and v2->v3 (both of v3's leaders). For each setting
 the run's formation error is reported as the max over the last 10 % (v3, the
-affected vehicle, and the worst of all). Prints a table, saves a plot, and
-ends with one JSON line (the sim/up ratio per setting among it).
+affected vehicle, and the worst of all). Prints a table and ends with one JSON
+line (the sim/up ratio per setting among it). A study's figure is made by
+``fleet study plot`` (docs/study.md), over seeds.
 
-    python benchmarks/bench_study.py [--duration 30] [--speed 3] [--out study.png] [--engine both|sim|up]
+    python benchmarks/bench_study.py [--duration 30] [--speed 3] [--engine both|sim|up]
 """
 
 from __future__ import annotations
@@ -23,10 +24,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from fleet.analysis import load_run, report
@@ -86,7 +83,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--speed", type=float, default=3.0)
-    parser.add_argument("--out", type=Path, default=Path("study.png"))
     parser.add_argument("--engine", choices=("both", "sim", "up"), default="both")
     parser.add_argument("--tree", type=int, default=1000, help="vehicles of the generated tree for the in-process sweep (0: skip)")
     args = parser.parse_args()
@@ -125,25 +121,6 @@ def main() -> None:
             print(f"tree of {args.tree}, delay {delay:4d} ms on every link: worst {err['worst']:.3f} m", flush=True)
         results[f"tree{args.tree}_sweep_wall_s"] = time.perf_counter() - started
         print(f"tree sweep: {results[f'tree{args.tree}_sweep_wall_s']:.1f} s for {len(DELAYS_MS)} runs of {args.duration:g} s")
-    fig, (ax_delay, ax_drop) = plt.subplots(1, 2, figsize=(11, 4.2))
-    for engine in engines:
-        for compensation, style in ((False, "o-"), (True, "s--")):
-            label = f"{'fleet up' if engine == 'up' else 'fleet sim'}, {'delay compensation' if compensation else 'no compensation'}"
-            style = style if engine == "up" else style[0] + ":"
-            ax_delay.plot(DELAYS_MS, [table[(engine, "delay", compensation, d)] for d in DELAYS_MS], style, label=label)
-            values = [table[(engine, "delay", compensation, 0)]] + [table[(engine, "drop", compensation, p)] for p in DROPS[1:]]
-            ax_drop.plot([100 * p for p in DROPS], values, style, label=label)
-    ax_delay.set_xlabel("delay on v3's leader links [ms, simulated]")
-    ax_drop.set_xlabel("drop probability on v3's leader links [%]")
-    for ax in (ax_delay, ax_drop):
-        ax.set_ylabel("v3 formation error, max over last 10 % [m]")
-        ax.set_yscale("log")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle(f"triangle.toml, {args.duration:g} s (fleet up at speed {args.speed:g})")
-    fig.tight_layout()
-    fig.savefig(args.out, dpi=110)
-    results["plot"] = str(args.out)
     results["cpu_count"] = os.cpu_count()
     print(json.dumps(results))
 
