@@ -70,6 +70,10 @@ def test_a_path_that_leads_nowhere_is_named(path: str, words: str) -> None:
     ({"base": "a.toml", "grid": {"tree.vehicles": [3]}}, "need a generated tree"),
     ({"base": "a.toml", "seeds": 0}, "study.seeds"),
     ({"base": "a.toml", "grid": {"run.dt": [0.01]}, "fixed": {"run.dt": 0.02}}, "run.dt: varied twice"),
+    ({"base": "a.toml", "seeds": "x"}, "study.seeds: Input should be a valid integer"),
+    ({"base": "a.toml", "grid": {"run.dt": 5}}, "study.grid.'run.dt': Input should be a valid list"),
+    ({"base": "a.toml", "random": {"samples": 2, "run.dt": {"low": 1}}}, "study.random.'run.dt'.high: Field required"),
+    ({"base": "a.toml", "random": {"samples": 0, "run.dt": {"low": 1, "high": 2}}}, "study.random.samples: Input should be greater"),
 ])
 def test_a_bad_study_file_is_named(table: dict, words: str) -> None:
     with pytest.raises(StudyError) as caught:

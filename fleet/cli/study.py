@@ -51,7 +51,7 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Run a study: every point of its grid (or random draws) times its seeds; one Parquet row per run."""
-    from fleet.study import StudyError, finished, open_study, run_study, study_schema
+    from fleet.study import StudyError, finished, open_study, study_schema
     from fleet.study.results import ResultsError
 
     if workers is not None and scheduler is not None:
@@ -87,7 +87,7 @@ def run(
         console.print(f"Dask dashboard: {engine.dashboard}", highlight=False)
     tally = None
     try:
-        tally = _run_with_progress(study, engine, results, kind, keep_logs, skip, quiet, run_study)
+        tally = _run_with_progress(study, engine, results, kind, keep_logs, skip, quiet)
     except KeyboardInterrupt:
         results.close()
         engine.close()
@@ -104,7 +104,8 @@ def run(
 
 
 def _run_with_progress(study: Any, engine: Any, results: Any, kind: str, keep_logs: Optional[Path], skip: frozenset[str],
-                       quiet: bool, run_study: Any) -> Any:
+                       quiet: bool) -> Any:
+    """The study's runs, a bar of runs done, failed and time left on the terminal."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]} failed"),
@@ -113,6 +114,8 @@ def _run_with_progress(study: Any, engine: Any, results: Any, kind: str, keep_lo
 
         def on_row(tally: Any) -> None:
             bar.update(task, completed=tally.done + tally.skipped, failed=tally.failed)
+
+        from fleet.study import run_study
 
         return run_study(study, engine, results, kind, str(keep_logs) if keep_logs else None, skip, on_row)
 

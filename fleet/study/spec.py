@@ -130,9 +130,17 @@ class StudySpec(_Strict):
         return list(self.grid) + list(self.random)
 
 
+_UNION_TAGS = ("int", "float", "str", "bool", "list", "Range", "constrained-int")
+
+
 def _location(loc: tuple[Any, ...]) -> str:
+    """A pydantic location as the study file spells it: union members' tags left out, dotted paths quoted."""
     names = {"random_samples": "random.samples", "random_seed": "random.seed"}
-    parts = [names.get(str(part), str(part)) for part in loc if not str(part).startswith(("int", "list[", "Range", "float"))]
+    parts = []
+    for part in map(str, loc):
+        if part in _UNION_TAGS or "[" in part or part.startswith("function-"):
+            continue
+        parts.append(names.get(part, f"'{part}'" if "." in part else part))
     return ".".join(parts)
 
 
