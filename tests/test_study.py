@@ -379,3 +379,15 @@ def test_a_study_that_wrote_nothing_leaves_no_file(tmp_path: Path) -> None:
     out = tmp_path / "results.parquet"
     ResultsWriter(out, study_schema(study, study.validate())).close()
     assert not out.exists() and not (tmp_path / "results.parquet.parts").exists()
+
+
+def test_without_a_terminal_progress_is_a_line_of_runs_done_failed_and_time_left(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from fleet.cli import study as study_command
+
+    monkeypatch.setattr(study_command, "PROGRESS_EVERY", 0.0)
+    out = tmp_path / "results.parquet"
+    result = runner.invoke(app, ["study", str(small_study(tmp_path, seeds=2)), "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if line.startswith("runs ")]
+    assert [line.split(",")[0] for line in lines] == ["runs 1/4", "runs 2/4", "runs 3/4", "runs 4/4"]
+    assert lines[0].endswith("s left") and "0 failed" in lines[-1] and lines[-1].endswith("0 s left")

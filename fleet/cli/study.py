@@ -103,19 +103,38 @@ def run(
         raise typer.Exit(NEGATIVE)
 
 
+PROGRESS_EVERY = 10.0  # s between progress lines without a terminal (CI logs, nohup)
+
+
 def _run_with_progress(study: Any, engine: Any, results: Any, kind: str, keep_logs: Optional[Path], skip: frozenset[str],
                        quiet: bool) -> Any:
-    """The study's runs, a bar of runs done, failed and time left on the terminal."""
+    """The study's runs: a bar of runs done, failed and time left on a terminal, a line every few seconds elsewhere."""
+    import time
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    from fleet.study import run_study
+
+    terminal = errors.is_terminal
+    started = time.monotonic()
+
+    def line(tally: Any) -> None:
+        finished = tally.done + tally.skipped
+        rate = tally.done / max(time.monotonic() - started, 1e-9)
+        left = f"{tally.left / rate:.0f} s left" if tally.done else "time left not known yet"
+        errors.print(f"runs {finished}/{tally.total}, {tally.failed} failed, {left}", highlight=False, soft_wrap=True)
+
     with Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]} failed"),
-                  TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=errors, disable=quiet, transient=True) as bar:
+                  TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=errors, disable=quiet or not terminal,
+                  transient=True) as bar:
         task = bar.add_task("study", total=study.n_runs, failed=0)
+        last_line = [started]
 
         def on_row(tally: Any) -> None:
             bar.update(task, completed=tally.done + tally.skipped, failed=tally.failed)
-
-        from fleet.study import run_study
+            if not terminal and not quiet and time.monotonic() - last_line[0] >= PROGRESS_EVERY:
+                last_line[0] = time.monotonic()
+                line(tally)
 
         return run_study(study, engine, results, kind, str(keep_logs) if keep_logs else None, skip, on_row)
 
