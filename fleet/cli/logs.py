@@ -153,21 +153,40 @@ def logs(
 @app.command()
 def export(
     log: Path = typer.Argument(..., metavar="RUN.mcap", help="A fleet log."),
-    csv_path: Path = typer.Option(..., "--csv", help="CSV file to write."),
+    csv_path: Optional[Path] = typer.Option(None, "--csv", help="CSV file to write."),
+    rosbag2: Optional[Path] = typer.Option(None, "--rosbag2", metavar="DIR",
+                                           help="A rosbag2 folder to write (MCAP storage, CDR): poses, cmd_vel, /tf, formation errors."),
+    frame: str = typer.Option("map", "--frame", help="With --rosbag2: the world frame's name (REP 105)."),
 ) -> None:
-    """One CSV row per vehicle (the reference included) per logged instant."""
+    """One CSV row per vehicle (the reference included) per logged instant; or the run as a rosbag2 for ROS 2 tools."""
     from fleet.analysis import CSV_COLUMNS, csv_rows
 
-    check_writable("--csv", csv_path)
+    if csv_path is None and rosbag2 is None:
+        raise fail("give --csv FILE or --rosbag2 DIR (or both)")
+    if csv_path is not None:
+        check_writable("--csv", csv_path)
+    if rosbag2 is not None:
+        if rosbag2.exists():
+            raise fail(f"--rosbag2 {rosbag2}: exists (a rosbag2 is a new folder)")
+        if not rosbag2.parent.is_dir():
+            raise fail(f"--rosbag2 {rosbag2}: no folder {rosbag2.parent} (make it first)")
+    if not frame or not frame.replace("_", "a").isalnum():
+        raise fail(f"--frame {frame!r}: a frame name is letters, digits and underscores")
     run = load_log(log)
-    with open(csv_path, "w", newline="") as stream:
-        writer = csv.writer(stream)
-        writer.writerow(CSV_COLUMNS)
-        count = 0
-        for row in csv_rows(run):
-            writer.writerow(row)
-            count += 1
-    console.print(f"wrote {csv_path} ({count} rows)")
+    if csv_path is not None:
+        with open(csv_path, "w", newline="") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(CSV_COLUMNS)
+            count = 0
+            for row in csv_rows(run):
+                writer.writerow(row)
+                count += 1
+        console.print(f"wrote {csv_path} ({count} rows)")
+    if rosbag2 is not None:
+        from fleet.analysis.rosbag2 import export_rosbag2
+
+        bag = export_rosbag2(run, rosbag2, frame)
+        console.print(f"wrote {rosbag2} ({sum(bag.messages.values())} messages on {len(bag.messages)} topics)")
 
 
 @app.command()
