@@ -214,15 +214,12 @@ def link_figures(config: FleetConfig) -> dict[str, LinkFigure]:
     study's row tells the faults a run met without the log. A link without
     faults: 0 ms and nothing lost.
     """
-    graph = config.graph
-    names = graph.vertex_names
-    edges = graph.arrays
     ticks = np.arange(config.run.steps // config.run.control_every + 1, dtype=np.int64)
     sent_t = ticks * config.run.control_period
     figures: dict[str, LinkFigure] = {}
-    for leader, follower in zip(edges.leader.tolist(), edges.follower.tolist()):
-        link = f"{names[leader]}->{names[follower]}"
-        faults = tuple(f.params for f in config.faults if f.matches(names[leader], names[follower]))
+    for edge in config.graph.edges:
+        link = edge.label
+        faults = tuple(f.params for f in config.faults if f.matches(edge.leader, edge.follower))
         if not faults:
             figures[link] = LinkFigure(0.0, 0.0)
             continue

@@ -80,10 +80,7 @@ def _simulated_links(config: FleetConfig) -> dict[str, tuple[float, float]]:
 def _links(config: FleetConfig, run: Any) -> dict[str, tuple[float, float]]:
     """A runtime log's links: each follower's report of its leaders' pose topics."""
     figures = {f"{r.leader}->{r.follower}": (r.latency_p50_ms, r.lost_pct / 100.0) for r in run.links if r.topic == "pose"}
-    names = config.graph.vertex_names
-    edges = config.graph.arrays
-    every = [f"{names[a]}->{names[b]}" for a, b in zip(edges.leader.tolist(), edges.follower.tolist())]
-    return {link: figures.get(link, (float("nan"), float("nan"))) for link in every}
+    return {edge.label: figures.get(edge.label, (float("nan"), float("nan"))) for edge in config.graph.edges}
 
 
 def _simulate(config: FleetConfig, out: Path) -> tuple[dict[str, float | None], str]:

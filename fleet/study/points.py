@@ -173,9 +173,7 @@ class Study:
         for point in self.points():
             config = self.config(self.run(point, first))
             vehicles.update(dict.fromkeys(config.graph.vehicles))
-            names = config.graph.vertex_names
-            edges = config.graph.arrays
-            links.update(dict.fromkeys(f"{names[a]}->{names[b]}" for a, b in zip(edges.leader.tolist(), edges.follower.tolist())))
+            links.update(dict.fromkeys(edge.label for edge in config.graph.edges))
             safety |= config.safety is not None
             limits |= config.actuator_limits is not None
         return StudyShape(tuple(vehicles), tuple(links), safety, limits)
