@@ -1,7 +1,8 @@
 """Configuration: TOML -> validated pydantic objects, loaded once at the edge.
 
-:func:`load_config` is the only function that reads a file; everything below
-it receives a :class:`FleetConfig`. Errors are :class:`ConfigError`, whose
+:func:`load_config` is the only function that reads a config file (through
+:func:`~fleet.config.loading.read_toml`, which a study file shares); everything
+below it receives a :class:`FleetConfig`. Errors are :class:`ConfigError`, whose
 message names the TOML field (``reference.radius``, ``edges[2].leader``).
 
 - :mod:`fleet.config.model`: the tables;

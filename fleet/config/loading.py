@@ -76,19 +76,26 @@ def parse_config(data: dict[str, Any]) -> FleetConfig:
         raise ConfigError(str(error)) from None
 
 
+def read_toml(path: Path, kind: str, error: type[ValueError], not_text_hint: str = "") -> dict[str, Any]:
+    """The data of the TOML file at `path`; a file that is missing, a folder, binary or not TOML raises `error`,
+    one line naming `path` (`kind`: what the file should be, "config file"; `not_text_hint`: what a binary file may be)."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise error(f"{path}: a directory, not a {kind}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a TOML {kind} (not UTF-8 text{'; ' + not_text_hint if not_text_hint else ''})") from None
+    except tomllib.TOMLDecodeError as failure:
+        raise error(f"{path}: not valid TOML: {failure}") from None
+
+
 def load_config(path: str | Path) -> FleetConfig:
     """Read and validate a TOML config file."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: a directory, not a config file") from None
-    except UnicodeDecodeError:  # a log or another binary file given where a config belongs
-        raise ConfigError(f"{path}: not a TOML config (not UTF-8 text; a log goes to fleet report, replay or export)") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    # a log or another binary file given where a config belongs
+    data = read_toml(path, "config file", ConfigError, "a log goes to fleet report, replay or export")
     try:
         return parse_config(data)
     except ConfigError as error:

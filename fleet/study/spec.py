@@ -21,12 +21,12 @@ one of the study's own: ``base`` (a list of configs) and ``tree.vehicles``,
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fleet.config.loading import read_toml
 from fleet.study.paths import PathError, split_path
 
 TREE_FIELDS = ("vehicles", "depth", "branching", "spacing")
@@ -172,16 +172,7 @@ def parse_study(data: dict[str, Any]) -> StudySpec:
 def load_study(path: str | Path) -> StudySpec:
     """Read and validate a study file."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise StudyError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise StudyError(f"{path}: a directory, not a study file") from None
-    except UnicodeDecodeError:
-        raise StudyError(f"{path}: not a TOML study file (not UTF-8 text)") from None
-    except tomllib.TOMLDecodeError as error:
-        raise StudyError(f"{path}: not valid TOML: {error}") from None
+    data = read_toml(path, "study file", StudyError)
     try:
         return parse_study(data)
     except StudyError as error:
