@@ -391,3 +391,10 @@ def test_without_a_terminal_progress_is_a_line_of_runs_done_failed_and_time_left
     lines = [line for line in result.output.splitlines() if line.startswith("runs ")]
     assert [line.split(",")[0] for line in lines] == ["runs 1/4", "runs 2/4", "runs 3/4", "runs 4/4"]
     assert lines[0].endswith("s left") and "0 failed" in lines[-1] and lines[-1].endswith("0 s left")
+
+
+def test_the_commands_runner_choices_are_the_studys() -> None:
+    from fleet.cli.study import Runner
+    from fleet.study.execute import RUNNERS
+
+    assert tuple(r.value for r in Runner) == RUNNERS == ("sim", "up")

@@ -33,6 +33,9 @@ study_app = typer.Typer(cls=StudyGroup, no_args_is_help=True, help="Delay and dr
 app.add_typer(study_app, name="study")
 
 class Runner(str, Enum):
+    """The study's runners (fleet.study.execute.RUNNERS), spelled here: importing fleet.study loads pyarrow, which every
+    command would pay at start-up."""
+
     sim = "sim"
     up = "up"
 

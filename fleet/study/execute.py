@@ -15,11 +15,12 @@ import time
 from dataclasses import dataclass
 from importlib.metadata import version
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 from fleet.config import FleetConfig, parse_config
+from fleet.study.spec import StudySpec
 
-RUNNERS = ("sim", "up")
+RUNNERS: tuple[str, ...] = get_args(StudySpec.model_fields["runner"].annotation)  # the study file's choices: sim, up
 
 
 @dataclass(frozen=True)
