@@ -13,6 +13,7 @@ import logging
 import signal
 import threading
 from collections.abc import Iterable, Iterator
+from importlib.metadata import version
 from itertools import islice
 from typing import Any
 
@@ -87,7 +88,7 @@ class DaskRunner:
                 result = future.result()
             except Exception as error:
                 result = row(task.point, task.seed, {}, runner=task.runner, wall_time=float("nan"), status="failed",
-                             error=f"{type(error).__name__}: {error}", fleet_version="", config_hash=task.config_hash)
+                             error=f"{type(error).__name__}: {error}", fleet_version=version("fleet"), config_hash=task.config_hash)
             future.release()
             refill()
             yield result
