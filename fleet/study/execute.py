@@ -47,7 +47,7 @@ def execute(task: Task) -> dict[str, Any]:
         raise ValueError(f"runner must be one of {', '.join(RUNNERS)}, got {task.runner!r}")
     started = time.perf_counter()
     figures: dict[str, float | None] = {}
-    status, error = "ok", ""
+    error = ""
     with tempfile.TemporaryDirectory(prefix="fleet-study-") as scratch:
         folder = Path(task.keep_logs) if task.keep_logs else Path(scratch)
         out = folder / task.log_name
@@ -59,8 +59,7 @@ def execute(task: Task) -> dict[str, Any]:
                 figures, error = _up(config, task.data, out, Path(scratch))
         except Exception as failure:
             error = f"{type(failure).__name__}: {failure}"
-        status = "failed" if error else "ok"
-    return row(task.point, task.seed, figures, runner=task.runner, wall_time=time.perf_counter() - started, status=status,
+    return row(task.point, task.seed, figures, runner=task.runner, wall_time=time.perf_counter() - started, status="failed" if error else "ok",
                error=error, fleet_version=version("fleet"), config_hash=task.config_hash)
 
 

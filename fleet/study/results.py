@@ -34,6 +34,16 @@ def parts_folder(path: Path) -> Path:
     return path.with_name(path.name + ".parts")
 
 
+def _parts(path: Path) -> list[Path]:
+    """The parts written for the results at `path` and not merged yet (a study running, or killed), in order."""
+    return sorted(parts_folder(path).glob("part-*.parquet"))
+
+
+def result_files(path: Path) -> list[Path]:
+    """What holds the rows of the results at `path`: the merged file (if any), then its parts (if any)."""
+    return ([path] if path.exists() else []) + _parts(path)
+
+
 def parameter_type(values: Iterable[Any]) -> pa.DataType:
     """The Arrow type of a parameter's column: bool, int64, float64, or string (lists and mixed values as JSON)."""
     values = list(values)
@@ -90,7 +100,7 @@ class ResultsWriter:
         self._rows: list[dict[str, Any]] = []
         self._flushed_at = time.monotonic()
         self.written = 0
-        leftovers = self._parts.exists() and any(self._parts.glob("part-*.parquet"))
+        leftovers = bool(_parts(self.path))
         if (self.path.exists() or leftovers) and not (resume or force):
             raise ResultsError(f"{self.path} exists{' (with the parts of a study that did not finish)' if leftovers else ''}: "
                                "--resume to go on with it, --force to replace it")
@@ -98,16 +108,13 @@ class ResultsWriter:
             shutil.rmtree(self._parts, ignore_errors=True)
             self.path.unlink(missing_ok=True)
         if resume:
-            for old in self._old_files():
+            for old in result_files(self.path):
                 found = pq.read_schema(old)
                 if not found.equals(schema):
                     raise ResultsError(f"{old} has other columns than this study's (another study, or one changed): "
                                        "give another --out, or --force to replace it")
         self._parts.mkdir(parents=True, exist_ok=True)
-        self._next = 1 + max((int(p.stem.split("-")[1]) for p in self._parts.glob("part-*.parquet")), default=0)
-
-    def _old_files(self) -> list[Path]:
-        return ([self.path] if self.path.exists() else []) + sorted(self._parts.glob("part-*.parquet"))
+        self._next = 1 + max((int(p.stem.split("-")[1]) for p in _parts(self.path)), default=0)
 
     def add(self, row: dict[str, Any]) -> None:
         """One run's row; written with the next part."""
@@ -136,7 +143,7 @@ class ResultsWriter:
     def close(self) -> None:
         """Flush, then merge every part (after the rows already there) into the results file (none: no file)."""
         self.flush()
-        sources = self._old_files()
+        sources = result_files(self.path)
         if not sources:  # nothing ran (the cluster unreachable, stopped at once): no empty file left behind
             shutil.rmtree(self._parts, ignore_errors=True)
             return
@@ -159,8 +166,7 @@ class ResultsWriter:
 def read_results(path: str | Path, columns: Sequence[str] | None = None) -> pa.Table:
     """A study's rows: the results file and, if a study was killed, the parts it had written."""
     path = Path(path)
-    parts = sorted(parts_folder(path).glob("part-*.parquet"))
-    files = ([path] if path.exists() else []) + parts
+    files = result_files(path)
     if not files:
         raise ResultsError(f"{path}: no such results")
     try:
@@ -175,7 +181,7 @@ def read_results(path: str | Path, columns: Sequence[str] | None = None) -> pa.T
 def finished(path: Path, runner: str) -> set[str]:
     """The config hashes of the runs at `path` that ended ``ok`` with `runner` (what ``--resume`` skips)."""
     path = Path(path)
-    if not path.exists() and not any(parts_folder(path).glob("part-*.parquet")):
+    if not result_files(path):
         return set()
     table = read_results(path, ["config_hash", "status", "runner"]).to_pydict()
     return {h for h, s, r in zip(table["config_hash"], table["status"], table["runner"]) if s == "ok" and r == runner}
