@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,7 @@ from bus import keys
 from bus.clock import SystemClock
 from bus.link import LinkPublisher, Sender
 from bus.messages import COMPID_CONTROLLER, COMPID_WORLD, WORLD_SYSID
-from bus.settings import BusSettings
+from bus.settings import BusSettings, free_loopback_port
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime, zenoh_config
 from fleet.config import parse_config
 from fleet.deploy.generate import dump_toml
@@ -61,19 +60,13 @@ with zenoh.open(conf) as session:
 """
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def percentiles(samples: list[float]) -> dict[str, float]:
     values = np.array(samples) * 1e6
     return {"p50_us": float(np.percentile(values, 50)), "p99_us": float(np.percentile(values, 99)), "n": int(values.size)}
 
 
 def raw_ping_pong(rate: float, seconds: float) -> list[float]:
-    hub = f"tcp/127.0.0.1:{free_port()}"
+    hub = f"tcp/127.0.0.1:{free_loopback_port()}"
     settings = BusSettings("peer", (hub,), ())
     arrivals: dict[int, float] = {}
     done = threading.Event()
@@ -153,7 +146,7 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
     `foxglove`: None (no live view), ``"layout"`` or ``"all"`` (what its client takes).
     `null`: the vehicle is a :mod:`null_vehicle` process (`null_codec`: with fleet's codec).
     """
-    hub = f"tcp/127.0.0.1:{free_port()}"
+    hub = f"tcp/127.0.0.1:{free_loopback_port()}"
     data = {
         "run": {"name": "latency", "duration": 3600.0, "dt": 0.01, "control_rate": 100.0},
         "reference": {"kind": "circle", "center": [0.0, 0.0], "radius": 10.0, "rate": 0.2},
@@ -183,7 +176,7 @@ def fleet_round_trip(rate: float, seconds: float, foxglove: str | None = None,
             view = client = None
             received = 0
             if foxglove is not None:  # the live view of fleet up --foxglove, and a client (its own process)
-                port = free_port()
+                port = free_loopback_port()
                 view = subprocess.Popen(
                     [sys.executable, "-m", "fleet", "agent", "foxglove", str(path), "--hub", hub, "--instance", "1",
                      "--foxglove", f"127.0.0.1:{port}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,7 +31,7 @@ from bench_latency import (
 )
 
 from bus.codec import encode_fields
-from bus.settings import BusSettings
+from bus.settings import BusSettings, free_loopback_port
 from bus.zenoh_bus import ZenohBus, use_fleet_runtime
 from fleet.deploy.generate import dump_toml, tree_config_data
 from fleet.log.reader import LogReader
@@ -40,18 +39,12 @@ from fleet.log.reader import LogReader
 TOPICS = 20
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def one_rate(rate: int, seconds: float, tmp: Path, kill_after: float | None = None) -> dict[str, float]:
     data = tree_config_data(TOPICS, name="bench")
     config_path = tmp / "bench.toml"
     config_path.write_text(dump_toml(data))
     out = tmp / f"rec{rate}.mcap"
-    hub = f"tcp/127.0.0.1:{free_port()}"
+    hub = f"tcp/127.0.0.1:{free_loopback_port()}"
     heard = threading.Event()
     with ZenohBus(BusSettings("peer", (hub,), ())) as bus:
         bus.subscribe("fleet/bench/recorder/heartbeat", lambda k, p: heard.set())

@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import tempfile
@@ -35,6 +34,7 @@ from pathlib import Path
 import null_vehicle  # beside this file (the script's folder is on sys.path)
 import numpy as np
 
+from bus.settings import free_loopback_port
 from bus.zenoh_bus import use_fleet_runtime
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
@@ -43,12 +43,6 @@ from fleet.log.reader import LogReader
 from fleet.sim.simulator import Simulation
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def children_of(marker: str) -> dict[int, str]:
@@ -112,7 +106,7 @@ def one_size(n: int, duration: float, tmp: Path, mode: str = "peer", vehicle_nic
     data["bus"] = {"mode": mode}
     config_path = tmp / f"scale{n}.toml"
     config_path.write_text(dump_toml(data))
-    hub = f"tcp/127.0.0.1:{free_port()}"
+    hub = f"tcp/127.0.0.1:{free_loopback_port()}"
     out = tmp / f"scale{n}.mcap"
     argv = [sys.executable, "-m", "fleet", "up", str(config_path), "--out", str(out), "--hub", hub, "-q", "--vehicle-nice", str(vehicle_nice)]
     if world_rt_priority:

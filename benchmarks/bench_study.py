@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bus.settings import free_loopback_port
 from fleet.analysis import load_run, report
 from fleet.config import parse_config
 from fleet.deploy.generate import dump_toml, tree_config_data
@@ -34,12 +34,6 @@ from fleet.sim.simulator import Simulation
 ROOT = Path(__file__).resolve().parents[1]
 DELAYS_MS = (0, 50, 100, 200, 500)
 DROPS = (0.0, 0.1, 0.3, 0.5)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def study_config(compensation: bool, delay_ms: float, drop: float, duration: float, base: dict | None = None,
@@ -71,7 +65,7 @@ def one_run(tmp: Path, compensation: bool, delay_ms: float, drop: float, duratio
     config.write_text(dump_toml(data))
     out = tmp / f"{name}.mcap"
     argv = [sys.executable, "-m", "fleet", "up", str(config), "--duration", str(duration), "--speed", str(speed),
-            "--out", str(out), "--hub", f"tcp/127.0.0.1:{free_port()}", "-q"]
+            "--out", str(out), "--hub", f"tcp/127.0.0.1:{free_loopback_port()}", "-q"]
     result = subprocess.run(argv, capture_output=True, timeout=600)
     if result.returncode != 0:
         raise RuntimeError(result.stdout.decode(errors="replace")[-2000:])

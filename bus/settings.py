@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import errno
+import random
 import re
 import socket
 from dataclasses import dataclass
+from pathlib import Path
 
 # Batches a router's data queue holds on each link (Zenoh's default: 2). Under congestion a message waits 1 ms for
 # room and is then dropped; at 100 vehicles through one router the default lost a seventh of the traffic, 8 nearly
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 ROUTER_DATA_QUEUE_BATCHES = 8
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
 EPHEMERAL_ANY = "tcp/0.0.0.0:0"  # every interface: the addresses a peer gossips are reachable from other hosts
+PORT_RANGE_FILE = "/proc/sys/net/ipv4/ip_local_port_range"
 
 
 @dataclass(frozen=True)
@@ -59,11 +62,42 @@ def is_loopback(endpoint: str) -> bool:
     return host == "localhost" or host == "::1" or host.startswith("127.")
 
 
-def free_loopback_endpoint() -> str:
-    """``tcp/127.0.0.1:PORT`` on a port free now (the kernel's choice), for a run's hub that nobody else needs to know."""
+def ephemeral_port_range() -> tuple[int, int]:
+    """The ports the kernel hands out for ``bind(port 0)`` and outgoing connections, inclusive (Linux reads
+    ``/proc``; elsewhere IANA's dynamic range)."""
+    try:
+        low, high = (int(part) for part in Path(PORT_RANGE_FILE).read_text().split())
+    except (OSError, ValueError):
+        return 49152, 65535
+    return low, high
+
+
+def free_loopback_port() -> int:
+    """A loopback TCP port free now and below the kernel's ephemeral range.
+
+    Below it, because a run's processes listen on ephemeral ports (and connect from them) while the hub's
+    listener starts last: a hub port the kernel could hand out may be taken by one of them first. A port no
+    free one is found in falls back to the kernel's choice.
+    """
+    low = ephemeral_port_range()[0]
+    candidates = range(max(1024, low - 16384), low)
+    chooser = random.SystemRandom()
+    for _ in range(64):
+        port = chooser.choice(candidates) if candidates else 0
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return int(probe.getsockname()[1])
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+        return int(probe.getsockname()[1])
+
+
+def free_loopback_endpoint() -> str:
+    """``tcp/127.0.0.1:PORT`` on a :func:`free_loopback_port`, for a run's hub that nobody else needs to know."""
+    return f"tcp/127.0.0.1:{free_loopback_port()}"
 
 
 def listen_conflict(endpoint: str) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -200,6 +201,29 @@ def test_zenoh_open_errors_become_one_line_reasons_naming_the_endpoint() -> None
         assert "is in use" in listen_conflict(f"tcp/127.0.0.1:{port}")
     assert listen_conflict(f"tcp/127.0.0.1:{port}") == ""  # free again
     assert listen_conflict("udp/127.0.0.1:1") == ""  # only tcp is checked
+
+
+def test_a_runs_own_hub_port_is_free_and_outside_the_ports_the_kernel_hands_its_processes(tmp_path: Path,
+                                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """The hub listens last: a port the kernel could give a peer's listener first made a run fail 'address in use'."""
+    import socket
+
+    from bus import settings
+
+    low, high = settings.ephemeral_port_range()
+    assert 1024 < low <= high
+    ports = {settings.free_loopback_port() for _ in range(50)}
+    assert all(max(1024, low - 16384) <= port < low for port in ports) and len(ports) > 40
+    for port in list(ports)[:5]:
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", port))  # free when chosen
+    narrow = tmp_path / "ip_local_port_range"
+    narrow.write_text("20000\t20001\n")
+    monkeypatch.setattr(settings, "PORT_RANGE_FILE", str(narrow))
+    assert settings.ephemeral_port_range() == (20000, 20001)
+    assert 3616 <= settings.free_loopback_port() < 20000
+    monkeypatch.setattr(settings, "PORT_RANGE_FILE", str(tmp_path / "absent"))
+    assert settings.ephemeral_port_range() == (49152, 65535)  # IANA's, where there is no /proc
 
 
 def test_a_stream_change_names_its_event() -> None:
