@@ -33,6 +33,7 @@ import foxglove
 from pydantic import ValidationError
 
 from agents.common import RunWatch, Stop
+from agents.ros2_view import node_of
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -83,6 +84,7 @@ class FoxgloveView:
         self.context = foxglove.Context()
         self.scene = SceneBuilder(config)
         self.stats = ViewStats()
+        self.ros2 = node_of(config, bus, clock, "foxglove")  # [ros2]: on the graph, with no topics
         self._channels: dict[str, foxglove.Channel] = {}
         self._schemas: dict[str, foxglove.Schema] = {}
         self._latest_pose: dict[str, bytes] = {}

@@ -18,6 +18,7 @@ import threading
 from dataclasses import dataclass
 
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater
+from agents.ros2_view import node_of
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -76,6 +77,7 @@ class RecorderAgent:
         self.stats = RecorderStats()
         sender = Sender(RECORDER_SYSID, COMPID_RECORDER, clock.wall_ns(), instance)
         self.heart: Heartbeater = heartbeater(bus, config.run.name, keys.RECORDER, "recorder", sender, clock)
+        self.ros2 = node_of(config, bus, clock, "recorder")  # [ros2]: on the graph, with no topics
         self.watch = RunWatch(config.run.name, clock, instance)
         self.ended = ""
         # Foxglove's own schemas, from the latest pose of each vertex (kept raw here, decoded 10 times a second)

@@ -8,6 +8,7 @@ when the world announces the end of the run.
 from __future__ import annotations
 
 from agents.common import Heartbeater, Inbox, RunWatch, Stop, heartbeater
+from agents.ros2_view import reference_view
 from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -31,6 +32,7 @@ class ReferenceAgent:
         self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sender, clock)
         self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sender, clock)
         self.heart: Heartbeater = heartbeater(bus, run, name, "reference", sender, clock)
+        self.ros2 = reference_view(config, bus, clock)  # [ros2]: the pose on /NAME/pose too
         self.watch = RunWatch(run, clock, instance)
         self.inbox = Inbox(clock)
         self.t = 0.0
@@ -56,6 +58,8 @@ class ReferenceAgent:
         self.pose.send(self.t, (float(state.x[0]), float(state.y[0]), float(state.theta[0]), 0.0, 0.0, 0.0,
                                 float(state.v[0]), float(state.omega[0]), float(state.v_dot[0]), float(state.omega_dot[0])))
         self.refvel.send(self.t, (float(state.v[0]), float(state.omega[0]), float(state.v_dot[0]), float(state.omega_dot[0])))
+        if self.ros2 is not None:
+            self.ros2.publish([(float(state.x[0]), float(state.y[0]), float(state.theta[0]))])
         self.heart.rates.tx += 2
         self.ticks += 1
         return True

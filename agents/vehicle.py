@@ -37,6 +37,7 @@ import numpy as np
 
 from agents.alarm import Alarm
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater, total_dropped
+from agents.ros2_view import command_view
 from bus import clock_sync, keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -122,6 +123,7 @@ class VehicleAgent:
             self.links[leader] = link
         sender = Sender(sysid, COMPID_CONTROLLER, clock.wall_ns(), instance)
         self.cmd = LinkPublisher(bus, keys.cmd(run, name), "cmd", sender, clock)
+        self.ros2 = command_view(config, bus, clock, name)  # [ros2]: the command on /NAME/cmd_vel too
         self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sender, clock)
         self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sender, clock)
         self.decision_out = LinkPublisher(bus, keys.decision(run, name), "decision", sender, clock)
@@ -265,8 +267,13 @@ class VehicleAgent:
         for leader in self.links:
             self.bus.ask(keys.time(run, leader), clock_sync.request(self.clock.wall_ns()), partial(self._on_time, leader))
 
-    def _send_command(self, t: float, command: tuple[float, float]) -> None:
+    def _publish_command(self, t: float, command: tuple[float, float]) -> None:
         self.cmd.send(t, command)
+        if self.ros2 is not None:
+            self.ros2.publish(*command)
+
+    def _send_command(self, t: float, command: tuple[float, float]) -> None:
+        self._publish_command(t, command)
 
     def _on_time(self, leader: str, payload: bytes) -> None:
         received = self.clock.wall_ns()
@@ -284,7 +291,7 @@ class VehicleAgent:
             return
         silent = self.clock.monotonic() - self._measured_at
         if silent > self.config.links.link_timeout / self.speed:
-            self.cmd.send(self._last_t, (0.0, 0.0))
+            self._publish_command(self._last_t, (0.0, 0.0))
             if self._commanded is not None:
                 self._commanded = (self._last_t, self._commanded[1], (0.0, 0.0))
             self._event("mode_stop", "", f"no measurement of its own pose for {silent * self.speed:.2f} s: stopping")
@@ -337,7 +344,7 @@ class VehicleAgent:
         decision = self.controller.on_world_pose(message, on_command=self._send_command)  # cmd goes out first
         # the record in DecisionRecord's field order, encoded without building the model (a third of the cost, every tick)
         if decision is None:
-            self.cmd.send(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
+            self._publish_command(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still
             self._commanded = (message.header.t, (message.x, message.y, message.theta), (0.0, 0.0))
             self.decision_out.send(message.header.t, (message.header.seq, "wait", [], 0.0, 0.0, estimate, estimate_rate, estimate_t))
             self.heart.rates.tx += 2

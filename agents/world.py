@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.common import FINISHED, Heartbeater, Inbox, Stop, heartbeater, total_dropped
+from agents.ros2_view import world_view
 from agents.scheduling import running_realtime
 from bus import keys
 from bus.base import Bus
@@ -86,6 +87,7 @@ class WorldAgent:
         self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
         self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
         self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", sender, clock)
+        self.ros2 = world_view(config, bus, clock)  # [ros2]: the poses on /NAME/pose and /tf too
         self.stats = WorldStats(commands=dict.fromkeys(self.names, 0))
 
     def _on_heartbeat(self, key: str, payload: bytes) -> None:
@@ -169,6 +171,8 @@ class WorldAgent:
         sensed = self._sensed()
         measured = self.plant.measure(PlantState(self.pose, self.applied))
         self.pose_out.send(self.t, [pose + [seen] for pose, seen in zip(measured.tolist(), sensed)])
+        if self.ros2 is not None:
+            self.ros2.publish(measured.tolist())
         self.heart.rates.tx += 1 + len(self.names)
 
     def _sensed(self) -> list[list[list[float]]]:

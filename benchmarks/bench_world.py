@@ -48,7 +48,7 @@ INSTANCE = 7
 class SilentBus(MemoryBus):
     """Sends nothing: what is timed is the world's own work, not a transport's."""
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         return None
 
 

@@ -22,8 +22,18 @@ class BusError(RuntimeError):
 class Bus(Protocol):
     """A publish/subscribe transport of byte payloads on key expressions."""
 
-    def publish(self, key: str, payload: bytes) -> None:
-        """Send `payload` on `key` (a concrete key, no wildcards)."""
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        """Send `payload` on `key` (a concrete key, no wildcards), with Zenoh's `attachment` if given (rmw_zenoh's
+        samples carry one)."""
+        ...
+
+    def declare_token(self, key: str) -> None:
+        """Declare a liveliness token on `key` (a concrete key), alive until the bus closes (rmw_zenoh's graph)."""
+        ...
+
+    @property
+    def session_id(self) -> str:
+        """This session's id on the transport, as text (Zenoh's id, in hexadecimal)."""
         ...
 
     def advertise(self, key: str) -> None:

@@ -17,21 +17,30 @@ class MemoryBus:
         self._servers: dict[str, Server] = servers if servers is not None else {}
         self._mine: list[tuple[str, Callback]] = []
         self.published: list[tuple[str, bytes]] = []
+        self.attachments: list[bytes | None] = []  # each published sample's, in order
+        self.tokens: list[str] = []
         self.closed = False
 
     def sibling(self) -> MemoryBus:
         """Another endpoint on the same in-memory network."""
         return MemoryBus(self._hub, self._servers)
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         self._check_open()
         self.published.append((key, payload))
+        self.attachments.append(attachment)
         for pattern, callback in list(self._hub):
             if key_matches(pattern, key):
                 callback(key, payload)
 
     def advertise(self, key: str) -> None:
         self._check_open()  # nothing to declare in memory
+
+    def declare_token(self, key: str) -> None:
+        self._check_open()
+        self.tokens.append(key)
+
+    session_id = "0"  # one in-memory network, no ids
 
     def subscribe(self, key: str, callback: Callback) -> None:
         self._check_open()

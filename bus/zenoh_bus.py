@@ -163,6 +163,7 @@ class ZenohBus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[tuple[str, zenoh.Subscriber]] = []
         self._queryables: list[zenoh.Queryable] = []
+        self._tokens: list[zenoh.LivelinessToken] = []
         self._drains: list[threading.Thread] = []  # the "queue" subscriptions' threads
         self._lock = threading.Lock()
         # puts and close() exclude each other: an undeclare while another thread is inside put() fails
@@ -185,16 +186,25 @@ class ZenohBus:
             self._publishers[key] = publisher
         return publisher
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         with self._publish_lock:
             if self._closed:
                 return
             if self.settings.secured:
                 # through a router's access control (zenoh 1.10), a declared publisher's puts after the first
                 # are denied (its later messages no longer match the rules); the session's own put passes
-                self._session.put(key, payload)
+                self._session.put(key, payload, attachment=attachment)
                 return
-            self._publisher(key).put(payload)
+            self._publisher(key).put(payload, attachment=attachment)
+
+    def declare_token(self, key: str) -> None:
+        with self._publish_lock:
+            if not self._closed:
+                self._tokens.append(self._session.liveliness().declare_token(key))
+
+    @property
+    def session_id(self) -> str:
+        return str(self._session.info.zid())
 
     def subscribe(self, key: str, callback: Callback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -260,6 +270,8 @@ class ZenohBus:
             self._closed = True
             for publisher in self._publishers.values():
                 publisher.undeclare()
+            for token in self._tokens:
+                token.undeclare()
         # outside the lock: undeclaring a subscriber waits for its running callback, which may be publishing
         with self._lock:
             subscribers = list(self._subscribers)  # kept: `subscriptions` still names them

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from functools import cached_property
 from typing import Annotated, Literal, Optional, Union
@@ -347,6 +348,20 @@ class CheckConfig(_Strict):
     pe_threshold: NonNegative = 1e-3
 
 
+ROS_NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"  # a ROS 2 node name, and one word of a topic name
+
+
+class Ros2Config(_Strict):
+    """``[ros2]``: every process of ``fleet up`` also a ROS 2 node on rmw_zenoh's wire (docs/ros2.md).
+
+    Vehicles' poses go on ``/NAME/pose`` and the reference's on ``/REF/pose`` (``PoseStamped`` in `frame`),
+    commands on ``/NAME/cmd_vel`` (``Twist``), and every vehicle's frame on ``/tf``, child frame NAME.
+    """
+
+    domain_id: Integer = Field(default=0, ge=0, le=232)  # ROS_DOMAIN_ID
+    frame: str = Field(default="map", pattern=r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")  # REP 105's world-fixed frame
+
+
 class FleetConfig(_Strict):
     """A whole fleet: run settings, reference, controller, vehicles, graph."""
 
@@ -363,10 +378,16 @@ class FleetConfig(_Strict):
     faults: list[FaultConfig] = []
     safety: Optional[SafetyConfig] = None
     limits: Optional[LimitsConfig] = None
+    ros2: Optional[Ros2Config] = None
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:
         graph = self.graph  # raises GraphError naming the field
+        if self.ros2 is not None:
+            unfit = [name for name in graph.vertex_names if not re.match(ROS_NAME_PATTERN, name)]
+            if unfit:
+                raise GraphError("ros2", f"{', '.join(unfit)}: not ROS 2 names (letters, digits and '_', not starting with a "
+                                         "digit), which [ros2] gives nodes and topics")
         if self.controller.law == "basic":
             missing = [name for name in graph.vehicles if self.reference.name not in graph.leaders(name)]
             if missing:

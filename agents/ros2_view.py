@@ -1,0 +1,71 @@
+"""A process of the run as a ROS 2 node on rmw_zenoh's wire (``[ros2]``): what it shows ROS 2 of its own messages.
+
+The world shows every vehicle's pose (``/NAME/pose``, ``geometry_msgs/msg/PoseStamped`` in ``ros2.frame``) and
+their frames (``/tf``, child frame NAME); the reference its pose; each vehicle its command (``/NAME/cmd_vel``,
+``geometry_msgs/msg/Twist``). Stamps are the wall clock at sending, as ROS 2 nodes stamp what they measure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from bus.base import Bus
+from bus.clock import Clock
+from bus.ros2.messages import POSE_STAMPED, TF_MESSAGE, TWIST
+from bus.ros2.node import Node, Publisher
+from bus.ros2.wire import Qos
+from fleet.config import FleetConfig
+
+TF_QOS = Qos(depth=100)  # tf2's dynamic broadcaster's
+
+
+def node_of(config: FleetConfig, bus: Bus, clock: Clock, name: str) -> Node | None:
+    """This process's node on `bus` under ``[ros2]`` (None without the table)."""
+    if config.ros2 is None:
+        return None
+    return Node(bus, config.ros2.domain_id, name, clock.wall_ns)
+
+
+class PoseView:
+    """Planar poses of named bodies on ``/NAME/pose``, and with `with_tf` all of them as one ``/tf`` message."""
+
+    def __init__(self, node: Node, frame: str, names: Sequence[str], with_tf: bool) -> None:
+        self.node, self.frame, self.names = node, frame, tuple(names)
+        self._poses = [node.publisher(f"/{name}/pose", POSE_STAMPED) for name in self.names]
+        self._tf: Publisher | None = node.publisher("/tf", TF_MESSAGE, TF_QOS) if with_tf else None
+
+    def publish(self, poses: Sequence[Sequence[float]]) -> None:
+        """`poses`: ``(x, y, theta)`` of each name, in order (m, m, rad)."""
+        messages, now = self.node.messages, self.node.wall_ns()
+        planar = [(float(p[0]), float(p[1]), float(p[2])) for p in poses]
+        for publisher, pose in zip(self._poses, planar):
+            publisher.publish(messages.pose_stamped(now, self.frame, pose))
+        if self._tf is not None:
+            self._tf.publish(messages.tf_message(now, self.frame, list(zip(self.names, planar))))
+
+
+class CommandView:
+    """A vehicle's commands on ``/NAME/cmd_vel``."""
+
+    def __init__(self, node: Node, name: str) -> None:
+        self.node = node
+        self._out = node.publisher(f"/{name}/cmd_vel", TWIST)
+
+    def publish(self, v: float, omega: float) -> None:
+        self._out.publish(self.node.messages.twist(v, omega))
+
+
+def world_view(config: FleetConfig, bus: Bus, clock: Clock) -> PoseView | None:
+    node = node_of(config, bus, clock, "world")
+    return None if node is None or config.ros2 is None else PoseView(node, config.ros2.frame, config.graph.vehicles, with_tf=True)
+
+
+def reference_view(config: FleetConfig, bus: Bus, clock: Clock) -> PoseView | None:
+    name = config.reference.name
+    node = node_of(config, bus, clock, name)
+    return None if node is None or config.ros2 is None else PoseView(node, config.ros2.frame, (name,), with_tf=False)
+
+
+def command_view(config: FleetConfig, bus: Bus, clock: Clock, name: str) -> CommandView | None:
+    node = node_of(config, bus, clock, name)
+    return None if node is None else CommandView(node, name)
