@@ -28,12 +28,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import foxglove
 from pydantic import ValidationError
 
 from agents.common import RunWatch, Stop
-from agents.ros2_view import node_of
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -41,6 +41,9 @@ from bus.codec import header_instance
 from fleet.config import FleetConfig
 from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
 from fleet.log.writer import foxglove_channel, json_channel
+
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+    from bus.ros2.node import Node
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -76,7 +79,7 @@ class FoxgloveView:
     """
 
     def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 instance: int = 0) -> None:
+                 instance: int = 0, ros2: Node | None = None) -> None:
         self.config = config
         self.bus = bus
         self.clock = clock
@@ -84,7 +87,7 @@ class FoxgloveView:
         self.context = foxglove.Context()
         self.scene = SceneBuilder(config)
         self.stats = ViewStats()
-        self.ros2 = node_of(config, bus, clock, "foxglove")  # [ros2]: on the graph, with no topics
+        self.ros2 = ros2  # [ros2]: on the graph (its token), with no topics
         self._channels: dict[str, foxglove.Channel] = {}
         self._schemas: dict[str, foxglove.Schema] = {}
         self._latest_pose: dict[str, bytes] = {}

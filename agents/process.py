@@ -15,6 +15,7 @@ import secrets
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agents import recorder, reference, vehicle, world
 from agents.common import FINISHED, RunWatch, Stop, die_with_launcher, stop_on_signals
@@ -33,6 +34,9 @@ from bus.messages import WORLD_SYSID, Heartbeat
 from fleet.config import FleetConfig
 from fleet.core.plant import Plant
 from fleet.log import LogWriter
+
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+    from bus.ros2.node import Node
 
 ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
 VIEW_NICENESS = 10  # the foxglove process's nice increment
@@ -85,14 +89,18 @@ class ProcessParts:
     open_bus : callable
         ``open_bus(callbacks)`` opens a session on the run's transport, its
         subscribers' callbacks run as `callbacks` says (see :data:`ROLE_CALLBACKS`).
-    plant : Plant
-        What the world moves the vehicles with.
+    plant : callable
+        ``plant(ros2_node, monotonic)``: what the world moves the vehicles with (ROS 2 robots through its node
+        and clock).
+    ros2_node : callable
+        ``ros2_node(bus, wall_ns, name)``: the process's ROS 2 node on its bus (None without ``[ros2]``).
     open_log : callable
         ``open_log(path)``: the recorder's log writer at `path`.
     """
 
     open_bus: Callable[[str], Bus]
-    plant: Plant
+    plant: Callable[[Node | None, Callable[[], float]], Plant]
+    ros2_node: Callable[[Bus, Callable[[], int], str], Node | None]
     open_log: Callable[[str | Path], LogWriter]
 
 
@@ -143,9 +151,11 @@ def run_role(
     clock = SystemClock(clock_offset)  # shifted only in tests of clocks that disagree
     run = config.run.name
     with parts.open_bus(ROLE_CALLBACKS.get(role, "thread")) as bus:
+        node_name = {"world": "world", "vehicle": str(vehicle_name), "reference": config.reference.name}.get(role, role)
+        ros2 = parts.ros2_node(bus, clock.wall_ns, node_name)
         if role == "world":
-            stats = world.run(config, bus, clock, parts.plant, stop, speed=speed, start_timeout=start_timeout,
-                              wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance)
+            stats = world.run(config, bus, clock, parts.plant(ros2, clock.monotonic), stop, speed=speed, start_timeout=start_timeout,
+                              wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance, ros2=ros2)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
             if rt_priority:
                 fifo, threads, own = realtime_threads()
@@ -164,7 +174,7 @@ def run_role(
             # listening before the run starts, at full priority (on a loaded machine a niced start can miss a short
             # run); then the live view is best effort: it takes the CPU the fleet leaves
             view = foxglove_view.FoxgloveView(config, bus, clock, host, port,
-                                              instance=foxglove_view.NO_INSTANCE if instance is None else instance)
+                                              instance=foxglove_view.NO_INSTANCE if instance is None else instance, ros2=ros2)
             lower_priority(VIEW_NICENESS)
         if instance is None:
             instance = adopt_instance(bus, run, clock, stop, start_timeout)
@@ -175,7 +185,7 @@ def run_role(
                 who = f"vehicle {vehicle_name}" if role == "vehicle" else role
                 return RoleResult(code, f"{who}: never heard a world of run '{run}' within {start_timeout:g} s")
         if role == "reference":
-            agent = reference.ReferenceAgent(config, bus, clock, instance)
+            agent = reference.ReferenceAgent(config, bus, clock, instance, ros2)
             ticks = agent.run(stop)
             if ticks == 0 and not stop.is_set() and _failed(agent.watch):
                 return RoleResult(1, f"reference: never heard the world's clock ({agent.ended or 'stopped'})")
@@ -184,10 +194,10 @@ def run_role(
             shown = foxglove_view.run(config, bus, clock, stop, instance=instance, view=view)
             return RoleResult(0, f"foxglove: served {shown.served} messages and {shown.scenes} scenes at ws://{host}:{view.port}")
         if role == "recorder":
-            rec = recorder.RecorderAgent(config, bus, clock, parts.open_log(out), instance=instance)
+            rec = recorder.RecorderAgent(config, bus, clock, parts.open_log(out), instance=instance, ros2=ros2)
             recorded = rec.run(stop)
             return RoleResult(0, f"recorder: {recorded.written} messages to {out} ({rec.ended or 'stopped'})")
-        car = vehicle.VehicleAgent(config, str(vehicle_name), bus, clock, speed, instance)
+        car = vehicle.VehicleAgent(config, str(vehicle_name), bus, clock, speed, instance, ros2)
         result = car.run(stop, start_timeout)
         ended = car.ended or "stopped"
         if result.decisions == 0 and not stop.is_set() and _failed(car.watch):

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from agents.common import Heartbeater, RunWatch, Stop, heartbeater
-from agents.ros2_view import node_of
 from bus import keys
 from bus.base import Bus
 from bus.clock import Clock
@@ -28,6 +28,9 @@ from bus.messages import COMPID_RECORDER, RECORDER_SYSID
 from fleet.config import FleetConfig
 from fleet.foxglove.scene import SCENE_PERIOD, SceneBuilder
 from fleet.log import LogWriter
+
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+    from bus.ros2.node import Node
 
 ROUTES_KEPT = 1 << 16  # keys whose parse the recorder keeps (a run has a few per process)
 LINGER = 1.0  # s of wall time it keeps recording after the world finished: the last decisions and reports
@@ -54,7 +57,8 @@ class RecorderAgent:
     """Writes what it hears to an injected log writer, over an injected bus and clock (it closes the writer)."""
 
     def __init__(
-        self, config: FleetConfig, bus: Bus, clock: Clock, writer: LogWriter, flush_period: float = 0.5, instance: int = 0
+        self, config: FleetConfig, bus: Bus, clock: Clock, writer: LogWriter, flush_period: float = 0.5, instance: int = 0,
+        ros2: Node | None = None,
     ) -> None:
         self.config = config
         self.instance = instance
@@ -77,7 +81,7 @@ class RecorderAgent:
         self.stats = RecorderStats()
         sender = Sender(RECORDER_SYSID, COMPID_RECORDER, clock.wall_ns(), instance)
         self.heart: Heartbeater = heartbeater(bus, config.run.name, keys.RECORDER, "recorder", sender, clock)
-        self.ros2 = node_of(config, bus, clock, "recorder")  # [ros2]: on the graph, with no topics
+        self.ros2 = ros2  # [ros2]: on the graph (its token), with no topics
         self.watch = RunWatch(config.run.name, clock, instance)
         self.ended = ""
         # Foxglove's own schemas, from the latest pose of each vertex (kept raw here, decoded 10 times a second)

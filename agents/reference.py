@@ -7,6 +7,8 @@ when the world announces the end of the run.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from agents.common import Heartbeater, Inbox, RunWatch, Stop, heartbeater
 from agents.ros2_view import reference_view
 from bus import clock_sync, keys
@@ -17,11 +19,14 @@ from bus.messages import COMPID_CONTROLLER, WORLD_SYSID
 from bus.messages import Clock as ClockMessage
 from fleet.config import FleetConfig
 
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+    from bus.ros2.node import Node
+
 
 class ReferenceAgent:
     """Publishes the reference vehicle's state whenever the world clock ticks."""
 
-    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, instance: int = 0) -> None:
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, instance: int = 0, ros2: Node | None = None) -> None:
         run = config.run.name
         name = config.reference.name
         sender = Sender(config.sysids[name], COMPID_CONTROLLER, clock.wall_ns(), instance)
@@ -32,7 +37,7 @@ class ReferenceAgent:
         self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sender, clock)
         self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sender, clock)
         self.heart: Heartbeater = heartbeater(bus, run, name, "reference", sender, clock)
-        self.ros2 = reference_view(config, bus, clock)  # [ros2]: the pose on /NAME/pose too
+        self.ros2 = reference_view(config, ros2)  # [ros2]: the pose on /NAME/pose too
         self.watch = RunWatch(run, clock, instance)
         self.inbox = Inbox(clock)
         self.t = 0.0
@@ -79,6 +84,6 @@ class ReferenceAgent:
         return self.ticks
 
 
-def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, instance: int = 0) -> int:
+def run(config: FleetConfig, bus: Bus, clock: Clock, stop: Stop, instance: int = 0, ros2: Node | None = None) -> int:
     """Run the reference until `stop` is set or the run ends; returns how many ticks it published."""
-    return ReferenceAgent(config, bus, clock, instance).run(stop)
+    return ReferenceAgent(config, bus, clock, instance, ros2).run(stop)

@@ -9,21 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from bus.base import Bus
-from bus.clock import Clock
 from bus.ros2.messages import POSE_STAMPED, TF_MESSAGE, TWIST
 from bus.ros2.node import Node, Publisher
 from bus.ros2.wire import Qos
 from fleet.config import FleetConfig
 
 TF_QOS = Qos(depth=100)  # tf2's dynamic broadcaster's
-
-
-def node_of(config: FleetConfig, bus: Bus, clock: Clock, name: str) -> Node | None:
-    """This process's node on `bus` under ``[ros2]`` (None without the table)."""
-    if config.ros2 is None:
-        return None
-    return Node(bus, config.ros2.domain_id, name, clock.wall_ns)
 
 
 class PoseView:
@@ -34,14 +25,15 @@ class PoseView:
         self._poses = [node.publisher(f"/{name}/pose", POSE_STAMPED) for name in self.names]
         self._tf: Publisher | None = node.publisher("/tf", TF_MESSAGE, TF_QOS) if with_tf else None
 
-    def publish(self, poses: Sequence[Sequence[float]]) -> None:
-        """`poses`: ``(x, y, theta)`` of each name, in order (m, m, rad)."""
+    def publish(self, poses: Sequence[Sequence[float]], skip: Sequence[bool] | None = None) -> None:
+        """`poses`: ``(x, y, theta)`` of each name, in order (m, m, rad); not those whose `skip` is true."""
         messages, now = self.node.messages, self.node.wall_ns()
-        planar = [(float(p[0]), float(p[1]), float(p[2])) for p in poses]
-        for publisher, pose in zip(self._poses, planar):
+        shown = [(name, out, (float(p[0]), float(p[1]), float(p[2])))
+                 for k, (name, out, p) in enumerate(zip(self.names, self._poses, poses)) if skip is None or not skip[k]]
+        for _name, publisher, pose in shown:
             publisher.publish(messages.pose_stamped(now, self.frame, pose))
-        if self._tf is not None:
-            self._tf.publish(messages.tf_message(now, self.frame, list(zip(self.names, planar))))
+        if self._tf is not None and shown:
+            self._tf.publish(messages.tf_message(now, self.frame, [(name, pose) for name, _out, pose in shown]))
 
 
 class CommandView:
@@ -55,17 +47,19 @@ class CommandView:
         self._out.publish(self.node.messages.twist(v, omega))
 
 
-def world_view(config: FleetConfig, bus: Bus, clock: Clock) -> PoseView | None:
-    node = node_of(config, bus, clock, "world")
+def world_view(config: FleetConfig, node: Node | None) -> PoseView | None:
+    """Every vehicle's pose and ``/tf``, from the world's node (None without ``[ros2]``)."""
     return None if node is None or config.ros2 is None else PoseView(node, config.ros2.frame, config.graph.vehicles, with_tf=True)
 
 
-def reference_view(config: FleetConfig, bus: Bus, clock: Clock) -> PoseView | None:
-    name = config.reference.name
-    node = node_of(config, bus, clock, name)
-    return None if node is None or config.ros2 is None else PoseView(node, config.ros2.frame, (name,), with_tf=False)
+def reference_view(config: FleetConfig, node: Node | None) -> PoseView | None:
+    """The reference's pose, from its node."""
+    return None if node is None or config.ros2 is None else PoseView(node, config.ros2.frame, (config.reference.name,), with_tf=False)
 
 
-def command_view(config: FleetConfig, bus: Bus, clock: Clock, name: str) -> CommandView | None:
-    node = node_of(config, bus, clock, name)
-    return None if node is None else CommandView(node, name)
+def command_view(config: FleetConfig, node: Node | None, name: str) -> CommandView | None:
+    """A vehicle's commands, from its node; None for a ROS 2 robot too, whose ``cmd_vel`` the world drives (after its
+    failsafes), and two publishers there would fight."""
+    if node is None or name in config.ros2_robots:
+        return None
+    return CommandView(node, name)

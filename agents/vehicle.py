@@ -32,6 +32,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -55,6 +56,9 @@ from fleet.config import FleetConfig
 from fleet.core.limits import saturation_event
 from fleet.core.safety import CLEARED_EVENT, INFEASIBLE_EVENT, StallWatch, stall_detail
 from fleet.sim.controller import Decision, VehicleController
+
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+    from bus.ros2.node import Node
 
 
 @dataclass
@@ -87,7 +91,7 @@ class VehicleAgent:
     """
 
     def __init__(
-        self, config: FleetConfig, name: str, bus: Bus, clock: Clock, speed: float = 1.0, instance: int = 0
+        self, config: FleetConfig, name: str, bus: Bus, clock: Clock, speed: float = 1.0, instance: int = 0, ros2: Node | None = None
     ) -> None:
         self.config = config
         self.name = name
@@ -123,7 +127,7 @@ class VehicleAgent:
             self.links[leader] = link
         sender = Sender(sysid, COMPID_CONTROLLER, clock.wall_ns(), instance)
         self.cmd = LinkPublisher(bus, keys.cmd(run, name), "cmd", sender, clock)
-        self.ros2 = command_view(config, bus, clock, name)  # [ros2]: the command on /NAME/cmd_vel too
+        self.ros2 = command_view(config, ros2, name)  # [ros2]: the command on /NAME/cmd_vel too
         self.pose = LinkPublisher(bus, keys.pose(run, name), "pose", sender, clock)
         self.refvel = LinkPublisher(bus, keys.refvel(run, name), "refvel", sender, clock)
         self.decision_out = LinkPublisher(bus, keys.decision(run, name), "decision", sender, clock)
@@ -475,6 +479,6 @@ def _sleeper(stop: Stop, alarm: Alarm) -> Callable[[float], None]:
 
 
 def run(config: FleetConfig, name: str, bus: Bus, clock: Clock, stop: Stop, speed: float = 1.0, instance: int = 0,
-        start_timeout: float | None = None) -> VehicleStats:
+        start_timeout: float | None = None, ros2: Node | None = None) -> VehicleStats:
     """Run vehicle `name` until `stop` is set or the run ends."""
-    return VehicleAgent(config, name, bus, clock, speed, instance).run(stop, start_timeout)
+    return VehicleAgent(config, name, bus, clock, speed, instance, ros2).run(stop, start_timeout)

@@ -15,6 +15,7 @@ clock it waits until every vehicle and the reference have sent a heartbeat.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from bus.messages import COMPID_WORLD, WORLD_SYSID, Command, Heartbeat
 from fleet.config import FleetConfig
 from fleet.core.plant import Plant, PlantState
 from fleet.core.safety import sense
+
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+    from bus.ros2.node import Node
 
 
 @dataclass
@@ -49,7 +53,8 @@ class WorldStats:
 class WorldAgent:
     """The world over an injected bus and clock."""
 
-    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, plant: Plant, speed: float = 1.0, instance: int = 0) -> None:
+    def __init__(self, config: FleetConfig, bus: Bus, clock: Clock, plant: Plant, speed: float = 1.0, instance: int = 0,
+                 ros2: Node | None = None) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
         self.config = config
@@ -63,6 +68,7 @@ class WorldAgent:
         self.command = np.zeros((len(self.names), 2))
         self.command_time = np.full(len(self.names), -np.inf)  # world t of the measurement each latest command answers
         self.stopped = np.ones(len(self.names), dtype=bool)  # no command yet: standing still
+        self.unheard = np.zeros(len(self.names), dtype=bool)  # robots whose pose is not current: stopped and withheld
         self.t = 0.0
         self.instance = instance
         self.receivers = {
@@ -87,7 +93,7 @@ class WorldAgent:
         self.clock_out = LinkPublisher(bus, keys.world_clock(run), "clock", sender, clock)
         self.event_out = LinkPublisher(bus, keys.world_event(run), "event", sender, clock)
         self.heart: Heartbeater = heartbeater(bus, run, keys.WORLD, "world", sender, clock)
-        self.ros2 = world_view(config, bus, clock)  # [ros2]: the poses on /NAME/pose and /tf too
+        self.ros2 = world_view(config, ros2)  # [ros2]: the poses on /NAME/pose and /tf too
         self.stats = WorldStats(commands=dict.fromkeys(self.names, 0))
 
     def _on_heartbeat(self, key: str, payload: bytes) -> None:
@@ -109,8 +115,9 @@ class WorldAgent:
                 self.tracking.add(name)
 
     def ready(self, wait_for_recorder: bool) -> bool:
-        """Everyone sent a heartbeat (and, with a recorder, it has heard everyone: nothing is lost)."""
-        if not self.expected <= self.alive:
+        """Everyone sent a heartbeat, every robot reported its pose (and, with a recorder, it has heard everyone:
+        nothing is lost)."""
+        if not self.expected <= self.alive or not self.plant.heard(len(self.names)).all():
             return False
         if not wait_for_recorder:
             return True
@@ -122,7 +129,9 @@ class WorldAgent:
         while not stop.is_set() and not self.ready(wait_for_recorder) and self.clock.monotonic() - start < timeout:
             self.clock.sleep(0.05)
             if self.heart.due():
-                self.heart.beat(0.0, "waiting for " + ", ".join(sorted(self.expected - self.alive)), self.bus.subscriptions)
+                silent = [name for name, heard in zip(self.names, self.plant.heard(len(self.names))) if not heard]
+                waiting = sorted(self.expected - self.alive) + [f"{name}'s pose" for name in silent]
+                self.heart.beat(0.0, "waiting for " + ", ".join(waiting), self.bus.subscriptions)
         self.stats.waited_for_start = self.clock.monotonic() - start
         return self.expected - self.alive
 
@@ -161,18 +170,30 @@ class WorldAgent:
             self.stopped[index] = True
             self.stats.stopped_events += 1
             self._event(self.names[index], "command_timeout", f"no command on a measurement of the last {timeout:g} s: stopped")
-        command = np.where(self.stopped[:, None], 0.0, self.command)
+        self._check_plant()
+        command = np.where((self.stopped | self.unheard)[:, None], 0.0, self.command)
         dt = self.config.run.dt
         self.pose, self.applied = self.plant.step(PlantState(self.pose, self.applied), command, dt)
 
+    def _check_plant(self) -> None:
+        """A robot whose pose is no longer current is stopped and hidden (no pose of it is published), and an event
+        says so; it resumes when it reports again."""
+        heard = self.plant.heard(len(self.names))
+        for index in np.flatnonzero(heard == self.unheard):  # changed
+            self.unheard[index] = not heard[index]
+            what, detail = (("plant_lost", "its pose is no longer reported: stopped, and its pose withheld") if self.unheard[index]
+                            else ("plant_restored", "its pose is reported again"))
+            self._event(self.names[index], what, detail)
+
     def publish(self) -> None:
-        """Publish the clock and every measured pose at the current time."""
+        """Publish the clock and every measured pose at the current time (not a robot's that is not reporting)."""
         self.clock_out.send_message({"speed": self.speed, "running": True}, self.t)
+        self._check_plant()
         sensed = self._sensed()
         measured = self.plant.measure(PlantState(self.pose, self.applied))
-        self.pose_out.send(self.t, [pose + [seen] for pose, seen in zip(measured.tolist(), sensed)])
+        self.pose_out.send(self.t, [pose + [seen] for pose, seen in zip(measured.tolist(), sensed)], skip=self.unheard.tolist())
         if self.ros2 is not None:
-            self.ros2.publish(measured.tolist())
+            self.ros2.publish(measured.tolist(), skip=self.unheard.tolist())
         self.heart.rates.tx += 1 + len(self.names)
 
     def _sensed(self) -> list[list[list[float]]]:
@@ -226,6 +247,7 @@ class WorldAgent:
         self._event("", "finished", f"t = {self.t:g} s, late ticks {self.stats.late_ticks} of {self.stats.ticks}, "
                                     f"max lag {self.stats.max_lag * 1e3:.1f} ms{realtime}")
         self.clock_out.send_message({"speed": self.speed, "running": False}, self.t)
+        self.plant.close()  # robots get zero velocity
         # a vehicle that never sent a command, or only the standstill of one waiting for its leaders
         silent = sorted(name for name, count in self.stats.commands.items() if count == 0 or name not in self.tracking)
         status = FINISHED
@@ -236,6 +258,6 @@ class WorldAgent:
 
 
 def run(config: FleetConfig, bus: Bus, clock: Clock, plant: Plant, stop: Stop, speed: float = 1.0, start_timeout: float = 30.0,
-        wait_for_recorder: bool = False, instance: int = 0) -> WorldStats:
+        wait_for_recorder: bool = False, instance: int = 0, ros2: Node | None = None) -> WorldStats:
     """Run the world until ``run.duration`` is reached or `stop` is set."""
-    return WorldAgent(config, bus, clock, plant, speed, instance).run(stop, start_timeout, wait_for_recorder)
+    return WorldAgent(config, bus, clock, plant, speed, instance, ros2).run(stop, start_timeout, wait_for_recorder)

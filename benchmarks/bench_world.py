@@ -36,6 +36,7 @@ from bus.codec import decode, encode_fields
 from bus.link import LinkPublisher
 from bus.memory import MemoryBus
 from bus.messages import COMPID_CONTROLLER
+from bus.ros2.node import Node
 from fleet.config import FleetConfig, parse_config
 from fleet.core.kinematics import integrate_unicycle
 from fleet.core.plant import UnicyclePlant
@@ -60,9 +61,11 @@ def commands(config: FleetConfig, period: int, clock: SystemClock, boot: int) ->
             for name in config.graph.vehicles]
 
 
-def world_round(config: FleetConfig, periods: int, clock: SystemClock) -> float:
-    """Seconds of the world's own work a control period (its inputs made beforehand, outside the timing)."""
-    world = WorldAgent(config, SilentBus(), clock, UnicyclePlant(config.actuator_limits), instance=INSTANCE)
+def world_round(config: FleetConfig, periods: int, clock: SystemClock, ros2: Node | None = None) -> float:
+    """Seconds of the world's own work a control period (its inputs made beforehand, outside the timing); with
+    `ros2` (a node on a silent bus, and a config with ``[ros2]``) its ROS 2 view too."""
+    bus = ros2.bus if ros2 is not None else SilentBus()
+    world = WorldAgent(config, bus, clock, UnicyclePlant(config.actuator_limits), instance=INSTANCE, ros2=ros2)
     boot = clock.wall_ns()
     n = len(config.graph.vehicles)
     share = -(-n // STEPS)

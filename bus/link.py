@@ -105,15 +105,17 @@ class RowPublisher:
         for key in self.keys:
             bus.advertise(key)
 
-    def send(self, t: float, rows: Sequence[Sequence[object]]) -> list[bytes]:
-        """Publish ``rows[i]`` (the body, in model field order) on ``keys[i]``, at simulated time `t`."""
+    def send(self, t: float, rows: Sequence[Sequence[object]], skip: Sequence[bool] | None = None) -> list[bytes]:
+        """Publish ``rows[i]`` (the body, in model field order) on ``keys[i]``, at simulated time `t`; not the keys
+        whose `skip` is true (their receivers count the message lost: it was not sent)."""
         if len(rows) != len(self.keys):
             raise ValueError(f"{self.kind}: {len(rows)} rows for {len(self.keys)} keys")
         s = self.sender
         payloads = encode_rows(self.kind, self._sysids, s.compid, self.seq, self._clock.wall_ns(), t, rows, s.boot, s.instance)
         publish = self._bus.publish
-        for key, payload in zip(self.keys, payloads):
-            publish(key, payload)
+        for index, (key, payload) in enumerate(zip(self.keys, payloads)):
+            if skip is None or not skip[index]:
+                publish(key, payload)
         self.seq += 1
         return payloads
 

@@ -5,7 +5,7 @@ the command line's choices, through a small interface; the modules that use
 them receive them and never build one:
 
 - the tracking law (:class:`fleet.core.laws.Law`), from ``[controller].tracking``;
-- the vehicles' plant (:class:`fleet.core.plant.Plant`), the world's simulated unicycles;
+- the vehicles' plant (:class:`fleet.core.plant.Plant`): the world's simulated unicycles, and ROS 2 robots;
 - the bus (:class:`bus.base.Bus`), from the run's transport settings (Zenoh today);
 - the log writer and reader (:class:`fleet.log.LogWriter`, :class:`fleet.log.LogReader`), MCAP today;
 - a study's runner (:class:`fleet.study.runners.Runner`: serial, or Dask) and its results' writer (Parquet).
@@ -16,18 +16,21 @@ in its package's registry; this module picks among them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from bus.settings import EPHEMERAL_ANY, EPHEMERAL_LOOPBACK, BusSettings, is_loopback
 from fleet.config import BusConfig, FleetConfig
+from fleet.config.ros2 import Ros2PlantConfig
 from fleet.core.laws import Law, law_named
-from fleet.core.plant import Plant, UnicyclePlant
+from fleet.core.plant import Plant, RowsPlant, UnicyclePlant
 
 if TYPE_CHECKING:  # imported where used: a vehicle process loads neither zenoh's session nor the log writer's SDK early
     import pyarrow as pa
 
     from bus.base import Bus
+    from bus.ros2.node import Node
     from fleet.log import LogReader, LogWriter
     from fleet.study.results import ResultsWriter
     from fleet.study.runners import Runner
@@ -40,9 +43,49 @@ def law(config: FleetConfig) -> Law:
     return law_named(config.controller.tracking)
 
 
-def plant(config: FleetConfig) -> Plant:
-    """What moves the fleet's vehicles: unicycles within their actuator limits (the world's and the simulator's)."""
-    return UnicyclePlant(config.actuator_limits)
+class NeedsRobots(ValueError):
+    """A config with ROS 2 robots asked for a plant where there is no world to drive them (``fleet sim``)."""
+
+
+def plant(config: FleetConfig, ros2_node: Node | None = None, monotonic: Callable[[], float] | None = None) -> Plant:
+    """What moves the fleet's vehicles: unicycles within their actuator limits (the world's and the simulator's),
+    and the ROS 2 robots of ``plant.kind = "ros2"`` through the world's ROS 2 node and clock (a mixed fleet: each
+    plant its own rows).
+
+    Raises :class:`NeedsRobots` when the config has robots and no node is given.
+    """
+    robots = config.ros2_robots
+    if not robots:
+        return UnicyclePlant(config.actuator_limits)
+    if ros2_node is None or monotonic is None:
+        raise NeedsRobots(f"{', '.join(robots)}: ROS 2 robots (plant kind \"ros2\") move in real time, driven by the world "
+                          "of fleet up: run the config with fleet up --speed 1")
+    from bus.ros2.robots import Robot, Ros2Robots  # here: only a world with robots loads the ROS 2 type store
+
+    simulated = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "unicycle"]
+    driven = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "ros2"]
+    links = []
+    for i in driven:
+        vehicle = config.vehicles[i]
+        settings = vehicle.plant
+        if not isinstance(settings, Ros2PlantConfig):  # the kind says it is; for the type checker
+            raise TypeError(f"{vehicle.name}: plant {settings!r}")
+        cmd_vel, pose_topic = settings.topics(vehicle.name)
+        links.append(Robot(vehicle.name, cmd_vel, pose_topic, settings.source, settings.offset, settings.stale_after))
+    limits = config.actuator_limits
+    parts: list[tuple[list[int], Plant]] = [(driven, Ros2Robots(ros2_node, links, monotonic))]
+    if simulated:
+        parts.append((simulated, UnicyclePlant(limits.rows(simulated) if limits is not None else None)))
+    return RowsPlant(parts)
+
+
+def ros2_node(config: FleetConfig, bus: Bus, wall_ns: Callable[[], int], name: str) -> Node | None:
+    """The process `name`'s ROS 2 node on `bus` under ``[ros2]`` (None without the table); one per process."""
+    if config.ros2 is None:
+        return None
+    from bus.ros2.node import Node
+
+    return Node(bus, config.ros2.domain_id, name, wall_ns)
 
 
 def bus_settings(

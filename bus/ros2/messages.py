@@ -10,7 +10,6 @@ import math
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
 
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TWIST = "geometry_msgs/msg/Twist"
@@ -26,6 +25,8 @@ class Messages:
     """
 
     def __init__(self) -> None:
+        from rosbags.typesys import Stores, get_typestore  # here: a process without [ros2] never loads it
+
         self.store = get_typestore(Stores.ROS2_KILTED)
         self._types = self.store.types
         self._hashes: dict[str, str] = {}

@@ -10,13 +10,12 @@ frame, ``map`` by default):
   (``geometry_msgs/msg/Vector3Stamped``: x_e, y_e in m, theta_e in rad as z) of each vehicle.
 
 Stamps and bag times are the run's simulated time (the ``t`` of ``fleet export --csv``), from 0.
-Messages are serialised by rosbags' type store (ROS 2 Jazzy's definitions; these messages are the same
-in every ROS 2 release since Humble).
+Messages are built and serialised as ``[ros2]`` sends them live (:mod:`bus.ros2.messages`: rosbags' type
+store, ROS 2 Kilted's definitions; these messages are the same in every ROS 2 release since Humble).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,16 +43,12 @@ def export_rosbag2(run: RunLog, out: str | Path, frame: str = "map") -> Rosbag2E
     Raises FileExistsError when `out` exists.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types = store.types
-    Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
-    Pose, Point, Quaternion = types["geometry_msgs/msg/Pose"], types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
-    PoseStamped, Twist, Vector3 = types[POSE], types[TWIST], types["geometry_msgs/msg/Vector3"]
-    TransformStamped, Transform, TFMessage = (types["geometry_msgs/msg/TransformStamped"], types["geometry_msgs/msg/Transform"],
-                                              types[TF])
-    Float64, Vector3Stamped = types[FLOAT], types[VECTOR]
+    from bus.ros2.messages import Messages
+
+    messages = Messages()
+    store = messages.store
+    Float64, Vector3Stamped, Vector3 = store.types[FLOAT], store.types[VECTOR], store.types["geometry_msgs/msg/Vector3"]
 
     out = Path(out)
     if out.exists():
@@ -71,23 +66,17 @@ def export_rosbag2(run: RunLog, out: str | Path, frame: str = "map") -> Rosbag2E
             _, formation = run.formation_error(name)
         for k in range(series.t.size):
             t = float(series.t[k])
-            sec, nanosec = divmod(_stamp(t), 1_000_000_000)
-            header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame)
-            x, y, theta = (float(v) for v in series.pose[k])
-            rotation = Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
-            events.append((_stamp(t), order, f"/{name}/pose", POSE,
-                           PoseStamped(header=header, pose=Pose(position=Point(x=x, y=y, z=0.0), orientation=rotation))))
-            events.append((_stamp(t), order, "/tf", TF, TFMessage(transforms=[TransformStamped(
-                header=header, child_frame_id=name,
-                transform=Transform(translation=Vector3(x=x, y=y, z=0.0), rotation=rotation))])))
+            stamp = _stamp(t)
+            pose = (float(series.pose[k, 0]), float(series.pose[k, 1]), float(series.pose[k, 2]))
+            events.append((stamp, order, f"/{name}/pose", POSE, messages.pose_stamped(stamp, frame, pose)))
+            events.append((stamp, order, "/tf", TF, messages.tf_message(stamp, frame, [(name, pose)])))
             if vehicle:
                 v, omega = (float(u) for u in series.command[k])
-                events.append((_stamp(t), order, f"/{name}/cmd_vel", TWIST,
-                               Twist(linear=Vector3(x=v, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=omega))))
+                events.append((stamp, order, f"/{name}/cmd_vel", TWIST, messages.twist(v, omega)))
                 x_e, y_e, theta_e = (float(e) for e in series.error[k])
-                events.append((_stamp(t), order, f"/{name}/tracking_error", VECTOR,
-                               Vector3Stamped(header=header, vector=Vector3(x=x_e, y=y_e, z=theta_e))))
-                events.append((_stamp(t), order, f"/{name}/formation_error", FLOAT, Float64(data=float(formation[k]))))
+                events.append((stamp, order, f"/{name}/tracking_error", VECTOR,
+                               Vector3Stamped(header=messages.header(stamp, frame), vector=Vector3(x=x_e, y=y_e, z=theta_e))))
+                events.append((stamp, order, f"/{name}/formation_error", FLOAT, Float64(data=float(formation[k]))))
     events.sort(key=lambda event: (event[0], event[1]))
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         connections = {}

@@ -95,7 +95,8 @@ def agent(
             # a client gives up on its router within the start timeout, not Zenoh's own 15 s
             settings = replace(bus_options(config, role.value, hub, connect, listen, mode.value if mode else None),
                                connect_timeout=min(15.0, start_timeout))
-        parts = ProcessParts(open_bus=partial(wiring.open_bus, settings), plant=wiring.plant(config), open_log=wiring.log_writer)
+        parts = ProcessParts(open_bus=partial(wiring.open_bus, settings), plant=partial(wiring.plant, config),
+                             ros2_node=partial(wiring.ros2_node, config), open_log=wiring.log_writer)
         result = run_role(role.value, config, parts, vehicle, out, speed, start_timeout, wait_for_recorder, instance,
                           clock_offset, serve_at, nice, rt_priority)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
@@ -179,6 +180,9 @@ def up(
     check_endpoint("--hub", hub)
     for endpoint in connect:
         check_endpoint("--connect", endpoint)
+    if config.ros2_robots and speed != 1.0:
+        raise fail(f"--speed {speed:g}: {', '.join(config.ros2_robots)} are ROS 2 robots (plant kind \"ros2\"), which move in "
+                   "real time; run with --speed 1")
     if hub is not None and secrets_dir is not None:
         raise fail(f"--hub {hub}: a run with --secrets goes through the router its folder was made for; leave --hub out")
     foxglove_at = None

@@ -9,14 +9,14 @@ from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
 from pydantic import (
-    AfterValidator,
-    BaseModel,
     ConfigDict,
     Field,
     field_validator,
     model_validator,
 )
 
+from fleet.config.fields import Finite, Flag, Fraction, Integer, Name, NonNegative, Positive, Strict, Vec2, VertexName
+from fleet.config.ros2 import ROS_NAME_PATTERN, PlantConfig, Ros2Config, UnicyclePlantConfig
 from fleet.core.control import Coupling
 from fleet.core.decision import FailsafeParams
 from fleet.core.estimators import Estimator
@@ -24,35 +24,12 @@ from fleet.core.graph import Edge, FormationGraph, GraphError
 from fleet.core.laws import LawParams, law_named
 from fleet.core.limits import ActuatorLimits
 from fleet.core.links import FaultParams
-from fleet.core.names import LINK_PATTERN, NAME_PATTERN, RESERVED_NAMES
+from fleet.core.names import LINK_PATTERN
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 from fleet.core.safety import SafetyParams
 
-# strict: a number in quotes ("0.3") is a mistake to name, not a number; an integer is a number of its own kind
-Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)]
-Fraction = Annotated[float, Field(ge=0, le=1, strict=True)]
-Flag = Annotated[bool, Field(strict=True)]
-Integer = Annotated[int, Field(strict=True)]
-Name = Annotated[str, Field(pattern=NAME_PATTERN, max_length=64)]
-Vec2 = tuple[Finite, Finite]
 
-
-def _not_reserved(name: str) -> str:
-    if name in RESERVED_NAMES:
-        raise ValueError(f"'{name}' is reserved for the {name} process")
-    return name
-
-
-VertexName = Annotated[Name, AfterValidator(_not_reserved)]  # a vehicle's or the reference's name
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class RunConfig(_Strict):
+class RunConfig(Strict):
     name: Name = "fleet"
     duration: Positive = 60.0
     dt: Positive = 0.01
@@ -107,7 +84,7 @@ ENDPOINT_PATTERN = r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$"  # a Zenoh loca
 Endpoint = Annotated[str, Field(pattern=ENDPOINT_PATTERN)]
 
 
-class BusConfig(_Strict):
+class BusConfig(Strict):
     """How the processes of ``fleet up`` reach each other over Zenoh.
 
     Peers (default): the world listens on ``hub``; every other process listens
@@ -122,7 +99,7 @@ class BusConfig(_Strict):
     connect: list[Endpoint] = []
 
 
-class _ReferenceBase(_Strict):
+class _ReferenceBase(Strict):
     name: VertexName = "r"
     sysid: Integer | None = Field(default=None, ge=1, le=65535)
 
@@ -202,7 +179,7 @@ ReferenceConfig = Annotated[
 ]
 
 
-class ControllerConfig(_Strict):
+class ControllerConfig(Strict):
     law: Literal["basic", "consensus"] = "consensus"
     tracking: str = "paper"  # a law of fleet.core.laws.LAWS; kanayama: needs v_r > 0, not omega_r persistently exciting
     c1: Positive = 1.0
@@ -223,7 +200,7 @@ class ControllerConfig(_Strict):
         return tracking
 
 
-class VehicleLimitsConfig(_Strict):
+class VehicleLimitsConfig(Strict):
     """One vehicle's own actuator limits: each given field replaces the fleet's ``[limits]``."""
 
     v_max: Optional[Positive] = None  # m/s
@@ -232,7 +209,7 @@ class VehicleLimitsConfig(_Strict):
     alpha_max: Optional[Positive] = None  # rad/s^2
 
 
-class LimitsConfig(_Strict):
+class LimitsConfig(Strict):
     """The fleet's actuator limits (:mod:`fleet.core.limits`): every command respects them, and so does the world."""
 
     v_max: Positive  # m/s: largest |v|
@@ -241,20 +218,21 @@ class LimitsConfig(_Strict):
     alpha_max: Optional[Positive] = None  # rad/s^2: largest |domega/dt|; unset: none
 
 
-class VehicleConfig(_Strict):
+class VehicleConfig(Strict):
     name: VertexName
     pose: tuple[Finite, Finite, Finite]
     sysid: Integer | None = Field(default=None, ge=1, le=65535)
     limits: Optional[VehicleLimitsConfig] = None
+    plant: PlantConfig = UnicyclePlantConfig()
 
 
-class ShareConfig(_Strict):
+class ShareConfig(Strict):
     x: Fraction = 1.0
     y: Fraction = 1.0
     theta: Fraction = 1.0
 
 
-class EdgeConfig(_Strict):
+class EdgeConfig(Strict):
     leader: str
     follower: str
     d: Vec2 = (0.0, 0.0)
@@ -263,7 +241,7 @@ class EdgeConfig(_Strict):
     frame: Literal["world", "body"] = "world"  # body: d in the leader's frame (x ahead, y left), turning with it
 
 
-class LinksConfig(_Strict):
+class LinksConfig(Strict):
     """How a vehicle watches and survives its links to its leaders (simulated seconds)."""
 
     link_timeout: Positive = 3.0  # no heartbeat and no data for this long: the link is lost
@@ -281,7 +259,7 @@ class LinksConfig(_Strict):
 
 
 
-class FaultConfig(_Strict):
+class FaultConfig(Strict):
     """Faults injected where a follower receives a leader's messages (simulated time)."""
 
     link: Annotated[str, Field(pattern=LINK_PATTERN)]  # "leader->follower", either side may be "*"
@@ -316,7 +294,7 @@ class FaultConfig(_Strict):
         return FaultParams(self.delay_ms, self.jitter_ms, self.drop, tuple(self.blackout), self.seed)
 
 
-class SafetyConfig(_Strict):
+class SafetyConfig(Strict):
     """Collision avoidance (:mod:`fleet.core.safety`): every pair kept ``min_distance`` apart."""
 
     min_distance: Positive  # R, m
@@ -341,28 +319,14 @@ class SafetyConfig(_Strict):
         return self
 
 
-class CheckConfig(_Strict):
+class CheckConfig(Strict):
     """Settings of the persistence-of-excitation check (8)."""
 
     pe_window: Positive = 10.0
     pe_threshold: NonNegative = 1e-3
 
 
-ROS_NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"  # a ROS 2 node name, and one word of a topic name
-
-
-class Ros2Config(_Strict):
-    """``[ros2]``: every process of ``fleet up`` also a ROS 2 node on rmw_zenoh's wire (docs/ros2.md).
-
-    Vehicles' poses go on ``/NAME/pose`` and the reference's on ``/REF/pose`` (``PoseStamped`` in `frame`),
-    commands on ``/NAME/cmd_vel`` (``Twist``), and every vehicle's frame on ``/tf``, child frame NAME.
-    """
-
-    domain_id: Integer = Field(default=0, ge=0, le=232)  # ROS_DOMAIN_ID
-    frame: str = Field(default="map", pattern=r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")  # REP 105's world-fixed frame
-
-
-class FleetConfig(_Strict):
+class FleetConfig(Strict):
     """A whole fleet: run settings, reference, controller, vehicles, graph."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, ignored_types=(cached_property,))
@@ -383,6 +347,9 @@ class FleetConfig(_Strict):
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:
         graph = self.graph  # raises GraphError naming the field
+        robots = self.ros2_robots
+        if robots and self.ros2 is None:
+            raise GraphError("ros2", f"{', '.join(robots)}: plant kind \"ros2\" needs a [ros2] table (its domain_id is the robots')")
         if self.ros2 is not None:
             unfit = [name for name in graph.vertex_names if not re.match(ROS_NAME_PATTERN, name)]
             if unfit:
@@ -414,6 +381,11 @@ class FleetConfig(_Strict):
         if len(set(sysids.values())) != len(sysids):
             raise GraphError("vehicles[].sysid", f"sysids must be unique, got {sysids}")
         return self
+
+    @property
+    def ros2_robots(self) -> tuple[str, ...]:
+        """The vehicles that are ROS 2 robots (``plant.kind = "ros2"``), in vehicle order."""
+        return tuple(v.name for v in self.vehicles if v.plant.kind == "ros2")
 
     @cached_property
     def graph(self) -> FormationGraph:

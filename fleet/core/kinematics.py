@@ -77,3 +77,27 @@ def integrate_unicycle(
     out[..., 1] = pose[..., 1] + chord * np.sin(mid_heading)
     out[..., 2] = wrap_angle(pose[..., 2] + turn)
     return out
+
+
+def compose_poses(frame: ArrayLike, pose: ArrayLike) -> NDArray[np.float64]:
+    """Planar poses given in a frame placed at `frame`, expressed in the outer frame (SE(2) composition).
+
+    Parameters
+    ----------
+    frame : array_like, shape (3,) or (N, 3)
+        Pose ``(x, y, theta)`` of the inner frame in the outer one, m, m, rad (e.g. a robot's odometry
+        frame in the fleet's).
+    pose : array_like, shape (3,) or (N, 3)
+        Poses in the inner frame, m, m, rad.
+
+    Returns
+    -------
+    ndarray, broadcast shape of the two
+        The poses in the outer frame; headings wrapped to (-pi, pi].
+    """
+    frame = np.asarray(frame, dtype=float)
+    pose = np.asarray(pose, dtype=float)
+    cos, sin = np.cos(frame[..., 2]), np.sin(frame[..., 2])
+    x = frame[..., 0] + cos * pose[..., 0] - sin * pose[..., 1]
+    y = frame[..., 1] + sin * pose[..., 0] + cos * pose[..., 1]
+    return np.stack([x, y, wrap_angle(frame[..., 2] + pose[..., 2])], axis=-1)

@@ -76,6 +76,11 @@ class ActuatorLimits:
     def n(self) -> int:
         return int(self.v_max.shape[0])
 
+    def rows(self, indices: list[int]) -> ActuatorLimits:
+        """The limits of the vehicles at `indices`, in that order."""
+        take = np.asarray(indices, dtype=np.intp)
+        return ActuatorLimits(self.v_max[take], self.omega_max[take], self.accel_max[take], self.alpha_max[take])
+
     @property
     def rate_limited(self) -> bool:
         """Whether any vehicle has an acceleration or angular-acceleration limit."""

@@ -4,7 +4,9 @@ Modelled on python-control's systems: a plant is an object holding a pure
 update function (:meth:`Plant.step`: the next state from this one and the
 commands) and an output function (:meth:`Plant.measure`: the poses a sensor
 reports). The world process and the in-process simulator move every vehicle
-through the same plant, so both runtimes see the same vehicles.
+through the same plant, so both runtimes see the same vehicles. A plant with a
+robot behind it (:mod:`bus.ros2.robots`) is not pure: its step sends the command
+and returns what the robot last reported.
 """
 
 from __future__ import annotations
@@ -43,6 +45,62 @@ class Plant(ABC):
     def moving(self, state: PlantState, command: Array) -> Array:
         """The velocities each vehicle moves with now, shape (n, 2) (what a range sensor reports)."""
         return state.applied
+
+    def heard(self, n: int) -> NDArray[np.bool_]:
+        """Which of the `n` vehicles have a current pose, shape (n,): a simulated plant's always do; a robot's
+        only while it reports (the world starts once all do, and stops and hides the vehicles that do not)."""
+        return np.ones(n, dtype=bool)
+
+    def close(self) -> None:
+        """The run is over: leave every vehicle at rest (a robot is sent zero velocity). Nothing for a simulation."""
+        return None
+
+
+class RowsPlant(Plant):
+    """Several plants, each moving its own rows of the fleet (a mixed fleet: simulated vehicles and robots).
+
+    Parameters
+    ----------
+    parts : sequence of (rows, Plant)
+        Each plant and the vehicle indices it moves; together the rows are ``0..n-1``, each once.
+    """
+
+    def __init__(self, parts: list[tuple[list[int], Plant]]) -> None:
+        rows = sorted(row for part_rows, _plant in parts for row in part_rows)
+        if rows != list(range(len(rows))):
+            raise ValueError(f"the plants' rows must be 0..n-1, each once; got {rows}")
+        self.parts = [(np.asarray(part_rows, dtype=np.intp), plant) for part_rows, plant in parts if part_rows]
+
+    def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
+        pose, applied = state.pose.copy(), state.applied.copy()
+        for rows, plant in self.parts:
+            pose[rows], applied[rows] = plant.step(PlantState(state.pose[rows], state.applied[rows]), command[rows], dt)
+        return PlantState(pose, applied)
+
+    def measure(self, state: PlantState) -> Array:
+        measured = state.pose.copy()
+        for rows, plant in self.parts:
+            measured[rows] = plant.measure(PlantState(state.pose[rows], state.applied[rows]))
+        return measured
+
+    def moving(self, state: PlantState, command: Array) -> Array:
+        moving = state.applied.copy()
+        for rows, plant in self.parts:
+            moving[rows] = plant.moving(PlantState(state.pose[rows], state.applied[rows]), command[rows])
+        return moving
+
+    def heard(self, n: int) -> NDArray[np.bool_]:
+        heard = np.ones(n, dtype=bool)
+        for rows, plant in self.parts:
+            heard[rows] = plant.heard(rows.size)
+        return heard
+
+    def close(self) -> None:
+        for _rows, plant in self.parts:
+            plant.close()
+
+    def __repr__(self) -> str:
+        return "RowsPlant(" + ", ".join(f"{plant!r} on rows {rows.tolist()}" for rows, plant in self.parts) + ")"
 
 
 class UnicyclePlant(Plant):
