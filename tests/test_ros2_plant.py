@@ -213,3 +213,5 @@ def test_a_robot_whose_odometry_stops_is_stopped_and_hidden_and_its_followers_fa
     assert reports["v1"]["last_cmd"] == [0.0, 0.0]  # the robot got zero velocity
     v2 = [r.message for r in records if r.topic == keys.world_pose("triangle", "v2")]
     assert max(m.header.t for m in v2) > 13.0  # the simulated vehicles ran on to the end
+    _, formation = load_run(out).formation_error("v2")
+    assert formation[-1] < 0.2 < formation[0]  # and v2, simulated and following the reference only, converged beside the robot
