@@ -32,6 +32,7 @@ from bus.clock import Clock, SystemClock
 from bus.codec import decode
 from bus.messages import WORLD_SYSID, Heartbeat
 from fleet.config import FleetConfig
+from fleet.config.ros2 import Ros2PlantConfig
 from fleet.core.plant import Plant
 from fleet.log import LogWriter
 
@@ -157,6 +158,12 @@ def run_role(
             stats = world.run(config, bus, clock, parts.plant(ros2, clock.monotonic), stop, speed=speed, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance, ros2=ros2)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
+            if stats.never_reported:
+                plants = {v.name: v.plant for v in config.vehicles}
+                topics = ", ".join(f"{name} on {plant.topics(name)[1]}" for name in stats.never_reported
+                                   if isinstance(plant := plants[name], Ros2PlantConfig))
+                return RoleResult(1, f"world: never heard the ROS 2 robots' poses ({topics}) within {start_timeout:g} s: "
+                                     "the run did not start (is the robot's driver up, on the domain and router of [ros2] and bus.connect?)")
             if rt_priority:
                 fifo, threads, own = realtime_threads()
                 summary += f", SCHED_FIFO priority {own} on {fifo} of its {threads} threads"

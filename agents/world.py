@@ -48,6 +48,7 @@ class WorldStats:
     commands: dict[str, int] = field(default_factory=dict)
     never_heard: list[str] = field(default_factory=list)  # vehicles never heard deciding all run
     unknown_commands: int = 0  # messages on a cmd key of no vehicle of the run, dropped
+    never_reported: list[str] = field(default_factory=list)  # robots that reported no pose before the start: no run
 
 
 class WorldAgent:
@@ -211,6 +212,12 @@ class WorldAgent:
     def run(self, stop: Stop, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
         """Wait for the fleet, then run to ``duration`` (or until `stop`)."""
         self.wait_for_fleet(stop, start_timeout, wait_for_recorder)
+        silent = [name for name, heard in zip(self.names, self.plant.heard(len(self.names))) if not heard]
+        if silent and not stop.is_set():  # a robot the world cannot see is not driven blind: no run
+            self.stats.never_reported = silent
+            self._event("", "robots_silent", f"no pose of {', '.join(silent)} within {start_timeout:g} s: not starting")
+            self.finish()
+            return self.stats
         run = self.config.run
         steps = int(round(self.duration / run.dt))
         every = run.control_every

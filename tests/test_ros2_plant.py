@@ -215,3 +215,20 @@ def test_a_robot_whose_odometry_stops_is_stopped_and_hidden_and_its_followers_fa
     assert max(m.header.t for m in v2) > 13.0  # the simulated vehicles ran on to the end
     _, formation = load_run(out).formation_error("v2")
     assert formation[-1] < 0.2 < formation[0]  # and v2, simulated and following the reference only, converged beside the robot
+
+
+def test_a_robot_that_never_reports_is_named_and_the_run_does_not_start(tmp_path: Path) -> None:
+    router = Router()
+    try:
+        path = _robots_config(tmp_path, router.endpoint, ("v2",), 10.0)
+        out = tmp_path / "silent.mcap"
+        argv = fleet_argv("up", str(path), "--out", str(out), "-q", "--start-timeout", "4", "--hub", f"tcp/127.0.0.1:{free_port()}")
+        with launched(argv, run_marker(out)) as process:
+            output, _ = process.communicate(timeout=120)
+    finally:
+        router.close()
+    text = " ".join(output.decode(errors="replace").split())
+    assert process.returncode == 1, text
+    assert "never heard the ROS 2 robots' poses (v2 on /v2/odom) within 4 s: the run did not start" in text
+    poses = [r for r in LogReader(out).records() if r.topic == keys.world_pose("triangle", "v1")]
+    assert poses == []  # nobody was driven
