@@ -107,13 +107,18 @@ def _robots_config(tmp_path: Path, router: str, robots: tuple[str, ...], duratio
     return path
 
 
-def test_a_config_with_robots_is_refused_by_the_simulator_and_at_another_speed(tmp_path: Path) -> None:
+def test_a_config_with_robots_is_refused_by_the_simulator_at_another_speed_and_with_secrets(tmp_path: Path) -> None:
     path = _robots_config(tmp_path, "tcp/127.0.0.1:7447", ("v1",), 10.0)
     result = CliRunner().invoke(app, ["sim", str(path), "--out", str(tmp_path / "sim.mcap")])
     assert result.exit_code == 2 and "v1 are ROS 2 robots" in result.output and "fleet up" in result.output
     assert not (tmp_path / "sim.mcap").exists()
     result = CliRunner().invoke(app, ["up", str(path), "--speed", "2", "--out", str(tmp_path / "up.mcap")])
     assert result.exit_code == 2 and "--speed 2: v1 are ROS 2 robots" in result.output
+    secrets = tmp_path / "secrets"
+    secrets.mkdir()
+    for command in (["up", str(path), "--secrets", str(secrets)], ["agent", "world", str(path), "--secrets", str(secrets)]):
+        result = CliRunner().invoke(app, command)
+        assert result.exit_code == 2 and "a run with [ros2] cannot be secured yet" in result.output, command
     data = config_dict("triangle")
     data["ros2"] = {}
     data["vehicles"][0]["plant"] = {"kind": "ros2"}

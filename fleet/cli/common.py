@@ -34,7 +34,10 @@ T = TypeVar("T")
 
 
 def fail(message: str, code: int = INVALID) -> typer.Exit:
-    errors.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    from rich.markup import escape
+
+    # the message is text, not markup: a table name ("[ros2]") or a path with brackets must print as it is
+    errors.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
 
 

@@ -78,6 +78,7 @@ def agent(
         config = with_duration(config, duration)
     except ConfigError as error:
         raise fail(f"--duration: {error}") from None
+    refuse_ros2_with_secrets(config, secrets_dir)
     serve_at = foxglove_address(foxglove) if foxglove is not None else None
     from bus.base import BusError
     from fleet.log.format import LogLocked
@@ -180,6 +181,7 @@ def up(
     check_endpoint("--hub", hub)
     for endpoint in connect:
         check_endpoint("--connect", endpoint)
+    refuse_ros2_with_secrets(config, secrets_dir)
     if config.ros2_robots and speed != 1.0:
         raise fail(f"--speed {speed:g}: {', '.join(config.ros2_robots)} are ROS 2 robots (plant kind \"ros2\"), which move in "
                    "real time; run with --speed 1")
@@ -310,6 +312,14 @@ def up(
         print_report(load_log(out, velocities=False), str(out))
     else:
         console.print(f"{result.message}: the log is written where the recorder runs")
+
+
+def refuse_ros2_with_secrets(config: FleetConfig, secrets_dir: Optional[Path]) -> None:
+    """``[ros2]`` under ``--secrets`` is refused: the access-control list covers fleet's keys, not ROS 2's, and ROS 2
+    reaches fleet through rmw_zenohd, which a secured run's clients do not connect to."""
+    if secrets_dir is not None and config.ros2 is not None:
+        raise fail(f"--secrets {secrets_dir}: a run with [ros2] cannot be secured yet (the access-control list does not cover "
+                   "ROS 2's keys); leave out --secrets or the [ros2] table")
 
 
 def access_denials(log_dir: Path) -> dict[tuple[str, str, str], int]:
