@@ -276,9 +276,6 @@ class VehicleAgent:
         if self.ros2 is not None:
             self.ros2.publish(*command)
 
-    def _send_command(self, t: float, command: tuple[float, float]) -> None:
-        self._publish_command(t, command)
-
     def _on_time(self, leader: str, payload: bytes) -> None:
         received = self.clock.wall_ns()
         with self._lock:  # a transport thread: the filter is read by the link report
@@ -345,7 +342,7 @@ class VehicleAgent:
         self.pending = None
         self._last_t = message.header.t
         estimate, estimate_rate, estimate_t = self.controller.estimator_state()
-        decision = self.controller.on_world_pose(message, on_command=self._send_command)  # cmd goes out first
+        decision = self.controller.on_world_pose(message, on_command=self._publish_command)  # cmd goes out first
         # the record in DecisionRecord's field order, encoded without building the model (a third of the cost, every tick)
         if decision is None:
             self._publish_command(message.header.t, (0.0, 0.0))  # waiting for leaders: stand still

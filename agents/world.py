@@ -118,11 +118,15 @@ class WorldAgent:
     def ready(self, wait_for_recorder: bool) -> bool:
         """Everyone sent a heartbeat, every robot reported its pose (and, with a recorder, it has heard everyone:
         nothing is lost)."""
-        if not self.expected <= self.alive or not self.plant.heard(len(self.names)).all():
+        if not self.expected <= self.alive or self._silent_robots():
             return False
         if not wait_for_recorder:
             return True
         return self.recorder_heard is not None and (self.expected | {keys.WORLD}) <= self.recorder_heard
+
+    def _silent_robots(self) -> list[str]:
+        """The vehicles whose pose the plant does not have now (robots not reporting), in vehicle order."""
+        return [name for name, heard in zip(self.names, self.plant.heard(len(self.names))) if not heard]
 
     def wait_for_fleet(self, stop: Stop, timeout: float, wait_for_recorder: bool = False) -> set[str]:
         """Wait until every vehicle and the reference sent a heartbeat; returns who is missing."""
@@ -130,8 +134,7 @@ class WorldAgent:
         while not stop.is_set() and not self.ready(wait_for_recorder) and self.clock.monotonic() - start < timeout:
             self.clock.sleep(0.05)
             if self.heart.due():
-                silent = [name for name, heard in zip(self.names, self.plant.heard(len(self.names))) if not heard]
-                waiting = sorted(self.expected - self.alive) + [f"{name}'s pose" for name in silent]
+                waiting = sorted(self.expected - self.alive) + [f"{name}'s pose" for name in self._silent_robots()]
                 self.heart.beat(0.0, "waiting for " + ", ".join(waiting), self.bus.subscriptions)
         self.stats.waited_for_start = self.clock.monotonic() - start
         return self.expected - self.alive
@@ -212,7 +215,7 @@ class WorldAgent:
     def run(self, stop: Stop, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
         """Wait for the fleet, then run to ``duration`` (or until `stop`)."""
         self.wait_for_fleet(stop, start_timeout, wait_for_recorder)
-        silent = [name for name, heard in zip(self.names, self.plant.heard(len(self.names))) if not heard]
+        silent = self._silent_robots()
         if silent and not stop.is_set():  # a robot the world cannot see is not driven blind: no run
             self.stats.never_reported = silent
             self._event("", "robots_silent", f"no pose of {', '.join(silent)} within {start_timeout:g} s: not starting")

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import xxhash
 
+from fleet.core.names import ROS_NAME_PATTERN, ROS_TOPIC_PATTERN
+
 ADMIN_SPACE = "@ros2_lv"
 NODE, PUBLISHER, SUBSCRIPTION = "NN", "MP", "MS"
 SLASH_REPLACEMENT = "%"
@@ -24,7 +26,6 @@ SLASH_REPLACEMENT = "%"
 DEFAULT_DEPTH = 42
 RELIABLE, BEST_EFFORT = 1, 2  # rmw_qos_reliability_policy_e
 TRANSIENT_LOCAL, VOLATILE = 1, 2  # rmw_qos_durability_policy_e
-_TOPIC_NAME = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
 
 
 def mangle(name: str) -> str:
@@ -48,7 +49,7 @@ def check_type(ros_type: str) -> tuple[str, str, str]:
 
 def check_topic(topic: str) -> str:
     """A fully qualified ROS 2 topic name (``/v1/pose``); ValueError for anything else."""
-    if not _TOPIC_NAME.match(topic):
+    if not re.match(ROS_TOPIC_PATTERN, topic):
         raise ValueError(f"{topic!r} is no fully qualified ROS 2 topic name (like /v1/pose: '/'-separated words of "
                          "letters, digits and '_', none starting with a digit)")
     return topic
@@ -101,7 +102,7 @@ class NodeName:
     def __post_init__(self) -> None:
         if not 0 <= self.domain <= 232:
             raise ValueError(f"ROS 2 domain id must be in 0..232, got {self.domain}")
-        if not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", self.name):
+        if not re.match(ROS_NAME_PATTERN, self.name):
             raise ValueError(f"{self.name!r} is no ROS 2 node name (letters, digits and '_', not starting with a digit)")
 
 

@@ -16,7 +16,7 @@ from pydantic import (
 )
 
 from fleet.config.fields import Finite, Flag, Fraction, Integer, Name, NonNegative, Positive, Strict, Vec2, VertexName
-from fleet.config.ros2 import ROS_NAME_PATTERN, PlantConfig, Ros2Config, UnicyclePlantConfig
+from fleet.config.ros2 import PlantConfig, Ros2Config, UnicyclePlantConfig
 from fleet.core.control import Coupling
 from fleet.core.decision import FailsafeParams
 from fleet.core.estimators import Estimator
@@ -24,7 +24,7 @@ from fleet.core.graph import Edge, FormationGraph, GraphError
 from fleet.core.laws import LawParams, law_named
 from fleet.core.limits import ActuatorLimits
 from fleet.core.links import FaultParams
-from fleet.core.names import LINK_PATTERN
+from fleet.core.names import LINK_PATTERN, ROS_NAME_PATTERN
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 from fleet.core.safety import SafetyParams
 

@@ -7,8 +7,7 @@ from typing import Annotated, Literal, Optional, Union
 from pydantic import Field
 
 from fleet.config.fields import Finite, Integer, Positive, Strict
-
-ROS_NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"  # a ROS 2 node name, and one word of a topic name
+from fleet.core.names import ROS_FRAME_PATTERN, ROS_TOPIC_PATTERN
 
 
 class Ros2Config(Strict):
@@ -19,10 +18,10 @@ class Ros2Config(Strict):
     """
 
     domain_id: Integer = Field(default=0, ge=0, le=232)  # ROS_DOMAIN_ID
-    frame: str = Field(default="map", pattern=r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")  # REP 105's world-fixed frame
+    frame: str = Field(default="map", pattern=ROS_FRAME_PATTERN)  # REP 105's world-fixed frame
 
 
-RosTopic = Annotated[str, Field(pattern=r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")]  # a fully qualified ROS 2 topic name
+RosTopic = Annotated[str, Field(pattern=ROS_TOPIC_PATTERN)]  # a fully qualified ROS 2 topic name
 
 
 class UnicyclePlantConfig(Strict):

@@ -16,3 +16,7 @@ RESERVED_NAMES = (WORLD, RECORDER, FOXGLOVE, LAUNCHER, ROUTER)
 NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$"
 # a link of the fault tables, "leader->follower", either side a name or "*"
 LINK_PATTERN = r"^([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)->([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)$"
+# ROS 2's names ([ros2]): a node name or one word of a topic; a fully qualified topic; a tf2 frame (no leading '/')
+ROS_NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"
+ROS_TOPIC_PATTERN = r"^(/[A-Za-z_][A-Za-z0-9_]*)+$"
+ROS_FRAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$"
