@@ -182,6 +182,8 @@ class WorldAgent:
     def _check_plant(self) -> None:
         """A robot whose pose is no longer current is stopped and hidden (no pose of it is published), and an event
         says so; it resumes when it reports again."""
+        if not self.plant.remote:  # simulated vehicles are always heard: nothing to ask, every step
+            return
         heard = self.plant.heard(len(self.names))
         for index in np.flatnonzero(heard == self.unheard):  # changed
             self.unheard[index] = not heard[index]

@@ -50,6 +50,7 @@ def test_a_mixed_fleet_moves_each_row_through_its_own_plant() -> None:
     moved = plant.step(state, np.array([[1.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), 0.5)
     assert moved.pose[:, 0] == pytest.approx([0.5, 0.0, 1.0])
     assert plant.heard(3).tolist() == [True, True, True]
+    assert not plant.remote  # simulated rows only: the world need not ask who is heard
     with pytest.raises(ValueError, match="rows must be 0..n-1"):
         RowsPlant([([0], UnicyclePlant()), ([0, 2], UnicyclePlant())])
 
@@ -65,6 +66,7 @@ def test_robots_report_through_odometry_go_stale_and_get_their_commands_and_a_la
     driver.subscribe("/v1/cmd_vel", "geometry_msgs/msg/Twist", lambda m: commands.append((m.linear.x, m.angular.z)))
     state = PlantState(np.array([[0.0, 0.0, 0.0]]), np.zeros((1, 2)))
     assert not plant.heard(1).any()  # nothing reported yet: the world waits
+    assert plant.remote and RowsPlant([([0], plant), ([1], UnicyclePlant())]).remote
     odometry.publish(driver.messages.odometry(0, "odom", "base_link", (2.0, 0.0, 0.0), 0.5, 0.1))
     assert plant.heard(1).all()
     assert plant.measure(state) == pytest.approx(np.array([[10.0, 2.0, math.pi / 2]]))

@@ -53,6 +53,8 @@ class Robot:
 class Ros2Robots(Plant):
     """Robots on rmw_zenoh's wire, through the world's ROS 2 `node`; `monotonic` is the world's clock (s)."""
 
+    remote = True
+
     def __init__(self, node: Node, robots: Sequence[Robot], monotonic: Callable[[], float]) -> None:
         self.node, self.robots, self._monotonic = node, tuple(robots), monotonic
         n = len(self.robots)

@@ -34,6 +34,9 @@ class PlantState(NamedTuple):
 class Plant(ABC):
     """n vehicles, moved one step at a time by their commands."""
 
+    # whether its vehicles' poses can go unreported (robots behind a link): only then is :meth:`heard` worth asking
+    remote: bool = False
+
     @abstractmethod
     def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
         """The state `dt` seconds on, with `command` ``(v, omega)`` (shape (n, 2)) held over the step (pure)."""
@@ -70,6 +73,7 @@ class RowsPlant(Plant):
         if rows != list(range(len(rows))):
             raise ValueError(f"the plants' rows must be 0..n-1, each once; got {rows}")
         self.parts = [(np.asarray(part_rows, dtype=np.intp), plant) for part_rows, plant in parts if part_rows]
+        self.remote = any(plant.remote for _rows, plant in self.parts)
 
     def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
         pose, applied = state.pose.copy(), state.applied.copy()
