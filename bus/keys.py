@@ -14,6 +14,9 @@ Layout (``run`` is ``[run].name`` of the config)::
     fleet/{run}/world/clock             simulated time
     fleet/{run}/world/event             what the world did (stopped a vehicle, ...)
     fleet/{run}/recorder/heartbeat      the recorder's liveness
+    fleet/{run}/{vehicle}.mavlink/...   a MAVLink vehicle's bridge: heartbeat, link, event, and
+                 .../autopilot          what its autopilot reports (pose, armed, mode)
+                 .../setpoint           the world's velocity setpoint for it
 
 Logs and the live view (never the bus) also carry Foxglove's own schemas::
 
@@ -36,7 +39,7 @@ from fleet.core.names import RECORDER as RECORDER
 from fleet.core.names import ROUTER as ROUTER
 from fleet.core.names import WORLD as WORLD
 
-VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat", "link", "event", "decision")
+VEHICLE_KINDS = ("pose", "refvel", "cmd", "heartbeat", "link", "event", "decision", "autopilot", "setpoint")
 _NAME = re.compile(NAME_PATTERN)
 
 
@@ -87,6 +90,16 @@ def decision(run: str, vehicle: str) -> str:
 def time(run: str, name: str) -> str:
     """A process's clock, answered to queries (two-way clock-offset exchanges); never published."""
     return _vehicle_key(run, name, "time")
+
+
+def autopilot(run: str, bridge: str) -> str:
+    """What the autopilot behind the bridge process `bridge` reports (:func:`fleet.core.names.bridge_name`)."""
+    return _vehicle_key(run, bridge, "autopilot")
+
+
+def setpoint(run: str, bridge: str) -> str:
+    """The world's velocity setpoints for the autopilot behind `bridge`."""
+    return _vehicle_key(run, bridge, "setpoint")
 
 
 def world_pose(run: str, vehicle: str) -> str:

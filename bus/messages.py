@@ -18,6 +18,7 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 COMPID_CONTROLLER = 1  # a vehicle's formation controller, or the reference
 COMPID_WORLD = 2
 COMPID_RECORDER = 3
+COMPID_BRIDGE = 4  # a MAVLink vehicle's bridge to its autopilot (it speaks for that vehicle: the vehicle's sysid)
 WORLD_SYSID = 0  # the world process; vehicles are 1..N, the reference N + 1 by default
 RECORDER_SYSID = 0
 
@@ -272,8 +273,49 @@ class DecisionRecord(Message):
     estimate_t: Optional[Finite] = None
 
 
+class AutopilotState(Message):
+    """What a MAVLink vehicle's bridge last heard from its autopilot, in fleet's frame.
+
+    Attributes
+    ----------
+    x, y, theta : float
+        Its pose (m, m, rad): GLOBAL_POSITION_INT's position east and north of ``[mavlink].origin``, and
+        ATTITUDE's yaw as a heading counterclockwise from east.
+    v, omega : float
+        Its forward speed (m/s, negative backwards) and turn rate (rad/s, counterclockwise).
+    autopilot_ms : int
+        The autopilot's own time of that position (``time_boot_ms``), ms since its boot.
+    armed : bool
+        Whether the autopilot is armed.
+    mode : str
+        Its flight mode (ArduPilot Rover's name, e.g. ``GUIDED``, ``HOLD``).
+    ready : bool
+        Armed in GUIDED, with a position: the world may drive it.
+    """
+
+    kind: ClassVar[str] = "autopilot"
+    x: Finite
+    y: Finite
+    theta: Finite
+    v: Finite = 0.0
+    omega: Finite = 0.0
+    autopilot_ms: int = Field(0, ge=0)
+    armed: bool = False
+    mode: str = ""
+    ready: bool = False
+
+
+class Setpoint(Message):
+    """The world's velocity setpoint for a MAVLink vehicle (m/s, rad/s), which its bridge sends the autopilot."""
+
+    kind: ClassVar[str] = "setpoint"
+    v: Finite
+    omega: Finite
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock, Event, LinkReport, DecisionRecord)
+    cls.kind: cls for cls in (Pose, RefVel, Command, Heartbeat, WorldPose, Clock, Event, LinkReport, DecisionRecord, AutopilotState,
+                              Setpoint)
 }
 
 

@@ -108,9 +108,9 @@ def sim(
     from fleet.sim.writer_process import LogWriterDied
 
     config = read_config_file(config_path)
-    if config.ros2_robots:
-        raise fail(f"{config_path}: {', '.join(config.ros2_robots)} are ROS 2 robots (plant kind \"ros2\"), which move in real "
-                   "time: run the config with fleet up")
+    if config.real_vehicles:
+        raise fail(f"{config_path}: {config.real_vehicles_text()}, which move in their own time: run the config with fleet up "
+                   "(or fleet sitl)")
     try:
         config = with_duration(config, duration)
     except ConfigError as error:

@@ -16,7 +16,9 @@ from pydantic import (
 )
 
 from fleet.config.fields import Finite, Flag, Fraction, Integer, Name, NonNegative, Positive, Strict, Vec2, VertexName
-from fleet.config.ros2 import PlantConfig, Ros2Config, UnicyclePlantConfig
+from fleet.config.mavlink import MavlinkConfig, MavlinkPlantConfig
+from fleet.config.plants import PlantConfig
+from fleet.config.ros2 import Ros2Config, UnicyclePlantConfig
 from fleet.core.control import Coupling
 from fleet.core.decision import FailsafeParams
 from fleet.core.estimators import Estimator
@@ -24,7 +26,7 @@ from fleet.core.graph import Edge, FormationGraph, GraphError
 from fleet.core.laws import LawParams, law_named
 from fleet.core.limits import ActuatorLimits
 from fleet.core.links import FaultParams
-from fleet.core.names import LINK_PATTERN, ROS_NAME_PATTERN
+from fleet.core.names import BRIDGE_SUFFIX, LINK_PATTERN, ROS_NAME_PATTERN
 from fleet.core.reference import Circle, Line, Reference, Sine, Waypoints
 from fleet.core.safety import SafetyParams
 
@@ -343,6 +345,7 @@ class FleetConfig(Strict):
     safety: Optional[SafetyConfig] = None
     limits: Optional[LimitsConfig] = None
     ros2: Optional[Ros2Config] = None
+    mavlink: Optional[MavlinkConfig] = None
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:
@@ -355,6 +358,7 @@ class FleetConfig(Strict):
             if unfit:
                 raise GraphError("ros2", f"{', '.join(unfit)}: not ROS 2 names (letters, digits and '_', not starting with a "
                                          "digit), which [ros2] gives nodes and topics")
+        self._check_mavlink()
         if self.controller.law == "basic":
             missing = [name for name in graph.vehicles if self.reference.name not in graph.leaders(name)]
             if missing:
@@ -381,6 +385,46 @@ class FleetConfig(Strict):
         if len(set(sysids.values())) != len(sysids):
             raise GraphError("vehicles[].sysid", f"sysids must be unique, got {sysids}")
         return self
+
+    def _check_mavlink(self) -> None:
+        autopilots = self.mavlink_vehicles
+        if autopilots and self.mavlink is None:
+            raise GraphError("mavlink", f"{', '.join(autopilots)}: plant kind \"mavlink\" needs a [mavlink] table (its origin is "
+                                        "the frame every autopilot's position is placed in)")
+        clashing = [name for name in self.graph.vertex_names if name.endswith(BRIDGE_SUFFIX)]
+        if clashing and autopilots:
+            raise GraphError("vehicles[].name", f"{', '.join(clashing)}: names ending in {BRIDGE_SUFFIX} are the bridges' of MAVLink vehicles")
+        targets: dict[tuple[str, int], str] = {}
+        for name in autopilots:
+            plant = self.mavlink_plant(name)
+            target = (plant.url, plant.sysid)
+            if target in targets:
+                raise GraphError("vehicles[].plant", f"{targets[target]} and {name} are the same autopilot ({plant.url}, sysid {plant.sysid})")
+            targets[target] = name
+        if self.mavlink is not None and self.mavlink.system_id in {self.mavlink_plant(name).sysid for name in autopilots}:
+            raise GraphError("mavlink.system_id", f"{self.mavlink.system_id} is an autopilot's sysid: the bridges need their own")
+
+    @property
+    def real_vehicles(self) -> tuple[str, ...]:
+        """The vehicles the simulator cannot move: ROS 2 robots and MAVLink autopilots, in vehicle order."""
+        return tuple(v.name for v in self.vehicles if v.plant.kind != "unicycle")
+
+    def real_vehicles_text(self) -> str:
+        """The real vehicles in words, by kind: 'v1 are ROS 2 robots (plant kind "ros2") and v2 are MAVLink ...'."""
+        kinds = (("ROS 2 robots", "ros2", self.ros2_robots), ("MAVLink vehicles", "mavlink", self.mavlink_vehicles))
+        return " and ".join(f"{', '.join(names)} are {what} (plant kind \"{kind}\")" for what, kind, names in kinds if names)
+
+    @property
+    def mavlink_vehicles(self) -> tuple[str, ...]:
+        """The vehicles that are MAVLink autopilots (``plant.kind = "mavlink"``), in vehicle order."""
+        return tuple(v.name for v in self.vehicles if v.plant.kind == "mavlink")
+
+    def mavlink_plant(self, vehicle: str) -> MavlinkPlantConfig:
+        """The plant table of the MAVLink vehicle `vehicle` (ValueError for any other)."""
+        for candidate in self.vehicles:
+            if candidate.name == vehicle and isinstance(candidate.plant, MavlinkPlantConfig):
+                return candidate.plant
+        raise ValueError(f"{vehicle!r} is not a MAVLink vehicle of the config ({', '.join(self.mavlink_vehicles) or 'it has none'})")
 
     @property
     def ros2_robots(self) -> tuple[str, ...]:

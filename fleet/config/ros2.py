@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Optional, Union
+from typing import Annotated, Literal, Optional
 
 from pydantic import Field
 
@@ -51,5 +51,3 @@ class Ros2PlantConfig(Strict):
         default = f"/{vehicle}/odom" if self.source == "odometry" else f"/{vehicle}/pose"
         return self.cmd_vel or f"/{vehicle}/cmd_vel", self.odom or default
 
-
-PlantConfig = Annotated[Union[UnicyclePlantConfig, Ros2PlantConfig], Field(discriminator="kind")]

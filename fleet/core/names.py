@@ -20,3 +20,9 @@ LINK_PATTERN = r"^([A-Za-z0-9_][A-Za-z0-9_.-]*|\*)->([A-Za-z0-9_][A-Za-z0-9_.-]*
 ROS_NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"
 ROS_TOPIC_PATTERN = r"^(/[A-Za-z_][A-Za-z0-9_]*)+$"
 ROS_FRAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$"
+BRIDGE_SUFFIX = ".mavlink"  # a MAVLink vehicle's bridge process is named after it: v1.mavlink
+
+
+def bridge_name(vehicle: str) -> str:
+    """The name of the bridge process between fleet and the autopilot of `vehicle` (its keys, its log)."""
+    return vehicle + BRIDGE_SUFFIX

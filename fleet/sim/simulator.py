@@ -187,9 +187,8 @@ class Simulation:
         self._limits = config.actuator_limits
         # the plant's velocities: the command, reached no faster than the limits allow (without limits: the command)
         self._applied = np.zeros((n, 2))
-        if plant is None and config.ros2_robots:
-            raise ValueError(f"{', '.join(config.ros2_robots)} are ROS 2 robots (plant kind \"ros2\"): the simulator has "
-                             "no plant for them (fleet up drives them)")
+        if plant is None and config.real_vehicles:
+            raise ValueError(f"{config.real_vehicles_text()}: the simulator has no plant for them (fleet up drives them)")
         self._plant = plant if plant is not None else UnicyclePlant(self._limits)
         self.saturated_time = np.zeros(n)  # s each vehicle's law asked for more than its limits
         self._saturated = np.zeros(n, dtype=bool)
