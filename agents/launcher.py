@@ -32,12 +32,13 @@ from pathlib import Path
 
 from agents.common import PARENT_FD_ENV, PARENT_PID_ENV
 from fleet.config import FleetConfig
+from fleet.core.names import bridge_name
 
 STOP_GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 END_GRACE = 5.0  # s the processes get to end by themselves once the run is over
 RESTART_DELAY = 2.0  # s before a crashed vehicle is started again (no restart storms)
 ROUTER_RESTART_DELAY = 0.5  # s before a crashed router is started again: the whole fleet waits on it
-ROLE_ORDER = ("router", "recorder", "foxglove", "reference", "vehicle", "world")
+ROLE_ORDER = ("router", "recorder", "foxglove", "bridge", "reference", "vehicle", "world")
 
 
 class LaunchRefused(RuntimeError):
@@ -166,15 +167,25 @@ def plan(
     add("recorder", "recorder", ["--out", str(out)])
     if foxglove is not None:
         add("foxglove", "foxglove", ["--foxglove", foxglove])
+    for name in config.mavlink_vehicles:  # first: an autopilot takes longest to be ready (its EKF must fuse GPS)
+        add(bridge_name(name), "bridge", ["--vehicle", name, "--out", str(out)])
     add(config.reference.name, "reference", [])
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])
-    # the world waits for everyone's heartbeat; dozens of processes take a while to import on 2 cores
-    start_timeout_arg = ["--start-timeout", repr(30.0 + 2.0 * len(config.vehicles) if start_timeout is None else start_timeout)]
+    # the world waits for everyone's heartbeat; dozens of processes take a while to import on 2 cores; and for every
+    # autopilot to be armed in GUIDED (within [mavlink].ready_timeout of its own time)
+    default_timeout = 30.0 + 2.0 * len(config.vehicles)
+    if config.mavlink is not None and config.mavlink_vehicles:
+        default_timeout += config.mavlink.ready_timeout / speed
+    start_timeout_arg = ["--start-timeout", repr(default_timeout if start_timeout is None else start_timeout)]
     for child in children:
         if child.role != "router":
             child.argv += start_timeout_arg
     recording = any(c.role == "recorder" for c in children)
+    if recording:  # a bridge touches its autopilot once the recorder hears it: the arming is in the log
+        for child in children:
+            if child.role == "bridge":
+                child.argv.append("--wait-for-recorder")
     add("world", "world", start_timeout_arg + (["--wait-for-recorder"] if recording else []))
     return children
 

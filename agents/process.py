@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from agents import recorder, reference, vehicle, world
+from agents import bridge, recorder, reference, vehicle, world
 from agents.common import FINISHED, RunWatch, Stop, die_with_launcher, stop_on_signals
 from agents.scheduling import (
     check_nice,
@@ -32,14 +32,16 @@ from bus.clock import Clock, SystemClock
 from bus.codec import decode
 from bus.messages import WORLD_SYSID, Heartbeat
 from fleet.config import FleetConfig
+from fleet.config.mavlink import MavlinkPlantConfig
 from fleet.config.ros2 import Ros2PlantConfig
 from fleet.core.plant import Plant
 from fleet.log import LogWriter
 
-if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store
+if TYPE_CHECKING:  # only a process under [ros2] loads the ROS 2 type store, only a bridge pymavlink
+    from bus.mavlink.autopilot import Autopilot
     from bus.ros2.node import Node
 
-ROLES = ("world", "reference", "vehicle", "recorder", "foxglove")
+ROLES = ("world", "reference", "vehicle", "recorder", "foxglove", "bridge")
 VIEW_NICENESS = 10  # the foxglove process's nice increment
 
 
@@ -91,18 +93,22 @@ class ProcessParts:
         ``open_bus(callbacks)`` opens a session on the run's transport, its
         subscribers' callbacks run as `callbacks` says (see :data:`ROLE_CALLBACKS`).
     plant : callable
-        ``plant(ros2_node, monotonic)``: what the world moves the vehicles with (ROS 2 robots through its node
-        and clock).
+        ``plant(bus, ros2_node, clock, instance)``: what the world moves the vehicles with (ROS 2 robots through
+        its node, MAVLink vehicles through their bridges on its bus).
     ros2_node : callable
         ``ros2_node(bus, wall_ns, name)``: the process's ROS 2 node on its bus (None without ``[ros2]``).
     open_log : callable
         ``open_log(path)``: the recorder's log writer at `path`.
+    autopilot : callable
+        ``autopilot(vehicle, clock, tlog)``: a bridge's link to the autopilot of MAVLink vehicle `vehicle`,
+        its telemetry log at `tlog`.
     """
 
     open_bus: Callable[[str], Bus]
-    plant: Callable[[Node | None, Callable[[], float]], Plant]
+    plant: Callable[[Bus, Node | None, Clock, int], Plant]
     ros2_node: Callable[[Bus, Callable[[], int], str], Node | None]
     open_log: Callable[[str | Path], LogWriter]
+    autopilot: Callable[[str, Clock, Path | None], Autopilot] | None = None
 
 
 def run_role(
@@ -143,6 +149,10 @@ def run_role(
     if role == "vehicle" and vehicle_name not in config.graph.vehicles:
         given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
         raise ValueError(f"--vehicle must name a vehicle of the config ({', '.join(config.graph.vehicles)}); {given}")
+    if role == "bridge" and vehicle_name not in config.mavlink_vehicles:
+        given = "none was given" if vehicle_name is None else f"got '{vehicle_name}'"
+        raise ValueError(f"--vehicle must name a MAVLink vehicle of the config ({', '.join(config.mavlink_vehicles) or 'it has none'}); "
+                         f"{given}")
     if nice > 0 and role != "foxglove":
         lower_priority(nice)
     if rt_priority:
@@ -155,15 +165,12 @@ def run_role(
         node_name = {"world": "world", "vehicle": str(vehicle_name), "reference": config.reference.name}.get(role, role)
         ros2 = parts.ros2_node(bus, clock.wall_ns, node_name)
         if role == "world":
-            stats = world.run(config, bus, clock, parts.plant(ros2, clock.monotonic), stop, speed=speed, start_timeout=start_timeout,
-                              wait_for_recorder=wait_for_recorder, instance=new_instance() if instance is None else instance, ros2=ros2)
+            world_instance = new_instance() if instance is None else instance
+            stats = world.run(config, bus, clock, parts.plant(bus, ros2, clock, world_instance), stop, speed=speed, start_timeout=start_timeout,
+                              wait_for_recorder=wait_for_recorder, instance=world_instance, ros2=ros2)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
             if stats.never_reported:
-                plants = {v.name: v.plant for v in config.vehicles}
-                topics = ", ".join(f"{name} on {plant.topics(name)[1]}" for name in stats.never_reported
-                                   if isinstance(plant := plants[name], Ros2PlantConfig))
-                return RoleResult(1, f"world: never heard the ROS 2 robots' poses ({topics}) within {start_timeout:g} s: "
-                                     "the run did not start (is the robot's driver up, on the domain and router of [ros2] and bus.connect?)")
+                return RoleResult(1, _never_reported(config, stats.never_reported, start_timeout))
             if rt_priority:
                 fifo, threads, own = realtime_threads()
                 summary += f", SCHED_FIFO priority {own} on {fifo} of its {threads} threads"
@@ -191,6 +198,13 @@ def run_role(
                 code = 0 if stop.is_set() else 1
                 who = f"vehicle {vehicle_name}" if role == "vehicle" else role
                 return RoleResult(code, f"{who}: never heard a world of run '{run}' within {start_timeout:g} s")
+        if role == "bridge":
+            if parts.autopilot is None:
+                raise ValueError("a bridge needs an autopilot link (ProcessParts.autopilot)")
+            name = str(vehicle_name)
+            link = parts.autopilot(name, clock, None if out is None else _tlog_beside(out, name))
+            outcome = bridge.BridgeAgent(config, name, bus, clock, link, instance, speed, wait_for_recorder, start_timeout).run(stop)
+            return RoleResult(outcome.code, outcome.summary)
         if role == "reference":
             agent = reference.ReferenceAgent(config, bus, clock, instance, ros2)
             ticks = agent.run(stop)
@@ -214,6 +228,27 @@ def run_role(
                 why = "never heard the world"
             return RoleResult(1, f"vehicle {vehicle_name}: {why} ({ended})")
         return RoleResult(0, f"vehicle {vehicle_name}: {result.decisions} decisions, {result.waits} waits for leaders ({ended})")
+
+
+def _tlog_beside(log: str | Path, vehicle: str) -> Path:
+    """The bridge's telemetry log beside the run's log: ``NAME.VEHICLE.tlog``."""
+    log = Path(log)
+    return log.with_name(f"{log.stem}.{vehicle}.tlog")
+
+
+def _never_reported(config: FleetConfig, names: list[str], start_timeout: float) -> str:
+    """The world's one line for real vehicles it never heard before its start: no run."""
+    plants = {v.name: v.plant for v in config.vehicles}
+    robots = ", ".join(f"{name} on {plant.topics(name)[1]}" for name in names if isinstance(plant := plants[name], Ros2PlantConfig))
+    autopilots = ", ".join(f"{name} at {plant.url}" for name in names if isinstance(plant := plants[name], MavlinkPlantConfig))
+    heard, hints = [], []
+    if robots:
+        heard.append(f"the ROS 2 robots' poses ({robots})")
+        hints.append("is the robot's driver up, on the domain and router of [ros2] and bus.connect?")
+    if autopilots:
+        heard.append(f"the MAVLink vehicles armed in GUIDED ({autopilots})")
+        hints.append("each bridge's log says what its autopilot did or refused")
+    return f"world: never heard {' nor '.join(heard)} within {start_timeout:g} s: the run did not start ({'; '.join(hints)})"
 
 
 def _failed(watch: RunWatch) -> bool:

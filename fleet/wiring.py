@@ -5,7 +5,9 @@ the command line's choices, through a small interface; the modules that use
 them receive them and never build one:
 
 - the tracking law (:class:`fleet.core.laws.Law`), from ``[controller].tracking``;
-- the vehicles' plant (:class:`fleet.core.plant.Plant`): the world's simulated unicycles, and ROS 2 robots;
+- the vehicles' plant (:class:`fleet.core.plant.Plant`): the world's simulated unicycles, ROS 2 robots, and
+  MAVLink autopilots behind their bridges;
+- a MAVLink vehicle's autopilot link (:class:`bus.mavlink.autopilot.Autopilot`, pymavlink), for its bridge;
 - the bus (:class:`bus.base.Bus`), from the run's transport settings (Zenoh today);
 - the log writer and reader (:class:`fleet.log.LogWriter`, :class:`fleet.log.LogReader`), MCAP today;
 - a study's runner (:class:`fleet.study.runners.Runner`: serial, or Dask) and its results' writer (Parquet).
@@ -24,12 +26,15 @@ from bus.settings import EPHEMERAL_ANY, EPHEMERAL_LOOPBACK, BusSettings, is_loop
 from fleet.config import BusConfig, FleetConfig
 from fleet.config.ros2 import Ros2PlantConfig
 from fleet.core.laws import Law, law_named
+from fleet.core.names import bridge_name
 from fleet.core.plant import Plant, RowsPlant, UnicyclePlant
 
 if TYPE_CHECKING:  # imported where used: a vehicle process loads neither zenoh's session nor the log writer's SDK early
     import pyarrow as pa
 
     from bus.base import Bus
+    from bus.clock import Clock
+    from bus.mavlink.autopilot import Autopilot
     from bus.ros2.node import Node
     from fleet.log import LogReader, LogWriter
     from fleet.study.results import ResultsWriter
@@ -44,25 +49,40 @@ def law(config: FleetConfig) -> Law:
 
 
 class NeedsRobots(ValueError):
-    """A config with ROS 2 robots asked for a plant where there is no world to drive them (``fleet sim``)."""
+    """A config with robots or autopilots asked for a plant where there is no world to drive them (``fleet sim``)."""
 
 
-def plant(config: FleetConfig, ros2_node: Node | None = None, monotonic: Callable[[], float] | None = None) -> Plant:
+def plant(config: FleetConfig, bus: Bus | None = None, ros2_node: Node | None = None, clock: Clock | None = None,
+          instance: int = 0) -> Plant:
     """What moves the fleet's vehicles: unicycles within their actuator limits (the world's and the simulator's),
-    and the ROS 2 robots of ``plant.kind = "ros2"`` through the world's ROS 2 node and clock (a mixed fleet: each
-    plant its own rows).
+    the ROS 2 robots of ``plant.kind = "ros2"`` through the world's ROS 2 node, and the MAVLink vehicles of
+    ``plant.kind = "mavlink"`` through their bridges on the world's `bus` (a mixed fleet: each plant its own rows).
 
-    Raises :class:`NeedsRobots` when the config has robots and no node is given.
+    Raises :class:`NeedsRobots` when the config has robots or autopilots and no world's bus, node and clock are given.
     """
-    robots = config.ros2_robots
-    if not robots:
+    robots, autopilots = config.ros2_robots, config.mavlink_vehicles
+    if not robots and not autopilots:
         return UnicyclePlant(config.actuator_limits)
-    if ros2_node is None or monotonic is None:
-        raise NeedsRobots(f"{', '.join(robots)}: ROS 2 robots (plant kind \"ros2\") move in real time, driven by the world "
-                          "of fleet up: run the config with fleet up --speed 1")
+    if clock is None or (robots and ros2_node is None) or (autopilots and bus is None):
+        kinds = " and ".join(what for what, names in (("ROS 2 robots (plant kind \"ros2\")", robots),
+                                                      ("MAVLink vehicles (plant kind \"mavlink\")", autopilots)) if names)
+        raise NeedsRobots(f"{', '.join(robots + autopilots)}: {kinds} move in real time, driven by the world of fleet up: "
+                          "run the config with fleet up (or fleet sitl)")
+    parts: list[tuple[list[int], Plant]] = []
+    if robots:
+        parts.append(_ros2_part(config, ros2_node, clock))  # type: ignore[arg-type]  # checked above
+    if autopilots:
+        parts.append(_mavlink_part(config, bus, clock, instance))  # type: ignore[arg-type]  # checked above
+    simulated = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "unicycle"]
+    if simulated:
+        limits = config.actuator_limits
+        parts.append((simulated, UnicyclePlant(limits.rows(simulated) if limits is not None else None)))
+    return RowsPlant(parts)
+
+
+def _ros2_part(config: FleetConfig, ros2_node: Node, clock: Clock) -> tuple[list[int], Plant]:
     from bus.ros2.robots import Robot, Ros2Robots  # here: only a world with robots loads the ROS 2 type store
 
-    simulated = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "unicycle"]
     driven = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "ros2"]
     links = []
     for i in driven:
@@ -72,11 +92,34 @@ def plant(config: FleetConfig, ros2_node: Node | None = None, monotonic: Callabl
             raise TypeError(f"{vehicle.name}: plant {settings!r}")
         cmd_vel, pose_topic = settings.topics(vehicle.name)
         links.append(Robot(vehicle.name, cmd_vel, pose_topic, settings.source, settings.offset, settings.stale_after))
-    limits = config.actuator_limits
-    parts: list[tuple[list[int], Plant]] = [(driven, Ros2Robots(ros2_node, links, monotonic))]
-    if simulated:
-        parts.append((simulated, UnicyclePlant(limits.rows(simulated) if limits is not None else None)))
-    return RowsPlant(parts)
+    return driven, Ros2Robots(ros2_node, links, clock.monotonic)
+
+
+def _mavlink_part(config: FleetConfig, bus: Bus, clock: Clock, instance: int) -> tuple[list[int], Plant]:
+    from bus.link import Sender
+    from bus.mavlink.rovers import MavlinkRovers, Rover
+    from bus.messages import COMPID_WORLD, WORLD_SYSID
+
+    driven = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "mavlink"]
+    rovers = [Rover(config.vehicles[i].name, bridge_name(config.vehicles[i].name), config.sysids[config.vehicles[i].name],
+                    config.mavlink_plant(config.vehicles[i].name).stale_after) for i in driven]
+    sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
+    return driven, MavlinkRovers(bus, config.run.name, rovers, clock, sender)
+
+
+def autopilot(config: FleetConfig, vehicle: str, clock: Clock, tlog: Path | None = None, signing_key: bytes | None = None) -> Autopilot:
+    """The link to the autopilot of MAVLink vehicle `vehicle` (pymavlink), for its bridge; not yet connected.
+
+    Its waits run on `clock` (wall s); `tlog` is where its telemetry log goes. ValueError for a vehicle that is
+    not a MAVLink one.
+    """
+    from bus.mavlink.autopilot import Autopilot
+
+    settings, mavlink = config.mavlink_plant(vehicle), config.mavlink
+    if mavlink is None:  # the config's check makes sure it is there; for the type checker
+        raise ValueError("plant kind \"mavlink\" needs a [mavlink] table")
+    return Autopilot(settings.url, (settings.sysid, settings.compid), (mavlink.system_id, mavlink.component_id), mavlink.origin,
+                     clock.monotonic, link_timeout=mavlink.link_timeout, tlog=tlog, signing_key=signing_key, baud=settings.baud)
 
 
 def ros2_node(config: FleetConfig, bus: Bus, wall_ns: Callable[[], int], name: str) -> Node | None:

@@ -13,7 +13,7 @@ import typer
 import typer.core
 from rich.markup import escape
 
-from fleet.cli import deploy, logs, runtime, simulate, study
+from fleet.cli import deploy, logs, runtime, simulate, sitl, study
 from fleet.cli.common import INVALID, errors
 
 
@@ -60,5 +60,5 @@ def _main(
     """Options of every command."""
 
 
-for group in (simulate, runtime, logs, study, deploy):
+for group in (simulate, runtime, sitl, logs, study, deploy):
     app.add_typer(group.app)

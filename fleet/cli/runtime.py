@@ -40,6 +40,7 @@ from fleet.config import (
     FleetConfig,
     with_duration,
 )
+from fleet.core.names import bridge_name
 
 app = typer.Typer()
 Role = Enum("Role", [(role, role) for role in ROLES], type=str)  # type: ignore[misc]  # agents.process's roles, as choices
@@ -49,12 +50,12 @@ Role = Enum("Role", [(role, role) for role in ROLES], type=str)  # type: ignore[
 def agent(
     role: Role = typer.Argument(..., help="Which process."),
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML): `fleet up` gives its children the run's resolved one."),
-    vehicle: Optional[str] = typer.Option(None, "--vehicle", help="Which vehicle (role vehicle)."),
+    vehicle: Optional[str] = typer.Option(None, "--vehicle", help="Which vehicle (roles vehicle and bridge)."),
     hub: Optional[str] = typer.Option(None, "--hub", help="Endpoint of the world (peers) or router (clients); default bus.hub."),
     connect: list[str] = typer.Option([], "--connect", help="Extra Zenoh endpoint to connect to (repeatable)."),
     listen: list[str] = typer.Option([], "--listen", help="Zenoh endpoint to listen on (repeatable)."),
     mode: Optional[Mode] = typer.Option(None, "--mode", help="Zenoh mode (default bus.mode)."),
-    out: Path = typer.Option(Path("run.mcap"), "--out", help="Log to write (role recorder)."),
+    out: Path = typer.Option(Path("run.mcap"), "--out", help="Log to write (role recorder); a bridge writes its .tlog beside it."),
     speed: float = typer.Option(1.0, "--speed", parser=positive, help="Simulated seconds per wall second (role world), > 0."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (every process: the recorder logs the config that ran)."),
     start_timeout: float = typer.Option(30.0, "--start-timeout", parser=positive, help="Seconds the world waits for the fleet's heartbeats."),
@@ -97,12 +98,13 @@ def agent(
             settings = replace(bus_options(config, role.value, hub, connect, listen, mode.value if mode else None),
                                connect_timeout=min(15.0, start_timeout))
         parts = ProcessParts(open_bus=partial(wiring.open_bus, settings), plant=partial(wiring.plant, config),
-                             ros2_node=partial(wiring.ros2_node, config), open_log=wiring.log_writer)
+                             ros2_node=partial(wiring.ros2_node, config), open_log=wiring.log_writer,
+                             autopilot=partial(wiring.autopilot, config))
         result = run_role(role.value, config, parts, vehicle, out, speed, start_timeout, wait_for_recorder, instance,
                           clock_offset, serve_at, nice, rt_priority)
     except (ValueError, BusError, LogLocked) as error:  # SecretsError is a ValueError
         raise fail(str(error)) from None
-    errors.print(result.summary, highlight=False, soft_wrap=True)  # one line, however long: logs are grepped
+    errors.print(result.summary, highlight=False, soft_wrap=True, markup=False)  # one line, however long: logs are grepped
     if result.code != 0:
         raise typer.Exit(result.code)
 
@@ -223,7 +225,8 @@ def up(
     roles = None
     if only:
         roles = {part.strip() for part in only.split(",") if part.strip()}
-        known = {"router", "recorder", "foxglove", "reference", "vehicle", "world", config.reference.name, *config.graph.vehicles}
+        known = {"router", "recorder", "foxglove", "bridge", "reference", "vehicle", "world", config.reference.name, *config.graph.vehicles,
+                 *(bridge_name(name) for name in config.mavlink_vehicles)}
         unknown = sorted(roles - known)
         if unknown:
             raise fail(f"--only: unknown role or vehicle {', '.join(unknown)} (known: {', '.join(sorted(known))})")
@@ -316,10 +319,14 @@ def up(
 
 def refuse_ros2_with_secrets(config: FleetConfig, secrets_dir: Optional[Path]) -> None:
     """``[ros2]`` under ``--secrets`` is refused: the access-control list covers fleet's keys, not ROS 2's, and ROS 2
-    reaches fleet through rmw_zenohd, which a secured run's clients do not connect to."""
+    reaches fleet through rmw_zenohd, which a secured run's clients do not connect to. So are MAVLink vehicles: their
+    bridges have no credentials yet."""
     if secrets_dir is not None and config.ros2 is not None:
         raise fail(f"--secrets {secrets_dir}: a run with [ros2] cannot be secured yet (the access-control list does not cover "
                    "ROS 2's keys); leave out --secrets or the [ros2] table")
+    if secrets_dir is not None and config.mavlink_vehicles:
+        raise fail(f"--secrets {secrets_dir}: a run with MAVLink vehicles ({', '.join(config.mavlink_vehicles)}) cannot be secured "
+                   "yet (their bridges have no credentials in the access-control list); leave out --secrets")
 
 
 def access_denials(log_dir: Path) -> dict[tuple[str, str, str], int]:
