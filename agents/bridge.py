@@ -37,6 +37,9 @@ from fleet.core.names import bridge_name
 MAVLINK_HEARTBEAT_PERIOD = 1.0  # s of wall time: our heartbeat to the autopilot
 LINK_REPORT_PERIOD = 1.0  # s of wall time
 STAND_DOWN_TIMEOUT = 10.0  # s of wall time to reach HOLD and disarmed at the end
+# s of wall time without the world's setpoint (it sends one at least every 0.1 s) after which the world is gone: HOLD.
+# Not the run's command timeout, which at speed 5 is 0.1 s of wall time: a busy machine's late tick would hold the rover
+SETPOINT_SILENCE = 0.5
 
 
 @dataclass
@@ -172,7 +175,7 @@ class BridgeAgent:
         """The setpoint to the autopilot, or fleet's failsafe: zero velocity then HOLD while the world stops the
         vehicle or its setpoints are late; GUIDED again when they are back."""
         now = self.clock.monotonic()
-        late = now - self.setpoint_at > self.config.run.command_timeout / self.speed
+        late = now - self.setpoint_at > SETPOINT_SILENCE
         fix = self.autopilot.fix
         if (late and math.isfinite(self.setpoint_at)) or self.stopped_by_world:
             if not self.held:
@@ -208,7 +211,7 @@ class BridgeAgent:
             self.housekeeping("arming")
             return stop.is_set() or bool(self.watch.ended())
 
-        self.autopilot.make_ready(self.mavlink.ready_timeout / self.speed, stop=waiting, streams=self.mavlink.stream_rate)
+        self.autopilot.make_ready(self.mavlink.ready_timeout, stop=waiting, streams=self.mavlink.stream_rate)
         fix = self.autopilot.fix
         if fix.ready:
             self.event("autopilot_ready", f"GUIDED and armed at ({fix.east:.2f}, {fix.north:.2f}) m, heading {fix.heading:.3f} rad")

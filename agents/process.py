@@ -93,22 +93,22 @@ class ProcessParts:
         ``open_bus(callbacks)`` opens a session on the run's transport, its
         subscribers' callbacks run as `callbacks` says (see :data:`ROLE_CALLBACKS`).
     plant : callable
-        ``plant(bus, ros2_node, clock, instance)``: what the world moves the vehicles with (ROS 2 robots through
-        its node, MAVLink vehicles through their bridges on its bus).
+        ``plant(bus, ros2_node, clock, instance, speed)``: what the world moves the vehicles with (ROS 2 robots
+        through its node, MAVLink vehicles through their bridges on its bus, at the run's speed).
     ros2_node : callable
         ``ros2_node(bus, wall_ns, name)``: the process's ROS 2 node on its bus (None without ``[ros2]``).
     open_log : callable
         ``open_log(path)``: the recorder's log writer at `path`.
     autopilot : callable
-        ``autopilot(vehicle, clock, tlog)``: a bridge's link to the autopilot of MAVLink vehicle `vehicle`,
-        its telemetry log at `tlog`.
+        ``autopilot(vehicle, clock, tlog, speed)``: a bridge's link to the autopilot of MAVLink vehicle
+        `vehicle`, its telemetry log at `tlog`, the autopilot's clock `speed` times the wall clock's.
     """
 
     open_bus: Callable[[str], Bus]
-    plant: Callable[[Bus, Node | None, Clock, int], Plant]
+    plant: Callable[[Bus, Node | None, Clock, int, float], Plant]
     ros2_node: Callable[[Bus, Callable[[], int], str], Node | None]
     open_log: Callable[[str | Path], LogWriter]
-    autopilot: Callable[[str, Clock, Path | None], Autopilot] | None = None
+    autopilot: Callable[[str, Clock, Path | None, float], Autopilot] | None = None
 
 
 def run_role(
@@ -166,7 +166,8 @@ def run_role(
         ros2 = parts.ros2_node(bus, clock.wall_ns, node_name)
         if role == "world":
             world_instance = new_instance() if instance is None else instance
-            stats = world.run(config, bus, clock, parts.plant(bus, ros2, clock, world_instance), stop, speed=speed, start_timeout=start_timeout,
+            plant = parts.plant(bus, ros2, clock, world_instance, speed)
+            stats = world.run(config, bus, clock, plant, stop, speed=speed, start_timeout=start_timeout,
                               wait_for_recorder=wait_for_recorder, instance=world_instance, ros2=ros2)
             summary = f"world: {stats.ticks} ticks, {stats.late_ticks} late, max lag {stats.max_lag * 1e3:.1f} ms, {stats.stopped_events} stops"
             if stats.never_reported:
@@ -202,7 +203,7 @@ def run_role(
             if parts.autopilot is None:
                 raise ValueError("a bridge needs an autopilot link (ProcessParts.autopilot)")
             name = str(vehicle_name)
-            link = parts.autopilot(name, clock, None if out is None else _tlog_beside(out, name))
+            link = parts.autopilot(name, clock, None if out is None else _tlog_beside(out, name), speed)
             outcome = bridge.BridgeAgent(config, name, bus, clock, link, instance, speed, wait_for_recorder, start_timeout).run(stop)
             return RoleResult(outcome.code, outcome.summary)
         if role == "reference":

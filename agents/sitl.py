@@ -52,14 +52,18 @@ def home_of(pose: tuple[float, float, float], origin: tuple[float, float, float]
     return lat, lon, alt, math.degrees(yaw_from_heading(pose[2])) % 360.0
 
 
-def plan(config: FleetConfig, ardurover: Path, defaults: Path, speedup: float, directory: Path) -> list[SitlPlan]:
-    """The SITL autopilots of `config`'s MAVLink vehicles; :class:`SitlError` for a vehicle SITL cannot be."""
+def plan(config: FleetConfig, ardurover: Path, defaults: list[Path], speedup: float, directory: Path) -> list[SitlPlan]:
+    """The SITL autopilots of `config`'s MAVLink vehicles, with the parameter files `defaults` (later ones win);
+    :class:`SitlError` for a vehicle SITL cannot be."""
     if config.mavlink is None or not config.mavlink_vehicles:
         raise SitlError("the config has no MAVLink vehicles (plant kind \"mavlink\") to run SITL for")
     if not ardurover.is_file() or not os.access(ardurover, os.X_OK):
         raise SitlError(f"--ardurover {ardurover}: not an executable file (ArduPilot's Rover SITL binary)")
-    if not defaults.is_file():
-        raise SitlError(f"--defaults {defaults}: no such file (ArduPilot's default Rover SITL parameters, rover.parm)")
+    for path in defaults:
+        if not path.is_file() or "," in str(path):
+            raise SitlError(f"--defaults {path}: no such file (SITL's parameter defaults, such as ArduPilot's rover.parm)")
+    if not defaults:
+        raise SitlError("no --defaults: SITL needs its parameter defaults (ArduPilot's rover.parm)")
     if not speedup > 0:
         raise SitlError(f"--speedup must be > 0, got {speedup:g}")
     plans = []
@@ -74,7 +78,8 @@ def plan(config: FleetConfig, ardurover: Path, defaults: Path, speedup: float, d
                             "(SITL instance I)")
         home = home_of(poses[name], config.mavlink.origin)
         folder = directory / name
-        argv = (str(ardurover.resolve()), "--model", "rover", "--speedup", f"{speedup:g}", "--defaults", str(defaults.resolve()),
+        parameters = ",".join(str(path.resolve()) for path in defaults)
+        argv = (str(ardurover.resolve()), "--model", "rover", "--speedup", f"{speedup:g}", "--defaults", parameters,
                 f"-I{instance}", "--sysid", str(plant.sysid), "-w", "--home", ",".join(f"{value:.9f}" for value in home))
         plans.append(SitlPlan(name, instance, port, plant.sysid, home, argv, folder))
     instances = [p.instance for p in plans]

@@ -53,10 +53,11 @@ class NeedsRobots(ValueError):
 
 
 def plant(config: FleetConfig, bus: Bus | None = None, ros2_node: Node | None = None, clock: Clock | None = None,
-          instance: int = 0) -> Plant:
+          instance: int = 0, speed: float = 1.0) -> Plant:
     """What moves the fleet's vehicles: unicycles within their actuator limits (the world's and the simulator's),
     the ROS 2 robots of ``plant.kind = "ros2"`` through the world's ROS 2 node, and the MAVLink vehicles of
-    ``plant.kind = "mavlink"`` through their bridges on the world's `bus` (a mixed fleet: each plant its own rows).
+    ``plant.kind = "mavlink"`` through their bridges on the world's `bus`, at the run's `speed` (a mixed fleet:
+    each plant its own rows).
 
     Raises :class:`NeedsRobots` when the config has robots or autopilots and no world's bus, node and clock are given.
     """
@@ -72,7 +73,7 @@ def plant(config: FleetConfig, bus: Bus | None = None, ros2_node: Node | None = 
     if robots:
         parts.append(_ros2_part(config, ros2_node, clock))  # type: ignore[arg-type]  # checked above
     if autopilots:
-        parts.append(_mavlink_part(config, bus, clock, instance))  # type: ignore[arg-type]  # checked above
+        parts.append(_mavlink_part(config, bus, clock, instance, speed))  # type: ignore[arg-type]  # checked above
     simulated = [i for i, vehicle in enumerate(config.vehicles) if vehicle.plant.kind == "unicycle"]
     if simulated:
         limits = config.actuator_limits
@@ -95,7 +96,7 @@ def _ros2_part(config: FleetConfig, ros2_node: Node, clock: Clock) -> tuple[list
     return driven, Ros2Robots(ros2_node, links, clock.monotonic)
 
 
-def _mavlink_part(config: FleetConfig, bus: Bus, clock: Clock, instance: int) -> tuple[list[int], Plant]:
+def _mavlink_part(config: FleetConfig, bus: Bus, clock: Clock, instance: int, speed: float) -> tuple[list[int], Plant]:
     from bus.link import Sender
     from bus.mavlink.rovers import MavlinkRovers, Rover
     from bus.messages import COMPID_WORLD, WORLD_SYSID
@@ -104,22 +105,30 @@ def _mavlink_part(config: FleetConfig, bus: Bus, clock: Clock, instance: int) ->
     rovers = [Rover(config.vehicles[i].name, bridge_name(config.vehicles[i].name), config.sysids[config.vehicles[i].name],
                     config.mavlink_plant(config.vehicles[i].name).stale_after) for i in driven]
     sender = Sender(WORLD_SYSID, COMPID_WORLD, clock.wall_ns(), instance)
-    return driven, MavlinkRovers(bus, config.run.name, rovers, clock, sender)
+    return driven, MavlinkRovers(bus, config.run.name, rovers, clock, sender, speed)
 
 
-def autopilot(config: FleetConfig, vehicle: str, clock: Clock, tlog: Path | None = None, signing_key: bytes | None = None) -> Autopilot:
+def autopilot(config: FleetConfig, vehicle: str, clock: Clock, tlog: Path | None = None, speed: float = 1.0) -> Autopilot:
     """The link to the autopilot of MAVLink vehicle `vehicle` (pymavlink), for its bridge; not yet connected.
 
-    Its waits run on `clock` (wall s); `tlog` is where its telemetry log goes. ValueError for a vehicle that is
-    not a MAVLink one.
+    Its waits run on `clock` (wall s), its timeouts in the autopilot's own time, which runs `speed` times the wall
+    clock's (the run's speed: SITL's --speedup); `tlog` is where its telemetry log goes. With
+    ``[mavlink].signing_keys`` it signs with the vehicle's key. ValueError for a vehicle that is not a MAVLink one
+    or a key that is missing.
     """
     from bus.mavlink.autopilot import Autopilot
 
     settings, mavlink = config.mavlink_plant(vehicle), config.mavlink
     if mavlink is None:  # the config's check makes sure it is there; for the type checker
         raise ValueError("plant kind \"mavlink\" needs a [mavlink] table")
+    signing_key = None
+    if mavlink.signing_keys is not None:
+        from fleet.deploy.secrets import signing_key as read_key
+
+        signing_key = read_key(Path(mavlink.signing_keys), vehicle)
     return Autopilot(settings.url, (settings.sysid, settings.compid), (mavlink.system_id, mavlink.component_id), mavlink.origin,
-                     clock.monotonic, link_timeout=mavlink.link_timeout, tlog=tlog, signing_key=signing_key, baud=settings.baud)
+                     clock.monotonic, link_timeout=mavlink.link_timeout, tlog=tlog, signing_key=signing_key, baud=settings.baud,
+                     speed=speed)
 
 
 def ros2_node(config: FleetConfig, bus: Bus, wall_ns: Callable[[], int], name: str) -> Node | None:

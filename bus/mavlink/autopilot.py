@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import struct
 import threading
 import time
@@ -137,22 +138,27 @@ class Autopilot:
     monotonic : callable
         The clock of every wait and age, s.
     link_timeout : float
-        s without the autopilot's heartbeat after which the link is lost.
+        s of the autopilot's time without its heartbeat after which the link is lost.
     tlog : Path, optional
         Where to write the telemetry log.
     signing_key : bytes, optional
         32 bytes: sign everything sent with MAVLink 2 signing (:meth:`install_signing` gives the autopilot the key).
     baud : int
         For a serial device.
+    speed : float
+        How much faster than the wall clock the autopilot's own clock runs (SITL's ``--speedup``; 1 for a real
+        one): `link_timeout` and :meth:`make_ready`'s timeout are in its seconds.
     """
 
     def __init__(self, url: str, target: tuple[int, int], source: tuple[int, int], origin: tuple[float, float, float],
                  monotonic: Callable[[], float], link_timeout: float = 3.0, tlog: Path | None = None, signing_key: bytes | None = None,
-                 baud: int = 57600) -> None:
+                 baud: int = 57600, speed: float = 1.0) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"a MAVLink 2 signing key is 32 bytes, got {len(signing_key)}")
         self.url, self.target, self.source, self.origin = url, target, source, origin
-        self._monotonic, self.link_timeout, self.baud = monotonic, link_timeout, baud
+        self._monotonic, self.link_timeout, self.baud, self.speed = monotonic, link_timeout, baud, speed
         self._events: deque[tuple[str, str]] = deque(maxlen=256)  # (what, detail), from the reader thread too
         self.tlog = Tlog(tlog) if tlog is not None else None
         self.signing_key = signing_key
@@ -172,6 +178,7 @@ class Autopilot:
         self._reconnect_at = -math.inf
         self._lost_once = False
         self._asked_at = -math.inf
+        self.signed = False  # the autopilot has our signing key: only signed messages are heard
 
     # ---- the link ---------------------------------------------------------------------------------------------
 
@@ -202,13 +209,18 @@ class Autopilot:
                                  f"within {timeout:g} s")
 
     def _connect(self) -> None:
+        # MAVLink 2 from the first packet, as ArduPilot speaks it: pymavlink otherwise starts in MAVLink 1 and, on the
+        # first MAVLink 2 byte it hears, replaces its codec (and with it the signing set up below); this is how
+        # pymavlink itself switches (its environment variable, in this process of one autopilot's bridge)
+        os.environ["MAVLINK20"] = "1"
         connection = mavutil.mavlink_connection(self.url, baud=self.baud, source_system=self.source[0], source_component=self.source[1],
                                                 retries=0, dialect="ardupilotmega", autoreconnect=False)
         # a closed TCP peer: pymavlink prints and, without autoreconnect, would read an empty socket forever
         connection.handle_eof = connection.handle_disconnect = self._mark_broken
         connection.message_hooks.append(self._log_incoming)
         if self.signing_key is not None:
-            connection.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=lambda conn, msg_id: False)
+            # what it sends unsigned is heard until it has our key (from then on it signs, and only signed is heard)
+            connection.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=lambda conn, msg_id: not self.signed)
         connection.target_system, connection.target_component = self.target
         self._connection, self._broken = connection, False
 
@@ -313,7 +325,7 @@ class Autopilot:
 
     def check_link(self) -> bool:
         """Whether the link is up: a heartbeat within `link_timeout` (an event says when it changes)."""
-        if self.link_up and self._monotonic() - self.heartbeat_at > self.link_timeout:
+        if self.link_up and (self._monotonic() - self.heartbeat_at) * self.speed > self.link_timeout:
             self.link_up = False
             self._lost_once = True
             self._on_event("autopilot_lost", f"no heartbeat for {self.link_timeout:g} s from {self.url}")
@@ -331,12 +343,14 @@ class Autopilot:
 
     # ---- what we send -----------------------------------------------------------------------------------------
 
-    def _send(self, message: Any) -> None:
+    def _send(self, build: Callable[[Any], Any]) -> None:
+        """Send the message `build` makes from the connection's own codec (``lambda mav: mav.heartbeat_encode(...)``)."""
         connection = self._connection
         if connection is None:
             return
         with self._send_lock:
             try:
+                message = build(connection.mav)
                 connection.mav.send(message)
             except OSError:
                 self._broken = True
@@ -347,12 +361,12 @@ class Autopilot:
 
     def _command(self, command: int, *params: float) -> None:
         values = list(params) + [0.0] * (7 - len(params))
-        self._send(mavlink.MAVLink_command_long_message(self.target[0], self.target[1], command, 0, *values))
+        self._send(lambda mav: mav.command_long_encode(self.target[0], self.target[1], command, 0, *values))
 
     def heartbeat(self) -> None:
         """Our heartbeat: a companion computer's (MAV_TYPE_ONBOARD_CONTROLLER), once a second."""
-        self._send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                     mavlink.MAV_STATE_ACTIVE, 3))
+        self._send(lambda mav: mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    mavlink.MAV_STATE_ACTIVE))
 
     def request_streams(self, rate_hz: float) -> None:
         """Ask for GLOBAL_POSITION_INT and ATTITUDE at `rate_hz` of the autopilot's time (SERIAL0 streams neither
@@ -364,9 +378,10 @@ class Autopilot:
     def make_ready(self, timeout: float, stop: Callable[[], bool] = lambda: False, streams: float = 10.0) -> None:
         """Put it in GUIDED and arm it: ask once every :data:`READY_RETRY` s, GUIDED first, until it is both.
 
-        Raises :class:`AutopilotError` after `timeout` s, saying which step it refused and the autopilot's reason.
+        Raises :class:`AutopilotError` after `timeout` s of the autopilot's time, saying which step it refused and
+        the autopilot's reason.
         """
-        deadline = self._monotonic() + timeout
+        deadline = self._monotonic() + timeout / self.speed
         while not stop():
             fix = self.fix
             if fix.ready:
@@ -397,14 +412,14 @@ class Autopilot:
         command = mavlink.MAV_CMD_DO_SET_MODE if step == "GUIDED" else mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         result = self.acks.get(command)
         ack = f" (acknowledged {mavlink.enums['MAV_RESULT'][result].name})" if result is not None and result in mavlink.enums["MAV_RESULT"] else ""
-        return (f"sysid {self.target[0]} at {self.url} refused {step} within {timeout:g} s, in {fix.mode or 'no mode'}, "
+        return (f"sysid {self.target[0]} at {self.url} refused {step} within {timeout:g} s of its time, in {fix.mode or 'no mode'}, "
                 f"{'armed' if fix.armed else 'disarmed'}{ack}{why}")
 
     def send_velocity(self, v: float, omega: float) -> None:
         """Drive at `v` m/s forward and `omega` rad/s counterclockwise (a body-frame setpoint; GUID_TIMEOUT stops a
         rover whose setpoints stop)."""
         time_boot_ms = int(self.fix.autopilot_ms) & 0xFFFFFFFF
-        self._send(mavlink.MAVLink_set_position_target_local_ned_message(
+        self._send(lambda mav: mav.set_position_target_local_ned_encode(
             time_boot_ms, self.target[0], self.target[1], mavlink.MAV_FRAME_BODY_NED, VELOCITY_AND_YAW_RATE,
             0.0, 0.0, 0.0, float(v), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -float(omega)))
 
@@ -436,13 +451,28 @@ class Autopilot:
             time.sleep(0.05)
         return False
 
-    def install_signing(self) -> None:
-        """Give the autopilot our signing key (SETUP_SIGNING; it must be disarmed): from then on it refuses unsigned
-        commands on every link but a trusted one (SITL's SERIAL0)."""
+    def install_signing(self, timeout: float = 10.0) -> None:
+        """Give the autopilot our signing key (SETUP_SIGNING, which ArduPilot takes only disarmed: an armed one is
+        disarmed first, within `timeout` s): from then on it refuses unsigned commands on every link but a trusted
+        one (SITL's SERIAL0, a USB port)."""
         if self.signing_key is None:
             raise ValueError("no signing key to install")
         connection = self._connection
         if connection is None:
             raise AutopilotError(f"the autopilot at {self.url} is not connected")
+        deadline = self._monotonic() + timeout
+        asked_at = -math.inf
+        while self.fix.armed:
+            now = self._monotonic()
+            if now >= deadline:
+                raise AutopilotError(f"sysid {self.target[0]} at {self.url} stayed armed for {timeout:g} s: its signing key is "
+                                     "installed only disarmed")
+            if now - asked_at >= READY_RETRY:
+                asked_at = now
+                self.send_velocity(0.0, 0.0)
+                self.disarm()
+            time.sleep(0.05)
         timestamp = int((time.time() - 1420070400) * 1e5)  # 10 µs units since 2015, as MAVLink 2 signing counts
-        self._send(mavlink.MAVLink_setup_signing_message(self.target[0], self.target[1], list(self.signing_key), timestamp))
+        key = self.signing_key
+        self._send(lambda mav: mav.setup_signing_encode(self.target[0], self.target[1], key, timestamp))
+        self.signed = True

@@ -3,8 +3,14 @@
 Each MAVLink vehicle has a bridge process (``agents.bridge``) that holds its autopilot's link. The world's
 plant talks to the bridges over the run's bus: each step it publishes a vehicle's setpoint (when it changed,
 and at least every :data:`RESEND_PERIOD` s, so that the bridge knows the world is there) and returns the pose
-and velocities the bridge last reported. A vehicle is heard while its bridge's reports are fresh and its
-autopilot is armed in GUIDED: the world starts its clock once every one is.
+the bridge last reported, carried forward to now along the velocities it reported with it. An autopilot
+reports its position at its own rate (25 Hz of its time, with gaps), the world samples at its control rate:
+unextrapolated, a pose would be 0 to 80 ms old, a different age each sample, and at 2.4 m/s a leader would
+seem to jump back and forth by a tenth of a metre along its path (its followers' setpoints with it).
+
+A vehicle is heard while its bridge's reports are fresh, once its
+autopilot has been armed in GUIDED: the world starts its clock when every one is (a rover that fleet's own
+failsafe then puts in HOLD is still heard: its pose is current).
 """
 
 from __future__ import annotations
@@ -21,9 +27,11 @@ from bus.base import Bus
 from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import AutopilotState
+from fleet.core.kinematics import integrate_unicycle
 from fleet.core.plant import Array, Plant, PlantState
 
 RESEND_PERIOD = 0.1  # s of wall time: a held setpoint is sent again this often
+MAX_EXTRAPOLATION = 0.25  # s of the run's time: a report is carried forward at most this far (then it is stale)
 STOP_REPEATS = 3  # zero velocity sent this many times at the end: a sample can be lost
 
 
@@ -50,12 +58,15 @@ class Rover:
 
 
 class MavlinkRovers(Plant):
-    """The MAVLink vehicles of run `run` behind their bridges on `bus`, for the world `sender` (its header)."""
+    """The MAVLink vehicles of run `run` behind their bridges on `bus`, for the world `sender` (its header), at
+    the run's `speed` (simulated s per wall s: the autopilots' too, SITL's --speedup)."""
 
     remote = True
 
-    def __init__(self, bus: Bus, run: str, rovers: Sequence[Rover], clock: Clock, sender: Sender) -> None:
-        self.rovers, self._clock = tuple(rovers), clock
+    def __init__(self, bus: Bus, run: str, rovers: Sequence[Rover], clock: Clock, sender: Sender, speed: float = 1.0) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.rovers, self._clock, self.speed = tuple(rovers), clock, speed
         n = len(self.rovers)
         self._lock = threading.Lock()
         self._pose = np.full((n, 3), np.nan)
@@ -78,7 +89,7 @@ class MavlinkRovers(Plant):
                 if isinstance(message, AutopilotState):
                     self._pose[index] = (message.x, message.y, message.theta)
                     self._velocity[index] = (message.v, message.omega)
-                    self._ready[index] = message.ready
+                    self._ready[index] |= message.ready
                     self._heard_at[index] = self._clock.monotonic()
 
         return on_state
@@ -97,9 +108,15 @@ class MavlinkRovers(Plant):
         return PlantState(self.measure(state), self.moving(state, command))
 
     def measure(self, state: PlantState) -> Array:
+        """Each vehicle's last reported pose, carried forward by its age (at most :data:`MAX_EXTRAPOLATION` s of the
+        run's time) with the velocities reported with it; where none came yet, `state`'s."""
+        now = self._clock.monotonic()
         with self._lock:
             known = np.isfinite(self._pose[:, 0])
-            return np.where(known[:, None], self._pose, state.pose)
+            age = np.clip((now - np.where(known, self._heard_at, now)) * self.speed, 0.0, MAX_EXTRAPOLATION)
+            carried = integrate_unicycle(np.where(known[:, None], self._pose, 0.0), self._velocity[:, 0] * age,
+                                         self._velocity[:, 1] * age, 1.0)  # v·age over a unit step: the arc of `age` s
+            return np.where(known[:, None], carried, state.pose)
 
     def moving(self, state: PlantState, command: Array) -> Array:
         with self._lock:

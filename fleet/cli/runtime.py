@@ -184,6 +184,7 @@ def up(
     for endpoint in connect:
         check_endpoint("--connect", endpoint)
     refuse_ros2_with_secrets(config, secrets_dir)
+    check_signing_keys(config)
     if config.ros2_robots and speed != 1.0:
         raise fail(f"--speed {speed:g}: {', '.join(config.ros2_robots)} are ROS 2 robots (plant kind \"ros2\"), which move in "
                    "real time; run with --speed 1")
@@ -327,6 +328,19 @@ def refuse_ros2_with_secrets(config: FleetConfig, secrets_dir: Optional[Path]) -
     if secrets_dir is not None and config.mavlink_vehicles:
         raise fail(f"--secrets {secrets_dir}: a run with MAVLink vehicles ({', '.join(config.mavlink_vehicles)}) cannot be secured "
                    "yet (their bridges have no credentials in the access-control list); leave out --secrets")
+
+
+def check_signing_keys(config: FleetConfig) -> None:
+    """Every MAVLink vehicle's signing key is there and readable (``[mavlink].signing_keys``), before anything starts."""
+    if config.mavlink is None or config.mavlink.signing_keys is None:
+        return
+    from fleet.deploy.secrets import SecretsError, signing_key
+
+    for name in config.mavlink_vehicles:
+        try:
+            signing_key(Path(config.mavlink.signing_keys), name)
+        except SecretsError as error:
+            raise fail(f"mavlink.signing_keys: {error}") from None
 
 
 def access_denials(log_dir: Path) -> dict[tuple[str, str, str], int]:

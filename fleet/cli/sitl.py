@@ -18,7 +18,7 @@ app = typer.Typer()
 def sitl(
     config_path: Path = typer.Argument(..., metavar="CONFIG", help="Fleet config (TOML) with MAVLink vehicles (plant kind \"mavlink\")."),
     ardurover: Path = typer.Option(..., "--ardurover", help="ArduPilot's Rover SITL binary (it is not part of fleet)."),
-    defaults: Optional[Path] = typer.Option(None, "--defaults", help="SITL's parameter defaults (default: rover.parm beside --ardurover)."),
+    defaults: list[Path] = typer.Option([], "--defaults", help="SITL's parameter defaults, repeatable, later ones win (default: rover.parm beside --ardurover)."),
     speedup: float = typer.Option(1.0, "--speedup", parser=positive, help="SITL and the run go this many times faster than the wall clock."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="The run's MCAP log (as fleet up's; each bridge's .tlog beside it)."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Simulated seconds (default: run.duration)."),
@@ -31,7 +31,7 @@ def sitl(
     from agents import sitl as sitl_processes
 
     config = read_config_file(config_path)
-    defaults = defaults if defaults is not None else ardurover.parent / "rover.parm"
+    defaults = defaults or [ardurover.parent / "rover.parm"]
     folder = sitl_dir if sitl_dir is not None else (out.parent if out is not None else Path("runs")) / "sitl"
     try:
         plans = sitl_processes.plan(config, ardurover, defaults, speedup, folder.absolute())

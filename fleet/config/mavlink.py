@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import re
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Optional
 
 from pydantic import Field, field_validator
 
-from fleet.config.fields import Finite, Flag, Integer, Positive, Strict
+from fleet.config.fields import Finite, Integer, Positive, Strict
 from fleet.core.geodesy import check_origin
 
 # pymavlink's connection strings for a companion computer: TCP to a SITL or a telemetry server, UDP in or out,
@@ -30,7 +30,9 @@ class MavlinkConfig(Strict):
     ready_timeout: Positive = 120.0  # s of the autopilot's time to be in GUIDED and armed (SITL's EKF takes about 44 s)
     link_timeout: Positive = 3.0  # s of the autopilot's time without its heartbeat: the link is lost
     stream_rate: Positive = 25.0  # Hz of the autopilot's time: position and attitude asked for at this rate (above the control rate)
-    signing: Flag = False  # MAVLink 2 signing with the keys of fleet secrets --mavlink (docs/mavlink.md)
+    # a folder of MAVLink 2 signing keys, NAME.key for each vehicle (fleet secrets writes them to OUT/mavlink/): each
+    # bridge installs its vehicle's key and signs what it sends; None: unsigned (docs/mavlink.md)
+    signing_keys: Optional[str] = None
 
     @field_validator("origin")
     @classmethod
