@@ -239,7 +239,9 @@ class BridgeAgent:
             self.clock.sleep(max(0.0, next_at - self.clock.monotonic()))
         stood_down = self.autopilot.stand_down(STAND_DOWN_TIMEOUT)
         fix = self.autopilot.fix
-        self.event("autopilot_stood_down" if stood_down else "autopilot_not_stood_down", f"{fix.mode}, {'armed' if fix.armed else 'disarmed'}")
+        state = f"{fix.mode}, {'armed' if fix.armed else 'disarmed'}"
+        self.event("autopilot_stood_down" if stood_down else "autopilot_not_stood_down",
+                   state if self.autopilot.link_up else f"its link is lost; last heard {state}")
         self.heart.beat(self.t, FINISHED, self.bus.subscriptions)
         self.autopilot.close()
         counts = self.autopilot.counts

@@ -190,6 +190,8 @@ def test_a_killed_bridge_leaves_its_rover_to_stop_by_its_own_guided_timeout(tmp_
             observer = _observer(SHARED_INSTANCE)
             moving = []
             assert wait_for(lambda: (s := _speed(observer)) is not None and s[1] > 1.5 and not moving.append(s), 120), "never drove"
+            # 15 s of its time on, it circles steadily at the reference's 2.4 m/s: the setpoint it is left with
+            assert wait_for(lambda: (s := _speed(observer)) is not None and s[0] > moving[0][0] + 15_000, 60)
             bridges = [pid for pid, line in command_lines_mentioning(run_marker(out)).items() if " agent bridge " in line]
             assert len(bridges) == 1
             os.kill(bridges[0], signal.SIGKILL)
@@ -205,7 +207,7 @@ def test_a_killed_bridge_leaves_its_rover_to_stop_by_its_own_guided_timeout(tmp_
         stopped = next(ms for ms, speed in samples if speed <= 0.05)
         still_driving = [speed for ms, speed in samples if ms - killed_at[0] < 2500]
         # it went on at speed for GUID_TIMEOUT (3 s of its time: no new setpoint), then stopped by itself
-        assert min(still_driving) > 1.0, samples[:40]
+        assert min(still_driving) > 2.0, samples[:40]
         assert 3.0 < (stopped - killed_at[0]) / 1e3 < 10.0, (killed_at, stopped)
     finally:
         # leave the shared rover as a run leaves it: HOLD and disarmed
@@ -249,7 +251,9 @@ def test_a_killed_autopilot_is_reported_by_its_bridge_and_its_followers_fail_saf
     assert any(e.what == "mode_stop" for e in own)
     _, v2 = load_run(out).formation_error("v2")
     assert v2[-1] < 0.05  # the simulated vehicle that does not follow the rover ran on to the end
-    assert process.returncode in (0, 1), text
+    # the run goes on to its end without the rover, as without any lost vehicle; its bridge says it could not stand it down
+    assert process.returncode == 0, text
+    assert bridge[-1].what == "autopilot_not_stood_down", [(e.what, e.detail) for e in bridge]
 
 
 def test_a_rover_that_refuses_to_arm_is_named_with_its_reason_and_nothing_runs(tmp_path: Path) -> None:

@@ -436,7 +436,7 @@ class Autopilot:
         deadline = self._monotonic() + timeout
         self.send_velocity(0.0, 0.0)
         asked_at = -math.inf
-        while self._monotonic() < deadline:
+        while self._monotonic() < deadline and self.check_link():  # a lost autopilot is not waited for
             fix = self.fix
             if fix.custom_mode == HOLD and not fix.armed:
                 return True
