@@ -245,3 +245,21 @@ def test_an_autopilot_that_is_not_an_ardupilot_rover_is_refused_naming_what_it_i
     with pytest.raises(AutopilotError, match="cannot reach the autopilot at tcp:127.0.0.1:9"):
         silent.open(timeout=0.5)
     silent.close()
+
+
+def test_a_compose_file_runs_a_bridge_per_mavlink_vehicle_and_is_refused_with_secrets(tmp_path: Path) -> None:
+    import yaml
+
+    runner = CliRunner()
+    config = ROOT / "configs" / "triangle_sitl.toml"
+    result = runner.invoke(app, ["compose", str(config)])
+    assert result.exit_code == 0, result.output
+    services = yaml.safe_load(result.output)["services"]
+    assert [name for name in services if name.startswith("bridge-")] == ["bridge-v1", "bridge-v2", "bridge-v3"]
+    bridge = services["bridge-v2"]["command"]
+    assert bridge[:3] == ["fleet", "agent", "bridge"] and bridge[bridge.index("--vehicle") + 1] == "v2" and "--wait-for-recorder" in bridge
+    world = services["world"]["command"]
+    assert float(world[world.index("--start-timeout") + 1]) == 30.0 + 120.0  # and for the rovers' arming
+    (tmp_path / "router.json5").write_text("{}")
+    result = runner.invoke(app, ["compose", str(config), "--secrets", str(tmp_path)])
+    assert result.exit_code == 2 and result.output.count("\n") == 1 and "bridges have no credentials" in result.output

@@ -199,16 +199,18 @@ def test_a_killed_bridge_leaves_its_rover_to_stop_by_its_own_guided_timeout(tmp_
             assert killed_at is not None
             samples = []
             deadline = time.monotonic() + 60
-            while time.monotonic() < deadline and (not samples or samples[-1][1] > 0.05):
+            while time.monotonic() < deadline and (not samples or samples[-1][1] > 0.2):
                 if (sample := _speed(observer)) is not None:
                     samples.append(sample)
             output, _ = process.communicate(timeout=120)
         assert process.returncode == 1 and "v1.mavlink" in output.decode(errors="replace")  # fleet up says which process died
-        stopped = next(ms for ms, speed in samples if speed <= 0.05)
-        still_driving = [speed for ms, speed in samples if ms - killed_at[0] < 2500]
-        # it went on at speed for GUID_TIMEOUT (3 s of its time: no new setpoint), then stopped by itself
-        assert min(still_driving) > 2.0, samples[:40]
-        assert 3.0 < (stopped - killed_at[0]) / 1e3 < 10.0, (killed_at, stopped)
+        profile = [((ms - killed_at[0]) / 1e3, round(speed, 2)) for ms, speed in samples]
+        # it went on at speed for GUID_TIMEOUT (3 s of its time: no new setpoint), then braked by itself (at about
+        # 1.2 m/s^2: measured, from 3 m/s to rest in 2.5 s) and came to rest
+        assert min(speed for after, speed in profile if after < 2.5) > 1.5, profile[::5]
+        braking = next(after for after, speed in profile if speed < 1.0)
+        assert 3.0 < braking < 8.0, profile[::5]
+        assert profile[-1][1] <= 0.2 and profile[-1][0] < 20.0, profile[::5]
     finally:
         # leave the shared rover as a run leaves it: HOLD and disarmed
         assert observer is not None

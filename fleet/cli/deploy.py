@@ -66,7 +66,10 @@ def compose(
     config = read_config_file(config_path)
     if secrets_dir is not None and not (secrets_dir / "router.json5").exists():
         raise fail(f"--secrets {secrets_dir}: no router.json5 (make it with fleet secrets CONFIG --hub tcp/router:7447 --out DIR)")
-    text = compose_yaml(config, config_path, secrets_dir.resolve() if secrets_dir is not None else None)
+    try:
+        text = compose_yaml(config, config_path, secrets_dir.resolve() if secrets_dir is not None else None)
+    except ValueError as error:
+        raise fail(f"--secrets {secrets_dir}: {error}") from None
     if out is None:
         typer.echo(text, nl=False)
     else:

@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 
 from fleet.config import FleetConfig
+from fleet.core.names import bridge_name
 
 IMAGE = "fleet:latest"
 ROUTER_PORT = 7447
@@ -38,12 +39,16 @@ def _secret_files(secrets: Path, process: str) -> list[str]:
 
 
 def compose_services(config: FleetConfig, config_path: Path, secrets: Path | None = None) -> dict[str, dict[str, Any]]:
-    """The services, in start order: router, recorder, reference, one per vehicle, world.
+    """The services, in start order: router, recorder, a bridge per MAVLink vehicle, reference, one per vehicle, world.
 
     With `secrets` (a ``fleet secrets`` folder made for the hub ``tcp/router:7447``
     or ``tls/router:7447``), each service gets only its own files, as compose
-    secrets, and connects with them.
+    secrets, and connects with them (not with MAVLink vehicles: their bridges have
+    no credentials; ValueError).
     """
+    if secrets is not None and config.mavlink_vehicles:
+        raise ValueError(f"{', '.join(config.mavlink_vehicles)} are MAVLink vehicles, whose bridges have no credentials yet: "
+                         "a compose file with --secrets cannot run them")
     config_in_image = f"/app/{Path(config_path).as_posix()}"
     agent = ["--secrets", SECRETS_IN_CONTAINER] if secrets is not None else ["--mode", "client", "--hub", f"tcp/router:{ROUTER_PORT}"]
     services: dict[str, dict[str, Any]] = {}
@@ -62,12 +67,19 @@ def compose_services(config: FleetConfig, config_path: Path, secrets: Path | Non
             ports=[f"{ROUTER_PORT}:{ROUTER_PORT}"])
     service("recorder", "recorder", ["fleet", "agent", "recorder", config_in_image, "--out", "/data/run.mcap", *agent],
             volumes=["./data:/data"], depends_on=["router"])
+    for name in config.mavlink_vehicles:  # each needs its autopilot's url reachable from its container
+        service(f"bridge-{name}", bridge_name(name), ["fleet", "agent", "bridge", config_in_image, "--vehicle", name, "--out",
+                                                      "/data/run.mcap", "--wait-for-recorder", *agent],
+                volumes=["./data:/data"], depends_on=["router"])
     service("reference", config.reference.name, ["fleet", "agent", "reference", config_in_image, *agent], depends_on=["router"])
     for name in config.graph.vehicles:
         # vehicle names are [A-Za-z0-9_.-], which compose accepts as they are: no two can collide
         service(f"vehicle-{name}", name, ["fleet", "agent", "vehicle", config_in_image, "--vehicle", name, *agent],
                 depends_on=["router"])
-    service("world", "world", ["fleet", "agent", "world", config_in_image, "--wait-for-recorder", *agent], depends_on=["router"])
+    world = ["fleet", "agent", "world", config_in_image, "--wait-for-recorder", *agent]
+    if config.mavlink is not None and config.mavlink_vehicles:  # and for every rover to be armed in GUIDED
+        world += ["--start-timeout", f"{30.0 + config.mavlink.ready_timeout:g}"]
+    service("world", "world", world, depends_on=["router"])
     return services
 
 
