@@ -10,12 +10,11 @@ SITL is a test peer, not part of fleet: its binary is the user's (``--ardurover`
 
 from __future__ import annotations
 
-import ctypes
 import math
 import os
-import signal
 import socket
 import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +24,6 @@ from fleet.core.geodesy import geodetic_from_enu, yaw_from_heading
 SITL_BASE_PORT = 5760  # SERIAL0 of instance I: 5760 + 10·I
 SITL_PORT_STEP = 10
 STOP_GRACE = 5.0  # s an autopilot gets to exit after SIGTERM
-PR_SET_PDEATHSIG = 1
 
 
 class SitlError(ValueError):
@@ -95,8 +93,10 @@ def port_taken(port: int) -> bool:
         return probe.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec (this process has no threads yet)
-    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+# the autopilot dies with the process that started it: a small Python sets its parent-death signal, which outlives
+# exec, and becomes SITL (no preexec_fn: the starting process may have threads, a test's or Zenoh's)
+_DIE_WITH_PARENT = ("import ctypes, os, signal, sys; ctypes.CDLL(None).prctl(1, signal.SIGTERM); "
+                    "os.execv(sys.argv[1], sys.argv[1:])")
 
 
 def start(plans: list[SitlPlan]) -> list[subprocess.Popen[bytes]]:
@@ -112,8 +112,8 @@ def start(plans: list[SitlPlan]) -> list[subprocess.Popen[bytes]]:
         for p in plans:
             p.directory.mkdir(parents=True, exist_ok=True)
             with open(p.directory / "sitl.log", "wb") as log:
-                started.append(subprocess.Popen(p.argv, cwd=p.directory, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                                preexec_fn=_die_with_parent))
+                started.append(subprocess.Popen([sys.executable, "-c", _DIE_WITH_PARENT, *p.argv], cwd=p.directory, stdout=log,
+                                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
     except OSError as error:
         stop(started)
         raise SitlError(f"cannot start SITL: {error}") from None

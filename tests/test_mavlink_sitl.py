@@ -30,7 +30,7 @@ from fleet.deploy.generate import dump_toml
 from fleet.log.reader import LogReader
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEEDUP = 5.0
+SPEEDUP = 4.0  # at 5, the run's command timeout (0.5 s) is 0.1 s of wall time, which a loaded machine can miss
 SHARED_INSTANCE = 3  # the shared rover: SERIAL0 on 5790, SERIAL1 on 5792
 KILLED_INSTANCE = 4
 REFUSING_INSTANCE = 5
@@ -219,9 +219,9 @@ def test_a_killed_bridge_leaves_its_rover_to_stop_by_its_own_guided_timeout(tmp_
         observer.close()
 
 
-def _sitl_argv(path: Path, out: Path, *extra: str) -> list[str]:
+def _sitl_argv(path: Path, out: Path, *extra: str, speedup: float = SPEEDUP) -> list[str]:
     assert ARDUROVER is not None
-    return fleet_argv("sitl", str(path), "--ardurover", str(ARDUROVER), "--speedup", str(SPEEDUP), "--out", str(out), *extra)
+    return fleet_argv("sitl", str(path), "--ardurover", str(ARDUROVER), "--speedup", str(speedup), "--out", str(out), *extra)
 
 
 def test_a_killed_autopilot_is_reported_by_its_bridge_and_its_followers_fail_safe(tmp_path: Path) -> None:
@@ -262,7 +262,7 @@ def test_a_rover_that_refuses_to_arm_is_named_with_its_reason_and_nothing_runs(t
     refuse = tmp_path / "refuse.parm"
     refuse.write_text("BATT_ARM_VOLT 100\n")  # SITL's battery gives 12.6 V: "below minimum arming voltage"
     data = _one_rover(REFUSING_INSTANCE, 30.0)
-    data["mavlink"]["ready_timeout"] = 60.0  # s of its time: 12 s of wall time at SPEEDUP
+    data["mavlink"]["ready_timeout"] = 60.0  # s of its time: 15 s of wall time at SPEEDUP
     out = tmp_path / "refused.mcap"
     assert ARDUROVER is not None
     argv = _sitl_argv(_write(tmp_path, data, "refused"), out, "--defaults", str(ARDUROVER.parent / "rover.parm"), "--defaults", str(refuse))
@@ -280,7 +280,7 @@ def test_a_rover_that_refuses_to_arm_is_named_with_its_reason_and_nothing_runs(t
 
 def test_the_triangle_of_three_sitl_rovers_ends_in_formation_and_replays(tmp_path: Path) -> None:
     out = tmp_path / "triangle.mcap"
-    argv = _sitl_argv(ROOT / "configs" / "triangle_sitl.toml", out, "-q")
+    argv = _sitl_argv(ROOT / "configs" / "triangle_sitl.toml", out, "-q", speedup=3.0)  # twelve processes and three SITLs on the cores
     with launched(argv, run_marker(out)) as process:
         output, _ = process.communicate(timeout=300)
     assert process.returncode == 0, output.decode(errors="replace")

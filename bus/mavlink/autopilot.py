@@ -179,6 +179,7 @@ class Autopilot:
         self._lost_once = False
         self._asked_at = -math.inf
         self.signed = False  # the autopilot has our signing key: only signed messages are heard
+        self._said_at: dict[str, float] = {}  # each text it said, when it last said it
 
     # ---- the link ---------------------------------------------------------------------------------------------
 
@@ -297,6 +298,7 @@ class Autopilot:
             text = text.strip("\0 ")
             repeated = text in self.statustexts  # the arming loop hears the same refusal every second: said once
             self.statustexts = (self.statustexts + [text])[-20:]
+            self._said_at[text] = self._monotonic()
             if message.severity <= mavlink.MAV_SEVERITY_WARNING and not repeated:
                 self._on_event("autopilot_warning", text)
 
@@ -407,8 +409,13 @@ class Autopilot:
 
     def _refusal(self, fix: AutopilotFix, timeout: float) -> str:
         step = "GUIDED" if fix.custom_mode != GUIDED else ("arming" if not fix.armed else "a position (GLOBAL_POSITION_INT)")
-        reasons = [text for text in self.statustexts if text.lower().startswith(("prearm", "arm", "mode", "guided", "ekf", "gps"))]
-        why = f": it said \"{reasons[-1]}\"" if reasons else (f": its last words \"{self.statustexts[-1]}\"" if self.statustexts else "")
+        # the reasons it gave at its last tries (it checks several things each), once each, oldest first
+        prefixes = ("flight mode", "mode") if step == "GUIDED" else ("prearm:", "arm:")
+        lately = self._monotonic() - 3 * READY_RETRY
+        heard = sorted((said, text) for text, said in self._said_at.items() if said >= lately and text.lower().startswith(prefixes))
+        reasons = [text for _said, text in heard]
+        why = (": it said " + "; ".join(f'"{text}"' for text in reasons) if reasons
+               else (f": its last words \"{self.statustexts[-1]}\"" if self.statustexts else ""))
         command = mavlink.MAV_CMD_DO_SET_MODE if step == "GUIDED" else mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         result = self.acks.get(command)
         ack = f" (acknowledged {mavlink.enums['MAV_RESULT'][result].name})" if result is not None and result in mavlink.enums["MAV_RESULT"] else ""
