@@ -163,7 +163,8 @@ def run_role(
     run = config.run.name
     with parts.open_bus(ROLE_CALLBACKS.get(role, "thread")) as bus:
         node_name = {"world": "world", "vehicle": str(vehicle_name), "reference": config.reference.name}.get(role, role)
-        ros2 = parts.ros2_node(bus, clock.wall_ns, node_name)
+        # a bridge is no ROS 2 node: its vehicle's process is (and several bridges would share one name)
+        ros2 = parts.ros2_node(bus, clock.wall_ns, node_name) if role != "bridge" else None
         if role == "world":
             world_instance = new_instance() if instance is None else instance
             plant = parts.plant(bus, ros2, clock, world_instance, speed)

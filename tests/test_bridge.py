@@ -4,6 +4,7 @@ failsafes map onto the autopilot's, and how it ends. The real autopilot is tests
 from __future__ import annotations
 
 import math
+import signal
 from dataclasses import dataclass, field, replace
 
 import pytest
@@ -183,3 +184,27 @@ def test_a_bridge_ends_with_the_run_standing_its_rover_down_and_a_refusal_is_one
     assert math.isinf(bridge.setpoint_at)  # never driven
     with pytest.raises(ValueError, match="not a MAVLink vehicle"):
         BridgeAgent(parse_config(config_dict("triangle_sitl")), "r", MemoryBus(), ManualClock(), refusing, INSTANCE)  # type: ignore[arg-type]
+
+
+def test_a_bridge_process_is_no_ros2_node_and_says_its_autopilots_refusal_as_its_result() -> None:
+    from agents.process import ProcessParts, run_role
+
+    data = config_dict("triangle_sitl")
+    data["ros2"] = {"domain_id": 3}
+    config = parse_config(data)
+    nodes: list[str] = []
+    refusing = StandInAutopilot(refuse="sysid 1 at tcp:127.0.0.1:5760 refused GUIDED within 120 s of its time")
+    parts = ProcessParts(open_bus=lambda callbacks: MemoryBus(), plant=lambda *args: None,  # type: ignore[arg-type,return-value]
+                         ros2_node=lambda bus, wall_ns, name: nodes.append(name),  # type: ignore[func-returns-value]
+                         open_log=lambda path: None,  # type: ignore[arg-type,return-value]
+                         autopilot=lambda vehicle, clock, tlog, speed: refusing)  # type: ignore[arg-type,return-value]
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    try:  # a process's role installs its stop on SIGINT and SIGTERM: pytest's own are put back
+        result = run_role("bridge", config, parts, "v1", out="run.mcap", instance=INSTANCE)
+    finally:
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
+    assert result.code == 1 and result.summary == "bridge v1: sysid 1 at tcp:127.0.0.1:5760 refused GUIDED within 120 s of its time"
+    assert nodes == []  # its vehicle's process is the ROS 2 node; three bridges would be three nodes named "bridge"
+    with pytest.raises(ValueError, match="--vehicle must name a MAVLink vehicle"):
+        run_role("bridge", config, parts, "r", instance=INSTANCE)
