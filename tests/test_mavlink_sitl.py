@@ -273,7 +273,8 @@ def test_a_rover_that_refuses_to_arm_is_named_with_its_reason_and_nothing_runs(t
     assert f"bridge v1: sysid 1 at tcp:127.0.0.1:{_port(REFUSING_INSTANCE)} refused arming within 60 s of its time" in text, text
     assert "Battery 1 below minimum arming voltage" in text, text
     records = list(LogReader(out).records())
-    assert not [r for r in records if isinstance(r.message, Setpoint)]  # nothing was driven
+    # nothing was driven: at most the zero velocity a world stopped before its start leaves every vehicle with
+    assert all(r.message.v == 0.0 and r.message.omega == 0.0 for r in records if isinstance(r.message, Setpoint))
     assert not [r for r in records if isinstance(r.message, Event) and r.message.what == "started"]
     assert [r.message.what for r in records if isinstance(r.message, Event) and r.message.what == "autopilot_refused"] == ["autopilot_refused"]
 
