@@ -217,6 +217,9 @@ class WorldAgent:
     def run(self, stop: Stop, start_timeout: float = 30.0, wait_for_recorder: bool = False) -> WorldStats:
         """Wait for the fleet, then run to ``duration`` (or until `stop`)."""
         self.wait_for_fleet(stop, start_timeout, wait_for_recorder)
+        if stop.is_set():  # stopped while waiting (a bridge's autopilot refused, Ctrl-C): no run to announce as started
+            self.finish()
+            return self.stats
         silent = self._silent_robots()
         if silent and not stop.is_set():  # a robot the world cannot see is not driven blind: no run
             self.stats.never_reported = silent
