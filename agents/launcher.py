@@ -167,8 +167,11 @@ def plan(
     add("recorder", "recorder", ["--out", str(out)])
     if foxglove is not None:
         add("foxglove", "foxglove", ["--foxglove", foxglove])
-    for name in config.mavlink_vehicles:  # first: an autopilot takes longest to be ready (its EKF must fuse GPS)
-        add(bridge_name(name), "bridge", ["--vehicle", name, "--out", str(out)])
+    recording = any(c.role == "recorder" for c in children)
+    # bridges first: an autopilot takes longest to be ready (its EKF must fuse GPS); each touches its autopilot once
+    # the recorder hears it, so that the arming is in the log
+    for name in config.mavlink_vehicles:
+        add(bridge_name(name), "bridge", ["--vehicle", name, "--out", str(out)] + (["--wait-for-recorder"] if recording else []))
     add(config.reference.name, "reference", [])
     for name in config.graph.vehicles:
         add(name, "vehicle", ["--vehicle", name])
@@ -181,11 +184,6 @@ def plan(
     for child in children:
         if child.role != "router":
             child.argv += start_timeout_arg
-    recording = any(c.role == "recorder" for c in children)
-    if recording:  # a bridge touches its autopilot once the recorder hears it: the arming is in the log
-        for child in children:
-            if child.role == "bridge":
-                child.argv.append("--wait-for-recorder")
     add("world", "world", start_timeout_arg + (["--wait-for-recorder"] if recording else []))
     return children
 

@@ -67,8 +67,6 @@ class AutopilotFix:
     mode : str
         Its mode's name (``GUIDED``, ``HOLD``, ``MANUAL``, ...).
     custom_mode : int
-    heard_at : float
-        Our monotonic time (s) of its latest position.
     """
 
     east: float = math.nan
@@ -80,7 +78,6 @@ class AutopilotFix:
     armed: bool = False
     mode: str = ""
     custom_mode: int = -1
-    heard_at: float = -math.inf
 
     @property
     def located(self) -> bool:
@@ -114,11 +111,10 @@ class Tlog:
 
 @dataclass
 class LinkCounts:
-    """The link as pymavlink counts it: messages received from the autopilot, lost (sequence gaps), sent."""
+    """The link as pymavlink counts it: messages received from the autopilot, lost (sequence gaps); our reconnections."""
 
     received: int = 0
     lost: int = 0
-    sent: int = 0
     reconnects: int = 0
 
 
@@ -162,7 +158,7 @@ class Autopilot:
         self._events: deque[tuple[str, str]] = deque(maxlen=256)  # (what, detail), from the reader thread too
         self.tlog = Tlog(tlog) if tlog is not None else None
         self.signing_key = signing_key
-        self.fix = AutopilotFix()
+        self.fix = AutopilotFix()  # replaced whole, by the reader thread alone: other threads read it in one step
         self.counts = LinkCounts()
         self.heartbeat_at = -math.inf  # our monotonic time of its latest heartbeat
         self.link_up = False
@@ -172,7 +168,6 @@ class Autopilot:
         self._connection: Any = None
         self._broken = False
         self._send_lock = threading.Lock()
-        self._state_lock = threading.Lock()
         self._closed = threading.Event()
         self._reader: threading.Thread | None = None
         self._reconnect_at = -math.inf
@@ -282,15 +277,12 @@ class Autopilot:
             self._on_heartbeat(message)
         elif kind == "GLOBAL_POSITION_INT":
             east, north, _up = enu_from_geodetic(message.lat * 1e-7, message.lon * 1e-7, message.alt * 1e-3, self.origin)
-            with self._state_lock:
-                heading = self.fix.heading
-                ground = (message.vy * 0.01, message.vx * 0.01)  # NED cm/s -> east, north m/s
-                v = ground[0] * math.cos(heading) + ground[1] * math.sin(heading) if math.isfinite(heading) else 0.0
-                self.fix = replace(self.fix, east=float(east), north=float(north), v=v, autopilot_ms=int(message.time_boot_ms),
-                                   heard_at=self._monotonic())
+            heading = self.fix.heading
+            ground = (message.vy * 0.01, message.vx * 0.01)  # NED cm/s -> east, north m/s
+            v = ground[0] * math.cos(heading) + ground[1] * math.sin(heading) if math.isfinite(heading) else 0.0
+            self.fix = replace(self.fix, east=float(east), north=float(north), v=v, autopilot_ms=int(message.time_boot_ms))
         elif kind == "ATTITUDE":
-            with self._state_lock:
-                self.fix = replace(self.fix, heading=heading_from_yaw(message.yaw), omega=-float(message.yawspeed))
+            self.fix = replace(self.fix, heading=heading_from_yaw(message.yaw), omega=-float(message.yawspeed))
         elif kind == "COMMAND_ACK":
             self.acks[int(message.command)] = int(message.result)
         elif kind == "STATUSTEXT":
@@ -314,8 +306,7 @@ class Autopilot:
         armed = bool(message.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         mode = mavutil.mode_string_v10(message)
         before = self.fix
-        with self._state_lock:
-            self.fix = replace(self.fix, armed=armed, mode=mode, custom_mode=int(message.custom_mode))
+        self.fix = replace(self.fix, armed=armed, mode=mode, custom_mode=int(message.custom_mode))
         self.heartbeat_at = self._monotonic()
         if not self.link_up:
             self.link_up = True
@@ -357,7 +348,6 @@ class Autopilot:
             except OSError:
                 self._broken = True
                 return
-            self.counts.sent += 1
         if self.tlog is not None:
             self.tlog.write(message.get_msgbuf())
 

@@ -28,7 +28,7 @@ from bus.clock import Clock
 from bus.link import LinkPublisher, LinkReceiver, Sender
 from bus.messages import AutopilotState
 from fleet.core.kinematics import integrate_unicycle
-from fleet.core.plant import Array, Plant, PlantState
+from fleet.core.plant import Array, CommandResender, Plant, PlantState
 
 RESEND_PERIOD = 0.1  # s of wall time: a held setpoint is sent again this often
 MAX_EXTRAPOLATION = 0.25  # s of the run's time: a report is carried forward at most this far (then it is stale)
@@ -73,8 +73,7 @@ class MavlinkRovers(Plant):
         self._velocity = np.zeros((n, 2))
         self._heard_at = np.full(n, -np.inf)
         self._ready = np.zeros(n, dtype=bool)
-        self._sent: list[tuple[float, float] | None] = [None] * n
-        self._sent_at = np.full(n, -np.inf)
+        self._resend = CommandResender(n, RESEND_PERIOD)
         self.t = 0.0  # the run's time, advanced by the steps: the setpoints' header t
         self._out = [LinkPublisher(bus, keys.setpoint(run, rover.bridge), "setpoint", sender, clock) for rover in self.rovers]
         self.receivers = [LinkReceiver(keys.autopilot(run, rover.bridge), "autopilot", rover.sysid, instance=sender.instance)
@@ -95,12 +94,8 @@ class MavlinkRovers(Plant):
         return on_state
 
     def _send(self, command: Array, force: bool = False) -> None:
-        now = self._clock.monotonic()
-        for index, out in enumerate(self._out):
-            wanted = (float(command[index, 0]), float(command[index, 1]))
-            if force or wanted != self._sent[index] or now - self._sent_at[index] >= RESEND_PERIOD:
-                out.send_message({"v": wanted[0], "omega": wanted[1]}, self.t)
-                self._sent[index], self._sent_at[index] = wanted, now
+        for index, v, omega in self._resend.due(command, self._clock.monotonic(), force):
+            self._out[index].send_message({"v": v, "omega": omega}, self.t)
 
     def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
         self._send(command)

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from bus.ros2.messages import ODOMETRY, POSE_STAMPED, TWIST, planar_pose
 from bus.ros2.node import Node, Publisher
 from fleet.core.kinematics import compose_poses
-from fleet.core.plant import Array, Plant, PlantState
+from fleet.core.plant import Array, CommandResender, Plant, PlantState
 
 RESEND_PERIOD = 0.1  # s of wall time: a held command is sent again this often (diff_drive_controller's timeout is 0.5 s)
 STOP_REPEATS = 3  # zero velocity sent this many times at the end: a sample can be lost
@@ -62,8 +62,7 @@ class Ros2Robots(Plant):
         self._pose = np.full((n, 3), np.nan)  # in fleet's frame
         self._velocity = np.zeros((n, 2))
         self._heard_at = np.full(n, -np.inf)
-        self._sent: list[tuple[float, float] | None] = [None] * n
-        self._sent_at = np.full(n, -np.inf)
+        self._resend = CommandResender(n, RESEND_PERIOD)
         self.reports = np.zeros(n, dtype=np.int64)
         self._out: list[Publisher] = []
         for index, robot in enumerate(self.robots):
@@ -88,12 +87,8 @@ class Ros2Robots(Plant):
             self.reports[index] += 1
 
     def _send(self, command: Array, force: bool = False) -> None:
-        now = self._monotonic()
-        for index, out in enumerate(self._out):
-            wanted = (float(command[index, 0]), float(command[index, 1]))
-            if force or wanted != self._sent[index] or now - self._sent_at[index] >= RESEND_PERIOD:
-                out.publish(self.node.messages.twist(*wanted))
-                self._sent[index], self._sent_at[index] = wanted, now
+        for index, v, omega in self._resend.due(command, self._monotonic(), force):
+            self._out[index].publish(self.node.messages.twist(v, omega))
 
     def step(self, state: PlantState, command: Array, dt: float) -> PlantState:
         self._send(command)

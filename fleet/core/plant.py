@@ -59,6 +59,32 @@ class Plant(ABC):
         return None
 
 
+class CommandResender:
+    """Which of n robots' held commands to send now: those that changed, and those unchanged for `period` s.
+
+    A robot behind a link (a ROS 2 velocity controller, an autopilot's bridge) stops one whose commands go quiet,
+    so a command held by the world is sent again; one that changed is sent at once. Times are the caller's, s.
+    """
+
+    def __init__(self, n: int, period: float) -> None:
+        if not period > 0:
+            raise ValueError(f"period must be > 0, got {period}")
+        self.period = period
+        self._sent: list[tuple[float, float] | None] = [None] * n
+        self._sent_at = np.full(n, -np.inf)
+
+    def due(self, command: Array, now: float, force: bool = False) -> list[tuple[int, float, float]]:
+        """``(index, v, omega)`` of each row of `command` (shape (n, 2), m/s and rad/s) to send at `now`, taken as
+        sent then; `force`: every row."""
+        due = []
+        for index, row in enumerate(command.tolist()):
+            wanted = (float(row[0]), float(row[1]))
+            if force or wanted != self._sent[index] or now - self._sent_at[index] >= self.period:
+                due.append((index, *wanted))
+                self._sent[index], self._sent_at[index] = wanted, now
+        return due
+
+
 class RowsPlant(Plant):
     """Several plants, each moving its own rows of the fleet (a mixed fleet: simulated vehicles and robots).
 
